@@ -1,0 +1,110 @@
+"""Quadrotor plant of the simulator. Deliberately not the controller's own model.
+
+Translational dynamics of eq. (7) in ENU, v' = (T / m) R e3 - g e3 - c (v - w), driven by the thrust
+and the attitude an inner loop actually reached: roll and pitch follow their commands through a
+second-order lag (natural frequency, damping), the yaw rate and the thrust through first-order lags.
+Linear drag against the air (wind w: a mean plus Ornstein-Uhlenbeck gusts). Integrated with
+semi-implicit Euler at ``substeps`` per control step. Everything random draws from a seeded
+generator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mpc_teleop.state import AttitudeCommand, VehicleState, rotation, wrap_angle
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """The simulated vehicle (defaults: an AscTec Pelican-like quadrotor)."""
+
+    mass: float = 1.68  # true mass, kg (the controller assumes 1.65)
+    gravity: float = 9.81  # m/s^2
+    drag: float = 0.25  # linear drag coefficient c, 1/s
+    attitude_frequency: float = 12.0  # natural frequency of the roll/pitch loop, rad/s
+    attitude_damping: float = 0.8  # damping ratio of the roll/pitch loop
+    yaw_rate_lag: float = 0.08  # time constant of the yaw-rate loop, s
+    thrust_lag: float = 0.03  # time constant of the rotors, s
+    max_tilt: float = 0.6  # what the autopilot accepts, rad
+    wind_mean: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s
+    gust_std: float = 0.0  # standard deviation of the gusts, m/s
+    gust_time: float = 2.0  # correlation time of the gusts, s
+    position_noise: float = 0.0  # std of the position estimate error, m
+    velocity_noise: float = 0.0  # std of the velocity estimate error, m/s
+    yaw_noise: float = 0.0  # std of the yaw estimate error, rad
+    substeps: int = 4
+
+
+class QuadrotorPlant:
+    """The simulated MAV."""
+
+    def __init__(self, params: PlantParams, position: FloatArray, yaw: float = 0.0, seed: int = 0) -> None:
+        self.p = params
+        self.rng = np.random.default_rng(seed)
+        self.time = 0.0
+        self.position = np.asarray(position, dtype=float).copy()
+        self.velocity = np.zeros(3)
+        self.acceleration = np.zeros(3)
+        self.roll = 0.0
+        self.pitch = 0.0
+        self.roll_rate = 0.0
+        self.pitch_rate = 0.0
+        self.yaw = float(yaw)
+        self.yaw_rate = 0.0
+        self.thrust = params.mass * params.gravity
+        self.gust = np.zeros(3)
+
+    def wind(self) -> FloatArray:
+        return np.asarray(self.p.wind_mean) + self.gust
+
+    def step(self, command: AttitudeCommand, dt: float) -> None:
+        """Advance by ``dt`` seconds holding ``command``."""
+        p = self.p
+        h = dt / p.substeps
+        roll_c = float(np.clip(command.roll, -p.max_tilt, p.max_tilt))
+        pitch_c = float(np.clip(command.pitch, -p.max_tilt, p.max_tilt))
+        thrust_c = float(max(command.thrust, 0.0)) if np.isfinite(command.thrust) else self.thrust
+        yaw_rate_c = float(command.yaw_rate) if np.isfinite(command.yaw_rate) else 0.0
+        wn, z = p.attitude_frequency, p.attitude_damping
+        for _ in range(p.substeps):
+            if p.gust_std > 0:
+                # Ornstein-Uhlenbeck: stationary std gust_std, correlation time gust_time
+                a = h / p.gust_time
+                self.gust += -a * self.gust + p.gust_std * np.sqrt(2 * a) * self.rng.standard_normal(3)
+            self.roll_rate += h * (wn * wn * (roll_c - self.roll) - 2 * z * wn * self.roll_rate)
+            self.pitch_rate += h * (wn * wn * (pitch_c - self.pitch) - 2 * z * wn * self.pitch_rate)
+            self.roll += h * self.roll_rate
+            self.pitch += h * self.pitch_rate
+            self.yaw_rate += h / p.yaw_rate_lag * (yaw_rate_c - self.yaw_rate)
+            self.yaw = float(wrap_angle(self.yaw + h * self.yaw_rate))
+            self.thrust += h / p.thrust_lag * (thrust_c - self.thrust)
+            r = rotation(self.roll, self.pitch, self.yaw)
+            acc = self.thrust / p.mass * r[:, 2] - np.array([0.0, 0.0, p.gravity])
+            acc -= p.drag * (self.velocity - self.wind())
+            self.acceleration = acc
+            self.velocity += h * acc
+            self.position += h * self.velocity
+        self.time += dt
+
+    def true_state(self) -> VehicleState:
+        return VehicleState(
+            self.time, self.position.copy(), self.velocity.copy(), self.yaw, self.roll, self.pitch
+        )
+
+    def measured_state(self) -> VehicleState:
+        """The truth plus white estimation noise (a stand-in for the on-board estimator)."""
+        p = self.p
+        return VehicleState(
+            self.time,
+            self.position + p.position_noise * self.rng.standard_normal(3),
+            self.velocity + p.velocity_noise * self.rng.standard_normal(3),
+            float(wrap_angle(self.yaw + p.yaw_noise * self.rng.standard_normal())),
+            self.roll,
+            self.pitch,
+        )

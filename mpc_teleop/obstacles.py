@@ -1,0 +1,165 @@
+"""Geometry shared by both speed laws: the closest obstacle along the predicted path (section III).
+
+The anisotropic ellipsoid test of eq. (14) flags a path point whose nearest obstacle lies inside
+the ellipsoid of semi-axes (d_des, d_des, alpha_z * d_des) around it. The scan walks the path from
+the current progress index in the current direction (the index sets S+ or S-) and returns the first
+flagged point that the path is *approaching*: a point inside the ellipsoid whose ellipsoid distance
+grows along the scan is one the vehicle is backing away from, which is always allowed (the paper's
+release when the operator reverses away from the obstacle).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .field import DistanceField
+from .params import AvoidanceParams
+from .trajectory import Trajectory
+
+FloatArray = NDArray[np.float64]
+
+
+def ellipsoid_norm_sq(offset: FloatArray, desired_distance: float, vertical_ratio: float) -> FloatArray:
+    """h^T M^-1 h with M = diag(d_des^2, d_des^2, (alpha_z d_des)^2), eq. (14), for (N, 3) offsets.
+
+    Eq. (14), n^T M^-1 n <= 1 / d_obs^2 with h = d_obs n, is ``ellipsoid_norm_sq(h) <= 1``.
+    """
+    h = np.atleast_2d(offset)
+    scale = np.array([1.0, 1.0, 1.0 / vertical_ratio]) / desired_distance
+    out = np.sum((h * scale) ** 2, axis=1)
+    return np.where(np.all(np.isfinite(h), axis=1), out, np.inf)
+
+
+def in_collision(offset: FloatArray, desired_distance: float, vertical_ratio: float) -> NDArray[np.bool_]:
+    """Eq. (14): True where the obstacle offset lies inside the avoidance ellipsoid."""
+    return ellipsoid_norm_sq(offset, desired_distance, vertical_ratio) <= 1.0
+
+
+def lookahead_length(avoidance: AvoidanceParams, max_speed: float) -> float:
+    """Path length worth scanning: beyond d_act + d_stop(v_max) + margin nothing changes the speed, m."""
+    d_stop = max(
+        max_speed**2 / (2 * avoidance.braking_acceleration),
+        avoidance.activation_distance - avoidance.desired_distance,
+    )
+    return avoidance.activation_distance + d_stop + avoidance.lookahead_margin
+
+
+@dataclass(frozen=True)
+class PathScan:
+    """The closest obstacle along the path ahead in the current direction.
+
+    Attributes:
+        found: a collision point (eq. 14) lies ahead within the scanned length.
+        direction: s, +1 or -1, the direction scanned.
+        index: fractional trajectory index of xi_obs, the first point in collision (nan if none).
+        path_distance: path length from the current reference to xi_obs, m (inf if none).
+        obstacle: h_obs(xi_obs), the obstacle point, m (nan if none).
+        mav_distance: d_mav_obs = |h_obs(xi_obs) - xi_k|, m (inf if none).
+        clearance: d_obs at the MAV's own position, m.
+        free_index: fractional index of the last scanned point before xi_obs (the feasible end of
+            the scanned window), in the scanned direction.
+    """
+
+    found: bool
+    direction: int
+    index: float
+    path_distance: float
+    obstacle: FloatArray
+    mav_distance: float
+    clearance: float
+    free_index: float
+    status_blind: bool = False  # the field could not be read: the controller stops
+    reason_blind: str = ""
+
+
+class PathScanner:
+    """Scans the path ahead for eq. (14); built once per trajectory, called every control step."""
+
+    def __init__(self, trajectory: Trajectory, avoidance: AvoidanceParams, max_speed: float) -> None:
+        self.trajectory = trajectory
+        self.avoidance = avoidance
+        self.length = lookahead_length(avoidance, max_speed)
+        s = trajectory.arc_length
+        keep = np.concatenate([[True], np.diff(s) > 1e-9])
+        self._s = s[keep]
+        self._idx = np.flatnonzero(keep).astype(float)
+        self._pos = trajectory.position[keep]
+        self._steps = np.arange(int(np.ceil(self.length / avoidance.scan_spacing)) + 1) * avoidance.scan_spacing
+
+    def points_ahead(self, index: float, direction: int, length: float | None = None) -> tuple[
+        FloatArray, FloatArray, FloatArray
+    ]:
+        """Arc lengths, fractional indices and positions of the scanned points, from ``index``."""
+        s0 = self.trajectory.arc_length_at(index)
+        steps = self._steps if length is None else np.arange(
+            int(np.ceil(length / self.avoidance.scan_spacing)) + 1) * self.avoidance.scan_spacing
+        s = np.clip(s0 + direction * steps, 0.0, self.trajectory.length)
+        # drop the repeats once the scan hits an end of the trajectory
+        last = int(np.argmax(s == (self.trajectory.length if direction > 0 else 0.0)))
+        if (direction > 0 and s[-1] >= self.trajectory.length) or (direction < 0 and s[-1] <= 0.0):
+            s = s[: last + 1]
+        pos = np.stack([np.interp(s, self._s, self._pos[:, k]) for k in range(3)], axis=1)
+        idx = np.interp(s, self._s, self._idx)
+        if len(idx):
+            idx[0] = index
+        return s, idx, pos
+
+    def scan(
+        self, index: float, direction: int, field: DistanceField, mav_position: FloatArray
+    ) -> PathScan:
+        """Closest obstacle along the path in ``direction`` from ``index`` (section III)."""
+        av = self.avoidance
+        s, idx, pos = self.points_ahead(index, direction)
+        query = np.vstack([pos, np.asarray(mav_position, dtype=float)[None, :]])
+        dist, nearest = field.query(query)
+        clearance = float(dist[-1])
+        dist, nearest = dist[:-1], nearest[:-1]
+        m = ellipsoid_norm_sq(nearest - pos, av.desired_distance, av.vertical_ratio)
+        inside = m <= 1.0
+        approaching = np.empty_like(inside)
+        approaching[0] = len(m) == 1 or not (m[1] > m[0] + 1e-12)
+        approaching[1:] = m[1:] <= m[:-1] + 1e-12
+        # a point inside the ellipsoid counts unless the path is moving away from its obstacle there
+        hit = inside & approaching
+        hits = np.flatnonzero(hit)
+        if hits.size == 0:
+            return PathScan(
+                found=False,
+                direction=direction,
+                index=float("nan"),
+                path_distance=float("inf"),
+                obstacle=np.full(3, np.nan),
+                mav_distance=float("inf"),
+                clearance=clearance,
+                free_index=float(idx[-1]),
+            )
+        k = int(hits[0])
+        obstacle = nearest[k]
+        return PathScan(
+            found=True,
+            direction=direction,
+            index=float(idx[k]),
+            path_distance=float(abs(s[k] - s[0])),
+            obstacle=obstacle.copy(),
+            mav_distance=float(np.linalg.norm(obstacle - mav_position)),
+            clearance=clearance,
+            free_index=float(idx[max(k - 1, 0)]),
+        )
+
+    def last_feasible_index(self, index: float, field: DistanceField, direction: int = 1) -> float:
+        """Fractional index of the last point reachable from ``index`` before eq. (14) first holds on
+        the whole remaining trajectory (the green sphere of Fig. 6a)."""
+        s0 = self.trajectory.arc_length_at(index)
+        remaining = (self.trajectory.length - s0) if direction > 0 else s0
+        s, idx, pos = self.points_ahead(index, direction, length=remaining)
+        dist, nearest = field.query(pos)
+        m = ellipsoid_norm_sq(nearest - pos, self.avoidance.desired_distance, self.avoidance.vertical_ratio)
+        inside = m <= 1.0
+        approaching = np.concatenate([[True], m[1:] <= m[:-1] + 1e-12])
+        hits = np.flatnonzero(inside & approaching)
+        if hits.size == 0:
+            return float(idx[-1])
+        return float(idx[max(int(hits[0]) - 1, 0)])

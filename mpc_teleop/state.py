@@ -1,0 +1,81 @@
+"""What the controller reads of the vehicle and what it sends back.
+
+Frames: world ENU (x east, y north, z up), body FLU (x forward, y left, z up). Angles are Z-Y-X
+Euler (yaw, pitch, roll), so R = Rz(yaw) Ry(pitch) Rx(roll). Positive pitch tilts the nose down
+(thrust toward +x body); positive roll tilts the left side up (thrust toward -y body).
+Conversion to NED/FRD happens only in ``hardware``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """State estimate, section II-A.
+
+    Attributes:
+        time: s.
+        position: xi_k, world ENU, m.
+        velocity: v_k, world ENU, m/s.
+        yaw: psi_c(k), rad.
+        roll: rad, body FLU.
+        pitch: rad, body FLU.
+        healthy: False when the estimator has lost track (the controller then stops the MAV).
+        covariance_trace: trace of the position covariance, m^2 (0 when unknown).
+    """
+
+    time: float
+    position: FloatArray
+    velocity: FloatArray
+    yaw: float = 0.0
+    roll: float = 0.0
+    pitch: float = 0.0
+    healthy: bool = True
+    covariance_trace: float = 0.0
+
+
+@dataclass(frozen=True)
+class AttitudeCommand:
+    """What the autopilot receives (section II-C): thrust, roll and pitch angles, yaw rate.
+
+    Attributes:
+        thrust: T, collective thrust, N.
+        roll: phi, rad (body FLU).
+        pitch: theta, rad (body FLU, positive nose down).
+        yaw_rate: u_psi, rad/s (about world z, positive counter-clockwise from above).
+        acceleration: the commanded acceleration u_k of eq. (9), world ENU, m/s^2 (for logs).
+    """
+
+    thrust: float
+    roll: float
+    pitch: float
+    yaw_rate: float
+    acceleration: FloatArray = field(default_factory=lambda: np.zeros(3))
+
+
+def rotation(roll: float, pitch: float, yaw: float) -> FloatArray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll), body FLU to world ENU."""
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def wrap_angle(angle: float | FloatArray) -> float | FloatArray:
+    """Wrap to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi if isinstance(angle, np.ndarray) else (
+        (float(angle) + np.pi) % (2 * np.pi) - np.pi
+    )

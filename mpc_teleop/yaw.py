@@ -1,0 +1,117 @@
+"""Yaw reference and control, eqs. (10)-(13), with the turnaround behaviour of section V.
+
+Absolute mode: psi_r = psi_des, with psi_des(0) = psi_c when the mode is entered.
+Relative mode: psi_r = psi_des + path heading (eq. 11), with psi_des(0) = 0 when entered; the path
+heading is the direction from the current reference point to the one ``h`` seconds ahead in the
+current direction s.
+
+Turnaround (section V): in relative mode, when the path heading jumps by more than 90 degrees while
+the MAV moves, or has moved faster than ``turnaround_speed`` within the last ``release_after``
+seconds (a trajectory turnaround, or the operator reversing),
+the reference takes the opposite angle (psi_r + pi) instead of asking for a quick half turn. Once
+the MAV has been slower than ``turnaround_speed`` for ``release_after`` seconds, the reference
+follows the user input back (at the yaw-rate saturation).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .operator import YawMode
+from .params import YawParams
+from .state import wrap_angle
+from .trajectory import Trajectory
+
+
+def integrate_desired(previous: float, yaw_rate: float, timestep: float) -> float:
+    """Eq. (10): psi_des(k) = psi_des(k-1) + omega_des t_s (wrapped)."""
+    return float(wrap_angle(previous + yaw_rate * timestep))
+
+
+def path_heading(trajectory: Trajectory, index: float, direction: int, horizon_samples: float) -> float:
+    """Eq. (11)'s atan2(e2^T (xi_{i+s h} - xi_i), e1^T (xi_{i+s h} - xi_i)), rad.
+
+    Where the two points coincide horizontally (a vertical path or an end), looks further, then
+    backwards; returns nan if the path has no horizontal extent there.
+    """
+    p0 = trajectory.sample(index)[0]
+    for h in (horizon_samples, 4 * horizon_samples):
+        p1 = trajectory.sample(index + direction * h)[0]
+        d = p1 - p0
+        if math.hypot(d[0], d[1]) > 1e-3:
+            return math.atan2(d[1], d[0])
+    p_back = trajectory.sample(index - direction * horizon_samples)[0]
+    d = p0 - p_back
+    if math.hypot(d[0], d[1]) > 1e-3:
+        return math.atan2(d[1], d[0])
+    return float("nan")
+
+
+def yaw_rate_command(reference: float, current: float, gain: float, max_rate: float) -> float:
+    """Eqs. (12)-(13): u_psi = k_psi (psi_r - psi_c), on the wrapped error, saturated."""
+    err = float(wrap_angle(reference - current))
+    return float(np.clip(gain * err, -max_rate, max_rate))
+
+
+@dataclass
+class YawOutput:
+    reference: float  # psi_r, rad
+    desired: float  # psi_des, rad
+    rate: float  # u_psi, rad/s
+    flipped: bool  # the turnaround offset of pi is applied
+
+
+class YawController:
+    """Stateful eqs. (10)-(13) with the turnaround flip."""
+
+    def __init__(self, params: YawParams, timestep: float) -> None:
+        self.params = params
+        self.timestep = timestep
+        self.reset(0.0)
+
+    def reset(self, current_yaw: float, mode: YawMode = YawMode.ABSOLUTE) -> None:
+        self.mode = mode
+        self.desired = current_yaw if mode is YawMode.ABSOLUTE else 0.0
+        self.flipped = False
+        self._heading: float | None = None
+        self._slow_time = 0.0
+        self._last_heading = 0.0
+
+    def step(
+        self,
+        trajectory: Trajectory,
+        index: float,
+        direction: int,
+        yaw_rate: float,
+        mode: YawMode,
+        current_yaw: float,
+        mav_speed: float,
+    ) -> YawOutput:
+        p = self.params
+        if mode is not self.mode:
+            self.reset(current_yaw, mode)
+        self.desired = integrate_desired(self.desired, yaw_rate, self.timestep)
+        if mode is YawMode.ABSOLUTE:
+            ref = self.desired
+        else:
+            heading = path_heading(trajectory, index, direction, p.heading_horizon / self.timestep)
+            if math.isnan(heading):
+                heading = self._last_heading
+            if mav_speed < p.turnaround_speed:
+                self._slow_time += self.timestep
+            else:
+                self._slow_time = 0.0
+            recently_moving = self._slow_time < p.release_after
+            if self._heading is not None and abs(wrap_angle(heading - self._heading)) > math.pi / 2:
+                if recently_moving:
+                    self.flipped = not self.flipped
+            if not recently_moving:
+                self.flipped = False
+            self._heading = heading
+            self._last_heading = heading
+            ref = float(wrap_angle(self.desired + heading + (math.pi if self.flipped else 0.0)))
+        rate = yaw_rate_command(ref, current_yaw, p.gain, p.max_rate)
+        return YawOutput(reference=ref, desired=self.desired, rate=rate, flipped=self.flipped)

@@ -1,0 +1,84 @@
+"""Distance field of a voxel occupancy grid: the Euclidean distance transform (EDT) of its free space.
+
+Queries return the distance from a point to the closest occupied voxel's surface and that surface
+point (distance to the voxel centre minus half a voxel, so a 0.1 m grid is within about 0.05 m of
+the exact geometry). Implements :class:`mpc_teleop.field.DistanceField`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.ndimage import distance_transform_edt
+
+from mpc_teleop.field import DistanceField
+
+from .errors import MapError
+
+FloatArray = NDArray[np.float64]
+
+
+class GridDistanceField(DistanceField):
+    """EDT of a boolean occupancy grid (True = occupied).
+
+    Args:
+        occupied: (nx, ny, nz) bool, voxel (i, j, k) covers origin + [i, i+1) * resolution etc.
+        origin: world position of the grid's minimum corner, m.
+        resolution: voxel edge, m.
+        stamp: time of the data, s (inf: always fresh).
+    """
+
+    def __init__(self, occupied: NDArray[np.bool_], origin: FloatArray, resolution: float, stamp: float = np.inf):
+        occ = np.asarray(occupied, dtype=bool)
+        if occ.ndim != 3 or min(occ.shape) < 1:
+            raise MapError(f"occupancy grid must be 3-D and non-empty, got shape {occ.shape}")
+        if not (np.isfinite(resolution) and resolution > 0):
+            raise MapError(f"resolution must be positive, got {resolution}")
+        self.occupied = occ
+        self.origin = np.asarray(origin, dtype=float).reshape(3)
+        self.resolution = float(resolution)
+        self._stamp = float(stamp)
+        self._has_obstacle = bool(occ.any())
+        if self._has_obstacle:
+            _, idx = distance_transform_edt(~occ, return_distances=True, return_indices=True)
+            # nearest occupied voxel centre for every voxel, as int16 to keep memory low
+            self._nearest = np.moveaxis(idx, 0, -1).astype(np.int16 if max(occ.shape) < 32767 else np.int32)
+        else:
+            self._nearest = None
+
+    @property
+    def stamp(self) -> float:
+        return self._stamp
+
+    @stamp.setter
+    def stamp(self, value: float) -> None:
+        self._stamp = float(value)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return self.occupied.shape  # type: ignore[return-value]
+
+    def voxel_of(self, points: FloatArray) -> NDArray[np.intp]:
+        """Voxel indices containing ``points`` (clamped to the grid)."""
+        ijk = np.floor((np.atleast_2d(points) - self.origin) / self.resolution).astype(np.intp)
+        return np.clip(ijk, 0, np.array(self.shape) - 1)
+
+    def centre_of(self, ijk: NDArray[np.intp]) -> FloatArray:
+        return self.origin + (np.asarray(ijk, dtype=float) + 0.5) * self.resolution
+
+    def query(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        if self._nearest is None:
+            return np.full(len(pts), np.inf), np.full((len(pts), 3), np.nan)
+        ijk = self.voxel_of(pts)
+        near = self._nearest[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
+        centre = self.centre_of(near)
+        off = centre - pts
+        d = np.linalg.norm(off, axis=1)
+        half = 0.5 * self.resolution
+        unit = off / np.maximum(d, 1e-12)[:, None]
+        dist = np.maximum(d - half, 0.0)
+        surface = np.where((d > half)[:, None], pts + unit * dist[:, None], centre)
+        finite = np.all(np.isfinite(pts), axis=1)
+        dist = np.where(finite, dist, 0.0)  # a non-finite query point is treated as touching an obstacle
+        return dist, surface
