@@ -200,13 +200,23 @@ class Controller:
             )
         elif map_age > av.max_map_age or not state.healthy or scan.status_blind:
             why = (
-                f"map is {map_age:.1f} s old" if map_age > av.max_map_age
-                else "state estimate lost" if not state.healthy else scan.reason_blind
+                f"map is {map_age:.1f} s old"
+                if map_age > av.max_map_age
+                else "state estimate lost"
+                if not state.healthy
+                else scan.reason_blind
             )
             stop = _brake_to_rest(self.speed, av.braking_acceleration, ts, why)
             decision = SpeedDecision(
-                stop.speed, stop.acceleration, True, stop.stopping_distance, "stopping", why,
-                decision.law, decision.fallback, decision.solve_time,
+                stop.speed,
+                stop.acceleration,
+                True,
+                stop.stopping_distance,
+                "stopping",
+                why,
+                decision.law,
+                decision.fallback,
+                decision.solve_time,
             )
 
         # eqs. (3)-(6)
@@ -283,15 +293,27 @@ def _brake_to_rest(previous: float, braking_acceleration: float, timestep: float
     """Ramp the speed to zero at the braking acceleration."""
     mag = max(abs(previous) - braking_acceleration * timestep, 0.0)
     return SpeedDecision(
-        math.copysign(mag, previous), -math.copysign(braking_acceleration, previous) if mag > 0 else 0.0,
-        True, float("nan"), "stopping", why, "supervisor",
+        math.copysign(mag, previous),
+        -math.copysign(braking_acceleration, previous) if mag > 0 else 0.0,
+        True,
+        float("nan"),
+        "stopping",
+        why,
+        "supervisor",
     )
 
 
 def _blind_scan(s: int, index: float, why: str) -> PathScan:
     scan = PathScan(
-        found=False, direction=s, index=float("nan"), path_distance=float("inf"),
-        obstacle=np.full(3, np.nan), mav_distance=float("inf"), clearance=float("nan"), free_index=index,
-        status_blind=True, reason_blind=f"distance field failed: {why}",
+        found=False,
+        direction=s,
+        index=float("nan"),
+        path_distance=float("inf"),
+        obstacle=np.full(3, np.nan),
+        mav_distance=float("inf"),
+        clearance=float("nan"),
+        free_index=index,
+        status_blind=True,
+        reason_blind=f"distance field failed: {why}",
     )
     return scan

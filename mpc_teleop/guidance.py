@@ -33,8 +33,10 @@ def pd_feedforward(
     gains: GuidanceParams,
 ) -> FloatArray:
     """Eq. (9): u = a_r + K_d (v_r - v) + K_p (xi_r - xi), saturated per the guidance bounds."""
-    u = ref_acceleration + np.asarray(gains.kd) * (ref_velocity - velocity) + np.asarray(gains.kp) * (
-        ref_position - position
+    u = (
+        ref_acceleration
+        + np.asarray(gains.kd) * (ref_velocity - velocity)
+        + np.asarray(gains.kp) * (ref_position - position)
     )
     return saturate_acceleration(u, gains)
 

@@ -87,15 +87,21 @@ class PathScanner:
         self._s = s[keep]
         self._idx = np.flatnonzero(keep).astype(float)
         self._pos = trajectory.position[keep]
-        self._steps = np.arange(int(np.ceil(self.length / avoidance.scan_spacing)) + 1) * avoidance.scan_spacing
+        self._steps = (
+            np.arange(int(np.ceil(self.length / avoidance.scan_spacing)) + 1) * avoidance.scan_spacing
+        )
 
-    def points_ahead(self, index: float, direction: int, length: float | None = None) -> tuple[
-        FloatArray, FloatArray, FloatArray
-    ]:
+    def points_ahead(
+        self, index: float, direction: int, length: float | None = None
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Arc lengths, fractional indices and positions of the scanned points, from ``index``."""
         s0 = self.trajectory.arc_length_at(index)
-        steps = self._steps if length is None else np.arange(
-            int(np.ceil(length / self.avoidance.scan_spacing)) + 1) * self.avoidance.scan_spacing
+        steps = (
+            self._steps
+            if length is None
+            else np.arange(int(np.ceil(length / self.avoidance.scan_spacing)) + 1)
+            * self.avoidance.scan_spacing
+        )
         s = np.clip(s0 + direction * steps, 0.0, self.trajectory.length)
         # drop the repeats once the scan hits an end of the trajectory
         last = int(np.argmax(s == (self.trajectory.length if direction > 0 else 0.0)))
@@ -107,9 +113,7 @@ class PathScanner:
             idx[0] = index
         return s, idx, pos
 
-    def scan(
-        self, index: float, direction: int, field: DistanceField, mav_position: FloatArray
-    ) -> PathScan:
+    def scan(self, index: float, direction: int, field: DistanceField, mav_position: FloatArray) -> PathScan:
         """Closest obstacle along the path in ``direction`` from ``index`` (section III)."""
         av = self.avoidance
         s, idx, pos = self.points_ahead(index, direction)

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 
-class YawMode(str, Enum):
+class YawMode(StrEnum):
     """Reference orientation mode, section II-C."""
 
     ABSOLUTE = "absolute"  # psi_r = psi_des, w.r.t. the world frame

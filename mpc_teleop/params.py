@@ -65,6 +65,7 @@ class AvoidanceParams:
     lookahead_margin: float = 1.0  # extra path length scanned beyond d_act + d_stop(v_max), m
     scan_spacing: float = 0.05  # spacing of the points tested along the path ahead, m
     max_map_age: float = 1.0  # a distance field older than this stops the MAV, s
+    literal_eq16: bool = False  # True: eq. (16) exactly as printed (see mpc_teleop.laws.analytic)
 
     def __post_init__(self) -> None:
         _check(self, "activation_distance", 0.0, 50.0, lo_open=True)

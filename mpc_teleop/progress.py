@@ -37,9 +37,7 @@ class Reference:
     stabilizing: bool  # |v_f| under the threshold: v_r = a_r = 0
 
 
-def reference(
-    trajectory: Trajectory, index: float, mu: float, dmu: float, *, stabilizing: bool
-) -> Reference:
+def reference(trajectory: Trajectory, index: float, mu: float, dmu: float, *, stabilizing: bool) -> Reference:
     """Eqs. (4)-(6) at a fractional index.
 
     v_r = mu v_i (eq. 5). For the acceleration the exact time-scaling derivative

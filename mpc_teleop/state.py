@@ -76,6 +76,8 @@ def rotation(roll: float, pitch: float, yaw: float) -> FloatArray:
 
 def wrap_angle(angle: float | FloatArray) -> float | FloatArray:
     """Wrap to [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi if isinstance(angle, np.ndarray) else (
-        (float(angle) + np.pi) % (2 * np.pi) - np.pi
+    return (
+        (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+        if isinstance(angle, np.ndarray)
+        else ((float(angle) + np.pi) % (2 * np.pi) - np.pi)
     )

@@ -29,7 +29,8 @@ from pathlib import Path as FsPath
 
 import numpy as np
 from numpy.typing import NDArray
-from ruckig import InputParameter, Result, Ruckig, Trajectory as RuckigTrajectory
+from ruckig import InputParameter, Result, Ruckig
+from ruckig import Trajectory as RuckigTrajectory
 
 from .errors import TrajectoryError
 from .path import Path
@@ -175,9 +176,7 @@ class Trajectory:
                 continue
             cells = text.split(",")
             if len(cells) != len(COLUMNS):
-                raise TrajectoryError(
-                    f"{p}:{lineno + 1}: expected {len(COLUMNS)} values, got {len(cells)}"
-                )
+                raise TrajectoryError(f"{p}:{lineno + 1}: expected {len(COLUMNS)} values, got {len(cells)}")
             try:
                 nums = [float(c) for c in cells]
             except ValueError:

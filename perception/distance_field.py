@@ -28,7 +28,9 @@ class GridDistanceField(DistanceField):
         stamp: time of the data, s (inf: always fresh).
     """
 
-    def __init__(self, occupied: NDArray[np.bool_], origin: FloatArray, resolution: float, stamp: float = np.inf):
+    def __init__(
+        self, occupied: NDArray[np.bool_], origin: FloatArray, resolution: float, stamp: float = np.inf
+    ):
         occ = np.asarray(occupied, dtype=bool)
         if occ.ndim != 3 or min(occ.shape) < 1:
             raise MapError(f"occupancy grid must be 3-D and non-empty, got shape {occ.shape}")

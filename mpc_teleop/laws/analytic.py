@@ -8,6 +8,18 @@ path ahead:
 * d_des < d_mav_obs <= d_stop + d_des: v_f = s (v_c - v_c^2 t_s / (2 d_stop))  (eq. 16),
   never faster than the operator asks;
 * d_mav_obs <= d_des: v_f = 0.
+
+Two readings of the printed law are ours (``AvoidanceParams.literal_eq16 = False``, the default):
+
+* v_c in eqs. (15)-(16) is min(|v_k|, |v_f(k-1)|). Taken literally (|v_k| alone), each step only
+  asks for a speed a hair under the one the MAV has *now*; a vehicle that lags its reference (any
+  real one) then never accumulates braking and arrives at d_des near full speed.
+* d_stop in eq. (16) is the braking distance left, min(d_stop(k), d_mav_obs - d_des). With the fixed
+  d_stop of eq. (15) the speed only decays exponentially (v' = -v^2 / (2 d_stop)), still about
+  0.6 v_0 when d_des is reached, where the hard stop v_f = 0 takes over. With the distance left, (16)
+  is the constant deceleration that comes to rest exactly at d_des.
+
+``literal_eq16 = True`` restores the printed law; the braking benchmark compares both.
 """
 
 from __future__ import annotations
@@ -17,7 +29,9 @@ import math
 from .base import LawInput, SpeedDecision, SpeedLaw
 
 
-def stopping_distance(mav_speed: float, braking_acceleration: float, activation: float, desired: float) -> float:
+def stopping_distance(
+    mav_speed: float, braking_acceleration: float, activation: float, desired: float
+) -> float:
     """Eq. (15): d_stop = max(v_c^2 / (2 a_stop), d_act - d_des), m."""
     return max(mav_speed**2 / (2.0 * braking_acceleration), activation - desired)
 
@@ -42,7 +56,12 @@ class AnalyticLaw(SpeedLaw):
                 inp.filtered_speed, None, False, d_stop, "free", "no obstacle within reach", self.name
             )
         if scan.mav_distance > av.desired_distance:
-            v = braking_speed(vc, d_stop, self.config.timestep)
+            if av.literal_eq16:
+                v = braking_speed(vc, d_stop, self.config.timestep)
+            else:
+                v_now = min(vc, abs(inp.previous_speed))
+                left = min(d_stop, scan.mav_distance - av.desired_distance)
+                v = braking_speed(v_now, left, self.config.timestep)
             speed = inp.direction * min(abs(inp.filtered_speed), v)
             if math.copysign(1.0, inp.filtered_speed) != inp.direction:
                 speed = inp.filtered_speed
@@ -56,5 +75,11 @@ class AnalyticLaw(SpeedLaw):
                 self.name,
             )
         return SpeedDecision(
-            0.0, None, True, d_stop, "hold", f"obstacle {scan.mav_distance:.2f} m ahead, within d_des", self.name
+            0.0,
+            None,
+            True,
+            d_stop,
+            "hold",
+            f"obstacle {scan.mav_distance:.2f} m ahead, within d_des",
+            self.name,
         )

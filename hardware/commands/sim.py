@@ -1,0 +1,56 @@
+"""``mpc-teleop sim SCENARIO``: fly a mission in the built-in simulator, faster than real time."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from mpc_teleop.laws import available_laws
+from mpc_teleop.params import ControllerConfig
+
+NAME = "sim"
+HELP = "fly a simulated inspection mission (wall, pillar, aisles) and write plots and a summary"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from hardware.sim.scenarios import SCENARIOS
+
+    p.add_argument("scenario", help=f"mission: {', '.join(SCENARIOS)}")
+    p.add_argument("--law", default=None, help="speed law (default: the configuration's, 'analytic')")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default: runs/SCENARIO-LAW)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
+    p.add_argument("--config", type=Path, default=None, help="controller configuration (TOML)")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def load_config(path: Path | None, law: str | None) -> ControllerConfig:
+    cfg = ControllerConfig.from_toml(path) if path is not None else ControllerConfig()
+    if law is not None:
+        if law not in available_laws():
+            from mpc_teleop.errors import ConfigError
+
+            raise ConfigError(f"unknown speed law '{law}' (available: {', '.join(sorted(available_laws()))})")
+        cfg = cfg.replace(law=law)
+    return cfg
+
+
+def run(args: argparse.Namespace) -> int:
+    from hardware.sim import report, scenarios
+    from hardware.sim.runner import SimOptions, Simulation
+
+    scenario = scenarios.get(args.scenario)
+    cfg = load_config(args.config, args.law)
+    out = args.out or Path("runs") / f"{scenario.name}-{cfg.law}"
+    out.mkdir(parents=True, exist_ok=True)
+    sim = Simulation(
+        scenario, cfg, SimOptions(seed=args.seed, progress=not args.quiet and sys.stderr.isatty())
+    )
+    result = sim.run()
+    report.write_summary(out / "summary.json", result.summary)
+    report.write_series(out / "series.csv", result.series)
+    figures = [] if args.no_plots else report.plot(result, out)
+    print(report.format_summary(result.summary))
+    print(f"\nwrote {out / 'summary.json'}, {out / 'series.csv'}" + "".join(f", {p}" for p in figures))
+    return 0

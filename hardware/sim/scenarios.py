@@ -1,0 +1,147 @@
+"""The paper's warehouse and its three inspection missions (section V).
+
+The warehouse is the SNCF hall of the field tests: 25 m x 50 m floor, 10 m under the ceiling. It
+holds an inspection wall, a pillar, three shelf rows forming two aisles, and an unforeseen stack of
+crates at the end of the wall leg (not in the mission plan; only the map shows it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpc_teleop.operator import YawMode
+from mpc_teleop.path import helix, polyline
+from mpc_teleop.trajectory import Trajectory, from_path
+
+from .operators import ScriptedOperator, Segment
+from .world import Box, Cylinder, World, hall
+
+HALL = (25.0, 50.0, 10.0)
+
+
+def warehouse() -> World:
+    """The hall with its wall, pillar, shelves and the unforeseen crates."""
+    return World(
+        obstacles=(
+            *hall(HALL),
+            Box((3.0, 4.0, 0.0), (23.0, 4.3, 8.0), "inspection_wall"),
+            Box((16.0, 5.2, 0.0), (17.0, 7.6, 3.0), "crates"),
+            Cylinder(19.0, 32.0, 0.4, 0.0, 10.0, "pillar"),
+            Box((4.0, 10.0, 0.0), (5.0, 40.0, 4.0), "shelf_a"),
+            Box((8.5, 10.0, 0.0), (9.5, 40.0, 4.0), "shelf_b"),
+            Box((13.0, 10.0, 0.0), (14.0, 22.0, 4.0), "shelf_c"),
+        ),
+        bounds=((-0.5, -0.5, -0.5), (HALL[0] + 0.5, HALL[1] + 0.5, HALL[2] + 0.5)),
+        name="warehouse",
+        unforeseen=("crates",),
+    )
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A mission: a world, a reference trajectory and an operator."""
+
+    name: str
+    description: str
+    world: World
+    trajectory: Trajectory
+    operator: ScriptedOperator
+    duration: float  # simulated time, s
+    start_yaw: float = 0.0  # rad
+
+
+def _trajectory(path_factory: Callable[[], object], speed: float) -> Trajectory:
+    return from_path(path_factory(), reference_speed=speed)  # type: ignore[arg-type]
+
+
+def wall(reference_speed: float = 1.0) -> Scenario:
+    """L along the inspection wall, 2 m off it; crates block the path at the end of the wall leg.
+    The operator flies at full speed, then goes back and forth to check repeatability."""
+    tr = from_path(
+        polyline([[5.0, 6.3, 1.8], [20.0, 6.3, 1.8], [20.0, 14.0, 1.8]], corner_radius=3.0),
+        reference_speed=reference_speed,
+    )
+    v = reference_speed
+    ops = ScriptedOperator(
+        [
+            Segment(1.0, v),
+            Segment(20.0, -v),
+            Segment(25.0, v),
+            Segment(35.0, -0.6 * v),
+            Segment(41.0, v),
+            Segment(51.0, -v),
+            Segment(54.0, 0.0),
+        ]
+    )
+    return Scenario("wall", wall.__doc__ or "", warehouse(), tr, ops, duration=58.0, start_yaw=-math.pi / 2)
+
+
+def pillar(reference_speed: float = 1.0) -> Scenario:
+    """Helix of radius 3 m around the pillar, two turns climbing 1 m each; relative yaw with a
+    constant +90 degree offset so the camera faces the pillar."""
+    tr = from_path(
+        helix([19.0, 32.0, 1.5], radius=3.0, pitch=1.0, turns=2.0, start_angle=-math.pi / 2),
+        reference_speed=reference_speed,
+    )
+    offset_time = (math.pi / 2) / 0.3
+    ops = ScriptedOperator(
+        [
+            Segment(0.0, 0.0, 0.3, YawMode.RELATIVE),
+            Segment(offset_time, 0.0, 0.0, YawMode.RELATIVE),
+            Segment(offset_time + 2.0, reference_speed, 0.0, YawMode.RELATIVE),
+        ]
+    )
+    duration = offset_time + 2.0 + tr.duration + 4.0
+    return Scenario("pillar", pillar.__doc__ or "", warehouse(), tr, ops, duration=duration)
+
+
+def aisles(reference_speed: float = 1.0) -> Scenario:
+    """Long range through two aisles, partly beyond line of sight, with two turnarounds where the
+    path doubles back; relative yaw (the heading is kept through each turnaround)."""
+    tr = from_path(
+        polyline(
+            [
+                [6.75, 8.0, 1.8],
+                [6.75, 44.0, 1.8],
+                [11.25, 44.0, 1.8],
+                [11.25, 26.0, 1.8],
+                [11.25, 40.0, 1.8],
+                [11.25, 30.0, 1.8],
+            ],
+            corner_radius=2.5,
+        ),
+        reference_speed=reference_speed,
+    )
+    ops = ScriptedOperator([Segment(1.0, reference_speed, 0.0, YawMode.RELATIVE)])
+    return Scenario(
+        "aisles",
+        aisles.__doc__ or "",
+        warehouse(),
+        tr,
+        ops,
+        duration=tr.duration + 4.0,
+        start_yaw=math.pi / 2,
+    )
+
+
+SCENARIOS: dict[str, Callable[[], Scenario]] = {"wall": wall, "pillar": pillar, "aisles": aisles}
+
+
+def get(name: str) -> Scenario:
+    """The scenario called ``name``; an unknown name raises ValueError listing the known ones."""
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario '{name}' (available: {', '.join(SCENARIOS)})")
+    return SCENARIOS[name]()
+
+
+def field_region(trajectory: Trajectory, world: World, margin_xy: float = 5.0, margin_z: float = 2.5):
+    """The part of the world the mission's distance field must cover: the trajectory's bounding box
+    grown by the look-ahead, clipped to the world's bounds."""
+    lo = trajectory.position.min(axis=0) - np.array([margin_xy, margin_xy, margin_z])
+    hi = trajectory.position.max(axis=0) + np.array([margin_xy, margin_xy, margin_z])
+    wlo, whi = (np.asarray(b) for b in world.bounds)
+    return np.maximum(lo, wlo), np.minimum(hi, whi)
