@@ -1,0 +1,119 @@
+"""What every benchmark script shares: CPU restriction, percentiles, Markdown tables, JSON output.
+
+Benchmarks measure and compare; they are not tests. Each prints a Markdown table, writes
+``OUT/NAME.json`` and its plots, and quotes medians and p99 side by side in one run, because a shared
+2-core machine is noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+def restrict_cpus(n: int) -> dict[str, Any]:
+    """Pin this process to ``n`` CPUs and cap BLAS/OpenMP threads at ``n``.
+
+    Call before importing numerical libraries where possible (thread pools read the environment when
+    they start); threadpoolctl, when installed, also limits pools that are already running. Returns
+    what was set, for the benchmark's output.
+    """
+    cpus = sorted(os.sched_getaffinity(0))
+    chosen = cpus[:n]
+    os.sched_setaffinity(0, chosen)
+    for var in THREAD_VARS:
+        os.environ[var] = str(n)
+    limited = False
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(n)
+        limited = True
+    except ImportError:
+        pass
+    return {"cpus": chosen, "threads_env": {v: str(n) for v in THREAD_VARS}, "threadpoolctl": limited}
+
+
+def percentiles(samples: Sequence[float] | np.ndarray, scale: float = 1.0) -> dict[str, float]:
+    """p50, p99, max and mean of ``samples`` multiplied by ``scale`` (e.g. 1e3 for s -> ms)."""
+    a = np.asarray(samples, dtype=float) * scale
+    if a.size == 0:
+        return {"p50": float("nan"), "p99": float("nan"), "max": float("nan"), "mean": float("nan"), "n": 0}
+    return {
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(np.max(a)),
+        "mean": float(np.mean(a)),
+        "n": int(a.size),
+    }
+
+
+def markdown_table(rows: Iterable[dict[str, Any]], columns: Sequence[str] | None = None, digits: int = 3) -> str:
+    """A Markdown table of dict rows (floats rounded to ``digits`` significant places)."""
+    rows = list(rows)
+    if not rows:
+        return "(no rows)"
+    cols = list(columns) if columns is not None else list(rows[0])
+
+    def fmt(x: Any) -> str:
+        if isinstance(x, float | np.floating):
+            if not np.isfinite(x):
+                return str(x)
+            return f"{x:.{digits}g}" if abs(x) < 10 ** (digits + 2) else f"{x:.0f}"
+        return str(x)
+
+    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
+    lines += ["| " + " | ".join(fmt(r.get(c, "")) for c in cols) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def machine() -> dict[str, Any]:
+    """Where and when a benchmark ran."""
+    return {
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "cpus_available": len(os.sched_getaffinity(0)),
+        "cpu_count": os.cpu_count(),
+    }
+
+
+def write_json(out: Path, name: str, data: dict[str, Any]) -> Path:
+    """Write ``out/name.json`` (numpy values converted) and return its path."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{name}.json"
+
+    def default(x: Any) -> Any:
+        if isinstance(x, np.generic):
+            return x.item()
+        if isinstance(x, np.ndarray):
+            return x.tolist()
+        raise TypeError(f"cannot serialise {type(x)}")
+
+    path.write_text(json.dumps({"machine": machine(), **data}, indent=2, default=default) + "\n")
+    return path
+
+
+def write_markdown(out: Path, name: str, text: str) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{name}.md"
+    path.write_text(text + "\n")
+    return path
+
+
+def base_parser(name: str, description: str) -> argparse.ArgumentParser:
+    """An argument parser with the options every benchmark takes."""
+    p = argparse.ArgumentParser(prog=f"python -m benchmarks.{name}", description=description)
+    p.add_argument("--out", type=Path, default=Path("runs/benchmarks"), help="output directory")
+    p.add_argument("--quick", action="store_true", help="a short run (for tests and smoke checks)")
+    return p
