@@ -8,6 +8,7 @@ from pathlib import Path
 
 from mpc_teleop.laws import available_laws
 from mpc_teleop.params import ControllerConfig
+from mpc_teleop.trajectory import Trajectory
 
 NAME = "sim"
 HELP = "fly a simulated inspection mission (wall, pillar, aisles) and write plots and a summary"
@@ -21,6 +22,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=None, help="output directory (default: runs/SCENARIO-LAW)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
     p.add_argument("--config", type=Path, default=None, help="controller configuration (TOML)")
+    p.add_argument(
+        "--trajectory",
+        type=Path,
+        default=None,
+        help="fly this trajectory file (CSV, see mpc_teleop.trajectory) instead of the mission's own",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -42,6 +49,8 @@ def run(args: argparse.Namespace) -> int:
 
     scenario = scenarios.get(args.scenario)
     cfg = load_config(args.config, args.law)
+    if args.trajectory is not None:
+        scenario = scenarios.with_trajectory(scenario, Trajectory.load(args.trajectory))
     out = args.out or Path("runs") / f"{scenario.name}-{cfg.law}"
     out.mkdir(parents=True, exist_ok=True)
     sim = Simulation(

@@ -134,9 +134,11 @@ def _draw_world(ax, result: SimResult, axes: tuple[int, int], lo, hi) -> None:
     from .world import Box, Cylinder
 
     i, j = axes
+    (wlo, whi) = result.scenario.world.bounds
+    ax.add_patch(Rectangle((wlo[i], wlo[j]), whi[i] - wlo[i], whi[j] - wlo[j], fill=False, ec="k", lw=1.5))
     for o in result.scenario.world.obstacles:
-        if o.name in ("floor", "ceiling") and j == 2:
-            continue
+        if o.name in HALL_PARTS:
+            continue  # the hall's own floor, ceiling and walls: drawn as its outline
         unforeseen = o.name in result.scenario.world.unforeseen
         color = "tab:orange" if unforeseen else "0.55"
         if isinstance(o, Box):
@@ -157,6 +159,9 @@ def _draw_world(ax, result: SimResult, axes: tuple[int, int], lo, hi) -> None:
                 ax.add_patch(
                     Rectangle((o.x - o.radius, o.z0), 2 * o.radius, o.z1 - o.z0, color=color, alpha=0.5)
                 )
+
+
+HALL_PARTS = ("floor", "ceiling", "wall_west", "wall_east", "wall_south", "wall_north")
 
 
 def format_summary(summary: dict[str, Any]) -> str:

@@ -138,6 +138,13 @@ def get(name: str) -> Scenario:
     return SCENARIOS[name]()
 
 
+def with_trajectory(scenario: Scenario, trajectory: Trajectory) -> Scenario:
+    """The same mission flown along another trajectory (the operator script may need adapting)."""
+    import dataclasses
+
+    return dataclasses.replace(scenario, trajectory=trajectory)
+
+
 def field_region(trajectory: Trajectory, world: World, margin_xy: float = 5.0, margin_z: float = 2.5):
     """The part of the world the mission's distance field must cover: the trajectory's bounding box
     grown by the look-ahead, clipped to the world's bounds."""
