@@ -89,8 +89,10 @@ class World:
     def rasterize(
         self, resolution: float, region: tuple[ArrayLike, ArrayLike] | None = None
     ) -> tuple[NDArray[np.bool_], FloatArray]:
-        """Occupancy grid: a voxel is occupied when an obstacle comes within half a voxel of its
-        centre (thin walls are never missed). Returns (occupied, origin)."""
+        """Occupancy grid: a voxel is occupied when its centre lies inside an obstacle. With the
+        field's half-voxel surface offset this places surfaces within +-half a voxel of the truth,
+        unbiased; an obstacle thinner than a voxel may fall between centres (the worlds here are
+        built of nothing thinner than 0.3 m). Returns (occupied, origin)."""
         lo, hi = (np.asarray(x, dtype=float) for x in (region or self.bounds))
         shape = np.maximum(np.ceil((hi - lo) / resolution).astype(int), 1)
         axes = [lo[k] + (np.arange(shape[k]) + 0.5) * resolution for k in range(3)]
@@ -98,7 +100,7 @@ class World:
         gx, gy = np.meshgrid(axes[0], axes[1], indexing="ij")
         for k, z in enumerate(axes[2]):
             pts = np.stack([gx, gy, np.full_like(gx, z)], axis=-1).reshape(-1, 3)
-            occ[:, :, k] = (self.signed_distance(pts) <= 0.5 * resolution).reshape(shape[0], shape[1])
+            occ[:, :, k] = (self.signed_distance(pts) <= 0.0).reshape(shape[0], shape[1])
         return occ, lo
 
     def distance_field(

@@ -1,0 +1,58 @@
+import numpy as np
+import pytest
+
+from mpc_teleop.field import EmptyField
+from mpc_teleop.obstacles import PathScanner, ellipsoid_norm_sq, in_collision, lookahead_length
+from mpc_teleop.params import AvoidanceParams
+from tests.conftest import field_of, wall_world
+
+AV = AvoidanceParams()  # d_des = 1.2, alpha_z = 0.5
+
+
+def test_eq14_isotropic_and_vertical_by_hand():
+    # 1.1 m ahead horizontally: inside (1.1 < 1.2); 1.3 m: outside
+    assert in_collision(np.array([[1.1, 0, 0]]), 1.2, 0.5)[0]
+    assert not in_collision(np.array([[1.3, 0, 0]]), 1.2, 0.5)[0]
+    # vertically the ellipsoid is alpha_z d_des = 0.6 m: 0.7 m below is outside, 0.5 m inside
+    assert not in_collision(np.array([[0, 0, -0.7]]), 1.2, 0.5)[0]
+    assert in_collision(np.array([[0, 0, -0.5]]), 1.2, 0.5)[0]
+    # n^T M^-1 n d^2 for h = (0.6, 0, 0.3): 0.36/1.44 + 0.09/0.36 = 0.5
+    assert ellipsoid_norm_sq(np.array([[0.6, 0, 0.3]]), 1.2, 0.5)[0] == pytest.approx(0.5)
+    assert ellipsoid_norm_sq(np.array([[np.nan, 0, 0]]), 1.2, 0.5)[0] == np.inf
+
+
+def test_lookahead_covers_activation_and_stop():
+    assert lookahead_length(AV, 1.0) == pytest.approx(3.0 + 1.8 + 1.0)
+
+
+def test_scan_finds_the_wall_ahead_and_measures_from_the_mav(straight_trajectory):
+    tr = straight_trajectory
+    field = field_of(wall_world(12.0))
+    sc = PathScanner(tr, AV, 1.0)
+    i = float(tr.index_at_arc_length(8.0))
+    scan = sc.scan(i, +1, field, np.array([7.9, 0.0, 2.0]))
+    assert scan.found
+    # the first path point in collision is d_des before the wall face (within a voxel and a scan step)
+    assert tr.arc_length_at(scan.index) == pytest.approx(12.0 - 1.2, abs=0.12)
+    assert scan.obstacle[0] == pytest.approx(12.0, abs=0.06)
+    assert scan.mav_distance == pytest.approx(12.0 - 7.9, abs=0.06)
+    assert scan.path_distance == pytest.approx(12.0 - 1.2 - 8.0, abs=0.12)
+
+
+def test_scan_beyond_reach_and_backwards_finds_nothing(straight_trajectory):
+    tr = straight_trajectory
+    field = field_of(wall_world(12.0))
+    sc = PathScanner(tr, AV, 1.0)
+    far = sc.scan(float(tr.index_at_arc_length(2.0)), +1, field, np.array([2.0, 0, 2.0]))
+    assert not far.found and far.mav_distance == np.inf
+    back = sc.scan(float(tr.index_at_arc_length(11.0)), -1, field, np.array([11.0, 0, 2.0]))
+    assert not back.found  # inside the ellipsoid but moving away: the operator may always back off
+    assert not sc.scan(100.0, +1, EmptyField(), np.array([0.0, 0, 2.0])).found
+
+
+def test_last_feasible_point_is_just_before_the_collision(straight_trajectory):
+    tr = straight_trajectory
+    sc = PathScanner(tr, AV, 1.0)
+    i = sc.last_feasible_index(0.0, field_of(wall_world(12.0)))
+    assert tr.arc_length_at(i) == pytest.approx(12.0 - 1.2, abs=0.15)
+    assert sc.last_feasible_index(0.0, EmptyField()) == pytest.approx(tr.n)
