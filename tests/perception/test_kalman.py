@@ -1,0 +1,183 @@
+"""The filter's prediction and correction against hand-worked values, delayed measurements, gating."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from perception.kalman import (
+    EstimationError,
+    InertialInput,
+    KalmanFilter,
+    KalmanParams,
+    PoseMeasurement,
+)
+
+G = 9.81
+UNIT = KalmanParams(
+    accel_noise_density=0.5,
+    bias_walk=0.0,
+    yaw_offset_walk=0.0,
+    position_noise=1.0,
+    yaw_noise=1.0,
+    initial_position_std=1.0,
+    initial_velocity_std=1.0,
+    initial_bias_std=1.0,
+    initial_yaw_offset_std=1.0,
+)
+
+
+def level(t: float, f=(0.0, 0.0, G), yaw: float = 0.0) -> InertialInput:
+    return InertialInput(t, np.asarray(f, dtype=float), 0.0, 0.0, yaw)
+
+
+def test_prediction_worked_values() -> None:
+    kf = KalmanFilter(UNIT)
+    assert kf.predict(level(0.1, (0.2, 0.0, G)))
+    # a = (0.2, 0, 0): p = a dt^2 / 2, v = a dt
+    np.testing.assert_allclose(kf.position, [0.001, 0.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(kf.velocity, [0.02, 0.0, 0.0], atol=1e-15)
+    P = kf.P
+    # P_pp = 1 + dt^2 + (dt^2/2)^2 + q dt^3 / 3, q = 0.25
+    assert P[0, 0] == pytest.approx(1 + 0.01 + 0.000025 + 0.25 * 0.001 / 3, abs=1e-12)
+    # P_pv = dt + (dt^2/2) dt + q dt^2 / 2
+    assert P[0, 3] == pytest.approx(0.1 + 0.0005 + 0.25 * 0.01 / 2, abs=1e-12)
+    # P_vv = 1 + dt^2 + q dt
+    assert P[3, 3] == pytest.approx(1 + 0.01 + 0.025, abs=1e-12)
+    # bias couples through -R dt^2/2 and -R dt (R = I, level)
+    assert P[0, 6] == pytest.approx(-0.005) and P[3, 6] == pytest.approx(-0.1)
+    assert P[9, 9] == pytest.approx(1.0)
+
+
+def test_prediction_rotates_with_attitude_and_yaw_offset() -> None:
+    # the autopilot reads yaw 0, the filter's offset is +90 deg: body x thrust goes to world +y
+    kf = KalmanFilter(KalmanParams(initial_yaw_offset_std=0.0))
+    kf._history[-1].x[9] = math.pi / 2
+    kf.predict(level(0.1, (1.0, 0.0, G)))
+    np.testing.assert_allclose(kf.velocity, [0.0, 0.1, 0.0], atol=1e-12)
+
+
+def test_update_worked_values() -> None:
+    kf = KalmanFilter(UNIT)
+    c = kf.correct(PoseMeasurement(0.0, np.array([2.0, 0.0, 0.0]), yaw=1.4, autopilot_yaw=1.0))
+    assert c.accepted and c.reason == "ok"
+    # K = P / (P + R) = 1/2 for position and yaw offset; S = 2
+    np.testing.assert_allclose(kf.position, [1.0, 0.0, 0.0])
+    assert kf.yaw_offset == pytest.approx(0.2)
+    assert c.mahalanobis2 == pytest.approx(4 / 2 + 0.16 / 2)
+    assert kf.P[0, 0] == pytest.approx(0.5) and kf.P[9, 9] == pytest.approx(0.5)
+    assert kf.P[3, 3] == pytest.approx(1.0)  # velocity uncorrelated with position: untouched
+    assert kf.yaw(1.0) == pytest.approx(1.2)
+
+
+def _inputs(n: int, seed: int, dt: float = 0.01) -> list[InertialInput]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(1, n + 1):
+        f = np.array([0.0, 0.0, G]) + rng.normal(0.0, 0.5, 3)
+        out.append(InertialInput(k * dt, f, *rng.normal(0.0, 0.1, 2), float(rng.uniform(-3, 3))))
+    return out
+
+
+def test_delayed_measurement_equals_on_time_then_repropagated() -> None:
+    inputs = _inputs(60, seed=1)
+    z = PoseMeasurement(inputs[19].time, np.array([0.05, -0.03, 0.02]), yaw=0.3, autopilot_yaw=0.25)
+    on_time, late, none = KalmanFilter(), KalmanFilter(), KalmanFilter()
+    for k, u in enumerate(inputs):
+        on_time.predict(u)
+        late.predict(u)
+        none.predict(u)
+        if k == 19:
+            assert on_time.correct(z).accepted
+    c = late.correct(z)
+    assert c.accepted and c.replayed == 40 and c.delay == pytest.approx(0.4)
+    np.testing.assert_allclose(late.x, on_time.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(late.P, on_time.P, rtol=0, atol=1e-12)
+    assert np.max(np.abs(none.x - on_time.x)) > 1e-3  # the measurement mattered
+
+
+def test_two_delayed_measurements_in_any_arrival_order() -> None:
+    inputs = _inputs(50, seed=2)
+    z1 = PoseMeasurement(inputs[10].time, np.array([0.02, 0.0, 0.0]), 0.1, 0.05)
+    z2 = PoseMeasurement(inputs[30].time, np.array([0.1, 0.05, -0.02]), 0.2, 0.1)
+    a, b = KalmanFilter(), KalmanFilter()
+    for k, u in enumerate(inputs):
+        a.predict(u)
+        b.predict(u)
+        if k == 10:
+            a.correct(z1)
+        if k == 30:
+            a.correct(z2)
+    b.correct(z1)
+    b.correct(z2)
+    np.testing.assert_allclose(b.x, a.x, atol=1e-12)
+
+
+def test_outlier_rejected_and_state_unchanged() -> None:
+    kf = KalmanFilter()
+    for u in _inputs(20, seed=3):
+        kf.predict(u)
+    before, p_before = kf.x, kf.P
+    c = kf.correct(PoseMeasurement(kf.time, kf.position + [2.0, 0.0, 0.0], 0.0, 0.0))
+    assert not c.accepted and c.reason == "outlier" and c.mahalanobis2 > kf.params.gate
+    np.testing.assert_array_equal(kf.x, before)
+    np.testing.assert_array_equal(kf.P, p_before)
+    ok = kf.correct(PoseMeasurement(kf.time, kf.position + [0.01, 0.0, 0.0], 0.0, 0.0))
+    assert ok.accepted and kf.rejected == 1 and kf.accepted == 1
+
+
+def test_late_measurement_gated_at_its_own_time() -> None:
+    # flying at 1 m/s: the position 0.5 s ago is 0.5 m behind, far outside the current gate,
+    # yet consistent with the estimate at its stamp
+    kf = KalmanFilter(time=0.0, velocity=np.array([1.0, 0.0, 0.0]))
+    for k in range(1, 81):
+        kf.predict(level(k * 0.01))
+    old = PoseMeasurement(0.3, np.array([0.3, 0.0, 0.0]), 0.0, 0.0)
+    y, s = kf.innovation(kf.x, kf.P, old)
+    assert float(y @ np.linalg.solve(s, y)) > kf.params.gate
+    assert kf.correct(old).accepted
+
+
+def test_too_old_future_and_nonfinite_rejected() -> None:
+    kf = KalmanFilter(KalmanParams(history=0.2))
+    for k in range(1, 51):
+        kf.predict(level(k * 0.01))
+    assert kf.correct(PoseMeasurement(0.1, np.zeros(3), 0.0, 0.0)).reason == "too old"
+    assert kf.correct(PoseMeasurement(0.6, np.zeros(3), 0.0, 0.0)).reason == "in the future"
+    assert kf.correct(PoseMeasurement(0.45, np.array([np.nan, 0, 0]), 0.0, 0.0)).reason == "non-finite"
+    assert not kf.predict(level(0.5))  # not after the current estimate
+    assert kf.skipped_inputs == 1
+
+
+def test_yaw_offset_wraps() -> None:
+    kf = KalmanFilter(UNIT)
+    kf._history[-1].x[9] = math.pi - 0.05
+    kf.correct(PoseMeasurement(0.0, np.zeros(3), yaw=-math.pi + 0.05, autopilot_yaw=0.0))
+    # innovation +0.1 (across the cut), gain 1/2
+    assert kf.yaw_offset == pytest.approx(-math.pi, abs=1e-9) or kf.yaw_offset == pytest.approx(math.pi)
+
+
+def test_bad_params() -> None:
+    with pytest.raises(EstimationError, match="gate"):
+        KalmanParams(gate=0.0)
+    with pytest.raises(EstimationError, match="position"):
+        KalmanFilter(position=np.array([1.0, 2.0]))
+
+
+@settings(derandomize=True, max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.integers(5, 40))
+def test_covariance_stays_symmetric_positive(seed: int, period: int) -> None:
+    rng = np.random.default_rng(seed)
+    kf = KalmanFilter()
+    for k, u in enumerate(_inputs(120, seed)):
+        kf.predict(u)
+        if k % period == 0:
+            kf.correct(PoseMeasurement(u.time, kf.position + rng.normal(0, 0.03, 3), 0.0, 0.0))
+    p = kf.P
+    np.testing.assert_allclose(p, p.T, atol=1e-12)
+    assert np.min(np.linalg.eigvalsh(p)) > 0
+    assert np.all(np.isfinite(kf.x))
