@@ -8,6 +8,7 @@ Benchmarks measure and compare; they are not tests. Each prints a Markdown table
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -117,3 +118,66 @@ def base_parser(name: str, description: str) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("runs/benchmarks"), help="output directory")
     p.add_argument("--quick", action="store_true", help="a short run (for tests and smoke checks)")
     return p
+
+
+# --- speed-law variants shared by the braking, mission and campaign benchmarks ---------------------
+
+
+def mpc_solvers() -> list[str]:
+    """Names of the QP solvers the MPC law can use here (empty when the MPC law is not available).
+
+    Read from :mod:`mpc_teleop.laws.mpc` (its list of installed solvers); when that module offers no
+    list, only its default solver is returned.
+    """
+    from mpc_teleop.laws import available_laws
+
+    if "mpc" not in available_laws():
+        return []
+    from mpc_teleop.laws import mpc
+
+    for attr in ("installed_solvers", "available_solvers", "solvers"):
+        fn = getattr(mpc, attr, None)
+        if callable(fn):
+            return [str(s) for s in fn()]
+        if isinstance(fn, list | tuple | dict):
+            return [str(s) for s in fn]
+    return [str(getattr(mpc, "DEFAULT_SOLVER", "osqp"))]
+
+
+def law_variants(
+    base: Any = None,
+    *,
+    every_solver: bool = False,
+    literal_eq16: bool = False,
+    laws: Sequence[str] | None = None,
+) -> list[tuple[str, Any]]:
+    """(label, ControllerConfig) for every speed law that can be built here.
+
+    Args:
+        base: the configuration the variants start from (default ``ControllerConfig()``).
+        every_solver: one MPC variant per installed QP solver ("mpc/osqp", "mpc/daqp", ...) instead of
+            one MPC variant with its default solver.
+        literal_eq16: add the analytic law with eq. (16) as printed ("analytic/literal").
+        laws: restrict to these law names (default: every available law).
+    """
+    from mpc_teleop.laws import available_laws
+    from mpc_teleop.params import ControllerConfig
+
+    cfg = base if base is not None else ControllerConfig()
+    names = sorted(available_laws())
+    if laws is not None:
+        unknown = [n for n in laws if n not in available_laws()]
+        if unknown:
+            raise SystemExit(f"unknown speed law(s) {unknown} (available: {', '.join(names)})")
+        names = [n for n in names if n in laws]
+    out: list[tuple[str, Any]] = []
+    for name in names:
+        if name == "mpc" and every_solver:
+            for solver in mpc_solvers():
+                out.append((f"mpc/{solver}", cfg.replace(law="mpc", mpc={**cfg.mpc, "solver": solver})))
+            continue
+        out.append((name, cfg.replace(law=name)))
+        if name == "analytic" and literal_eq16:
+            av = dataclasses.replace(cfg.avoidance, literal_eq16=True)
+            out.append(("analytic/literal", cfg.replace(law="analytic", avoidance=av)))
+    return out

@@ -1,0 +1,73 @@
+"""The braking benchmark: the ruckig limit against hand-worked stops, and a short run's outputs."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks import braking_profiles as bp
+
+
+def test_hardest_stop_matches_hand_values() -> None:
+    # v0 = 1 m/s, a = j = 1: jerk ramps 1 s up and 1 s down, each removing 0.5 m/s;
+    # distance 5/6 + 1/6 = 1 m, duration 2 s.
+    lim = bp.time_optimal_stop(1.0, budget=0.5, max_acceleration=1.0, max_jerk=1.0)
+    assert not lim.feasible
+    assert lim.duration == pytest.approx(2.0, abs=1e-6)
+    assert lim.distance == pytest.approx(1.0, abs=1e-3)
+
+
+def test_stop_within_budget_cruises_then_brakes() -> None:
+    # budget 1.8 m: 0.8 m at 1 m/s (0.8 s), then the 1 m stop (2 s)
+    lim = bp.time_optimal_stop(1.0, budget=1.8, max_acceleration=1.0, max_jerk=1.0)
+    assert lim.feasible
+    assert lim.duration == pytest.approx(2.8, abs=1e-3)
+    assert lim.distance == pytest.approx(1.8, abs=1e-3)
+    assert np.max(lim.velocity) <= 1.0 + 1e-9
+    assert np.min(lim.acceleration) >= -1.0 - 1e-9
+    # the rest threshold is crossed before the exact end
+    assert lim.time_to_rest_speed < lim.duration
+
+
+def test_acceleration_limit_binds_at_high_jerk() -> None:
+    # j large: almost a constant 1 m/s^2 stop from 2 m/s, 2 s and 2 m; with 10 m of budget
+    # the first 8 m are flown at 2 m/s (4 s)
+    lim = bp.time_optimal_stop(2.0, budget=10.0, max_acceleration=1.0, max_jerk=1000.0)
+    assert lim.duration == pytest.approx(6.0, abs=0.01)
+    hardest = bp.time_optimal_stop(2.0, budget=0.1, max_acceleration=1.0, max_jerk=1000.0)
+    assert hardest.distance == pytest.approx(2.0, abs=0.01)
+    assert hardest.duration == pytest.approx(2.0, abs=0.01)
+
+
+def test_quick_run_writes_outputs_and_brakes_before_the_wall(tmp_path) -> None:
+    rc = bp.main(["--quick", "--out", str(tmp_path), "--laws", "analytic", "--no-progress"])
+    assert rc == 0
+    data = json.loads((tmp_path / "braking_profiles.json").read_text())
+    assert (tmp_path / "braking_profiles.md").exists()
+    assert (tmp_path / "braking_profiles_dact3.0.png").stat().st_size > 10_000
+    rows = data["cases"]
+    laws = {r["law"] for r in rows}
+    assert laws == {"limit (ruckig)", "analytic", "analytic/literal"}
+    d_safe = 0.6
+    for r in rows:
+        if r["law"] == "limit (ruckig)":
+            assert r["ratio_opt"] == 1.0
+            continue
+        assert r["released"], r
+        assert r["min_dist_m"] > d_safe
+        assert math.isfinite(r["t_rest_s"]) and r["t_rest_s"] > 0
+        # nothing stops faster than the time-optimal stop unless it eats into d_des
+        if r["standoff_err_m"] > -0.05:
+            assert r["ratio_opt"] > 0.95
+        # after release the MAV backs off at about the operator's speed
+        assert r["overshoot_mps"] < 0.3
+    ours = [r for r in rows if r["law"] == "analytic"]
+    assert all(abs(r["standoff_err_m"]) < 0.08 for r in ours)
+    # the printed eq. (16) arrives faster and stops closer than the reading with the distance left
+    literal = {r["v0_mps"]: r for r in rows if r["law"] == "analytic/literal"}
+    for r in ours:
+        assert literal[r["v0_mps"]]["min_dist_m"] < r["min_dist_m"]
+    assert data["settings"]["limit_max_jerk_mps3"] > 0
