@@ -88,7 +88,8 @@ def time_optimal_stop(
     Within the budget the fastest way to rest keeps the speed as long as possible, then brakes at
     the limits (ruckig's position interface, never faster than ``speed``). When even the hardest
     stop (ruckig's velocity interface, target speed 0) needs more than the budget, the stop is
-    infeasible and that hardest stop is returned.
+    infeasible and that hardest stop is returned. Uses :func:`mpc_teleop.stopping.stop_within`
+    (the controller's own definition of the limit) when it is available.
 
     Args:
         speed: speed at activation, m/s (> 0).
@@ -98,6 +99,42 @@ def time_optimal_stop(
         acceleration: acceleration at activation along the motion, m/s^2.
         timestep: sampling of the returned profile, s.
     """
+    t_max = None
+    try:
+        from mpc_teleop.stopping import stop_within
+    except ImportError:
+        stop_within = None
+    if stop_within is not None:
+        prof = stop_within(budget, speed, max_acceleration, max_jerk, acceleration=acceleration)
+        feasible, t_max = prof.feasible, prof.duration
+        t = np.arange(0.0, t_max + timestep, timestep)
+        pos, vel, acc = prof.at(t)
+    else:
+        feasible, t_max, t, pos, vel, acc = _ruckig_stop(
+            speed, budget, max_acceleration, max_jerk, acceleration, timestep
+        )
+    slow = np.flatnonzero(vel < REST_SPEED)
+    return StopLimit(
+        feasible=feasible,
+        duration=float(t_max),
+        time_to_rest_speed=float(t[slow[0]]) if slow.size else float(t_max),
+        distance=float(pos[-1]),
+        t=t,
+        position=pos,
+        velocity=vel,
+        acceleration=acc,
+    )
+
+
+def _ruckig_stop(
+    speed: float,
+    budget: float,
+    max_acceleration: float,
+    max_jerk: float,
+    acceleration: float,
+    timestep: float,
+) -> tuple[bool, float, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The same stop computed with ruckig directly (when :mod:`mpc_teleop.stopping` is absent)."""
     from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
 
     def solve(position_target: float | None) -> Any:
@@ -121,25 +158,14 @@ def time_optimal_stop(
         return traj
 
     hardest = solve(None)
-    d_min = float(hardest.at_time(hardest.duration)[0][0])
-    feasible = d_min <= budget + 1e-9
+    feasible = float(hardest.at_time(hardest.duration)[0][0]) <= budget + 1e-9
     traj = solve(budget) if feasible else hardest
     t = np.arange(0.0, traj.duration + timestep, timestep)
     samples = [traj.at_time(min(x, traj.duration)) for x in t]
     pos = np.array([s[0][0] for s in samples])
     vel = np.array([s[1][0] for s in samples])
     acc = np.array([s[2][0] for s in samples])
-    slow = np.flatnonzero(vel < REST_SPEED)
-    return StopLimit(
-        feasible=feasible,
-        duration=float(traj.duration),
-        time_to_rest_speed=float(t[slow[0]]) if slow.size else float(traj.duration),
-        distance=float(pos[-1]),
-        t=t,
-        position=pos,
-        velocity=vel,
-        acceleration=acc,
-    )
+    return feasible, float(traj.duration), t, pos, vel, acc
 
 
 class ReleaseOperator:

@@ -42,6 +42,15 @@ def test_acceleration_limit_binds_at_high_jerk() -> None:
     assert hardest.duration == pytest.approx(2.0, abs=0.01)
 
 
+@pytest.mark.parametrize("speed,budget", [(1.0, 1.8), (1.0, 0.5), (0.25, 2.0), (0.8, 1.0)])
+def test_shared_stop_and_direct_ruckig_agree(speed: float, budget: float) -> None:
+    lim = bp.time_optimal_stop(speed, budget, max_acceleration=1.0, max_jerk=1.0)
+    feasible, duration, t, pos, vel, acc = bp._ruckig_stop(speed, budget, 1.0, 1.0, 0.0, 0.01)
+    assert lim.feasible == feasible
+    assert lim.duration == pytest.approx(duration, abs=1e-6)
+    assert lim.distance == pytest.approx(pos[-1], abs=1e-3)
+
+
 def test_quick_run_writes_outputs_and_brakes_before_the_wall(tmp_path) -> None:
     rc = bp.main(["--quick", "--out", str(tmp_path), "--laws", "analytic", "--no-progress"])
     assert rc == 0
