@@ -61,7 +61,7 @@ class AvoidanceParams:
     desired_distance: float = 1.2  # d_des, stand-off target, eq. (14)-(16), m
     safety_distance: float = 0.6  # d_safe, emergency stabilisation below it, m
     braking_acceleration: float = 1.0  # a_stop, maximum braking deceleration, eq. (15), m/s^2
-    vertical_ratio: float = 0.5  # alpha_z, vertical/horizontal ratio of the ellipsoid, eq. (14)
+    vertical_ratio: float = 0.6  # alpha_z, vertical/horizontal ratio of the ellipsoid, eq. (14)
     lookahead_margin: float = 1.0  # extra path length scanned beyond d_act + d_stop(v_max), m
     scan_spacing: float = 0.05  # spacing of the points tested along the path ahead, m
     max_map_age: float = 1.0  # a distance field older than this stops the MAV, s

@@ -25,7 +25,10 @@ def straight(length: float = 20.0, z: float = 2.0, speed: float = 1.0) -> Trajec
 def wall_world(wall_x: float = 12.0) -> World:
     """A wall across the path at x = wall_x (its near face), and a floor."""
     return World(
-        (Box((wall_x, -5.0, 0.0), (wall_x + 0.4, 5.0, 5.0), "wall"), Box((-2, -6, -0.5), (30, 6, 0.0), "floor")),
+        (
+            Box((wall_x, -5.0, 0.0), (wall_x + 0.4, 5.0, 5.0), "wall"),
+            Box((-2, -6, -0.5), (30, 6, 0.0), "floor"),
+        ),
         BOUNDS,
         "wall-ahead",
     )

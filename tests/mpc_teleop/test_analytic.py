@@ -22,8 +22,14 @@ def test_eq16_braking_speed_by_hand():
 
 def _input(distance, vf=1.0, vc=1.0, previous=1.0, s=1):
     scan = PathScan(
-        found=np.isfinite(distance), direction=s, index=500.0, path_distance=distance - 1.2,
-        obstacle=np.array([distance, 0, 0]), mav_distance=distance, clearance=distance, free_index=499.0,
+        found=np.isfinite(distance),
+        direction=s,
+        index=500.0,
+        path_distance=distance - 1.2,
+        obstacle=np.array([distance, 0, 0]),
+        mav_distance=distance,
+        clearance=distance,
+        free_index=499.0,
     )
     return LawInput(0.0, vf, s, vc, vc, 0.0, scan, previous, np.zeros(3), 0.0)
 

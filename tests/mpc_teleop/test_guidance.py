@@ -23,8 +23,12 @@ def test_eq8_double_integrator_matrices():
 
 def test_eq9_pd_feedforward_by_hand():
     u = pd_feedforward(
-        np.array([1.0, 0.0, 2.0]), np.array([0.5, 0.0, 0.0]), np.array([0.1, 0.0, 0.0]),
-        np.array([0.8, 0.1, 2.0]), np.array([0.4, 0.0, 0.1]), G,
+        np.array([1.0, 0.0, 2.0]),
+        np.array([0.5, 0.0, 0.0]),
+        np.array([0.1, 0.0, 0.0]),
+        np.array([0.8, 0.1, 2.0]),
+        np.array([0.4, 0.0, 0.1]),
+        G,
     )
     # x: 0.1 + 2.6 * 0.1 + 2.0 * 0.2 = 0.76; y: 2.6 * 0 + 2.0 * -0.1 = -0.2; z: 3.0 * -0.1 + 3.0 * 0 = -0.3
     assert np.allclose(u, [0.76, -0.2, -0.3])
@@ -52,7 +56,10 @@ def test_hover_and_sign_conventions():
 
 @settings(max_examples=200, derandomize=True)
 @given(
-    st.floats(-3, 3), st.floats(-3, 3), st.floats(-2.5, 2.5), st.floats(-np.pi, np.pi),
+    st.floats(-3, 3),
+    st.floats(-3, 3),
+    st.floats(-2.5, 2.5),
+    st.floats(-np.pi, np.pi),
 )
 def test_thrust_and_attitude_realise_the_acceleration(ax, ay, az, yaw):
     """Eq. (7): (T/m) R e3 - g e3 = u whenever the tilt and thrust bounds are not active."""

@@ -6,7 +6,7 @@ from mpc_teleop.obstacles import PathScanner, ellipsoid_norm_sq, in_collision, l
 from mpc_teleop.params import AvoidanceParams
 from tests.conftest import field_of, wall_world
 
-AV = AvoidanceParams()  # d_des = 1.2, alpha_z = 0.5
+AV = AvoidanceParams(vertical_ratio=0.5)  # d_des = 1.2, alpha_z = 0.5
 
 
 def test_eq14_isotropic_and_vertical_by_hand():

@@ -1,0 +1,131 @@
+import math
+
+import numpy as np
+import pytest
+
+from mpc_teleop.controller import Controller
+from mpc_teleop.field import DistanceField, EmptyField
+from mpc_teleop.laws.base import SpeedLaw
+from mpc_teleop.operator import OperatorInput, YawMode
+from mpc_teleop.params import ControllerConfig
+from mpc_teleop.state import VehicleState
+from tests.conftest import field_of, wall_world
+
+
+def state_at(tr, index, speed=0.0, yaw=0.0, healthy=True, t=0.0):
+    p, v, _ = tr.sample(index)
+    direction = v / max(np.linalg.norm(v), 1e-9)
+    return VehicleState(t, p, direction * speed, yaw, healthy=healthy)
+
+
+def test_free_path_advances_at_the_operator_speed(straight_trajectory):
+    tr = straight_trajectory
+    c = Controller(tr, ControllerConfig())
+    c.reset(index=500)
+    for k in range(300):  # 3 s at 1 m/s: eq. (2) converges, mu -> 1
+        out = c.step(state_at(tr, c.index, 1.0, t=k * 0.01), OperatorInput(1.0), EmptyField())
+    d = out.diagnostics
+    assert d.filtered_speed == pytest.approx(1.0, abs=1e-6) and d.mu == pytest.approx(1.0, abs=1e-6)
+    assert d.status == "free" and not d.avoidance_active
+    assert c.index == pytest.approx(d.index + 1.0)
+    assert np.isfinite([out.command.thrust, out.command.roll, out.command.pitch, out.command.yaw_rate]).all()
+
+
+def test_stabilisation_below_threshold_holds_the_index(straight_trajectory):
+    tr = straight_trajectory
+    c = Controller(tr, ControllerConfig())
+    c.reset(index=500)
+    out = c.step(state_at(tr, 500), OperatorInput(0.01), EmptyField())
+    assert c.index == 500 and np.allclose(out.diagnostics.reference_velocity, 0)
+
+
+def test_bad_operator_input_is_clamped_or_rejected(straight_trajectory):
+    tr = straight_trajectory
+    c = Controller(tr, ControllerConfig())
+    out = c.step(state_at(tr, 0), OperatorInput(5.0, -9.0), EmptyField())
+    assert out.diagnostics.operator_speed == 1.0 and out.diagnostics.input_clamped
+    out = c.step(state_at(tr, 0), OperatorInput(float("nan"), float("inf")), EmptyField())
+    assert out.diagnostics.operator_speed == 0.0 and out.diagnostics.input_rejected
+    assert math.isfinite(out.diagnostics.filtered_speed)
+
+
+def test_emergency_under_d_safe_stops_and_holds(straight_trajectory):
+    tr = straight_trajectory
+    field = field_of(wall_world(12.0))
+    c = Controller(tr, ControllerConfig())
+    i = float(tr.index_at_arc_length(11.5))
+    c.reset(index=i)
+    c.speed = 1.0
+    out = c.step(state_at(tr, i, 1.0), OperatorInput(1.0), field)
+    d = out.diagnostics
+    assert d.emergency and d.speed == 0.0 and d.status == "emergency"
+    assert out.command.acceleration[0] < 0  # braking: the hold point is where the MAV is, it moves +x
+    # reversing away is allowed at once
+    for _ in range(50):
+        out = c.step(state_at(tr, c.index, 0.0), OperatorInput(-1.0), field)
+    assert not out.diagnostics.emergency and out.diagnostics.speed < 0
+
+
+class _Stale(DistanceField):
+    def __init__(self, inner, stamp):
+        self.inner, self._stamp = inner, stamp
+
+    def query(self, points):
+        return self.inner.query(points)
+
+    @property
+    def stamp(self):
+        return self._stamp
+
+
+class _Broken(DistanceField):
+    def query(self, points):
+        raise RuntimeError("map server gone")
+
+
+@pytest.mark.parametrize("case", ["stale", "broken", "unhealthy"])
+def test_no_map_or_no_state_means_stop(straight_trajectory, case):
+    tr = straight_trajectory
+    c = Controller(tr, ControllerConfig())
+    c.reset(index=500)
+    c.speed = 1.0
+    field = {"stale": _Stale(EmptyField(), stamp=-5.0), "broken": _Broken()}.get(case, EmptyField())
+    speeds = []
+    for k in range(200):
+        st = state_at(tr, c.index, abs(c.speed), healthy=case != "unhealthy", t=k * 0.01)
+        out = c.step(st, OperatorInput(1.0), field, now=k * 0.01)
+        speeds.append(out.diagnostics.speed)
+    assert out.diagnostics.status == "stopping"
+    # ramps down at a_stop = 1 m/s^2: 1 s to rest, never a jump
+    assert speeds[-1] == 0.0 and np.max(np.abs(np.diff(speeds))) <= 0.01 + 1e-9
+
+
+class _Failing(SpeedLaw):
+    name = "failing"
+
+    def step(self, inp):
+        raise ZeroDivisionError("boom")
+
+
+def test_a_failing_law_never_breaks_the_step(straight_trajectory):
+    tr = straight_trajectory
+    c = Controller(tr, ControllerConfig(), law=_Failing(ControllerConfig(), tr))
+    c.speed = 0.5
+    out = c.step(state_at(tr, 100, 0.5), OperatorInput(1.0), EmptyField())
+    assert out.diagnostics.status == "stopping" and "boom" in out.diagnostics.reason
+    assert out.diagnostics.speed < 0.5
+
+
+def test_relative_yaw_mode_follows_the_path(straight_trajectory):
+    tr = straight_trajectory
+    c = Controller(tr, ControllerConfig())
+    out = c.step(state_at(tr, 500, 1.0, yaw=0.3), OperatorInput(1.0, 0.0, YawMode.RELATIVE), EmptyField())
+    assert out.diagnostics.yaw_reference == pytest.approx(0.0)
+    assert out.command.yaw_rate < 0  # turn back from 0.3 rad toward the path heading 0
+
+
+def test_timestep_mismatch_is_refused(straight_trajectory):
+    from mpc_teleop.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="timestep"):
+        Controller(straight_trajectory, ControllerConfig(timestep=0.02))
