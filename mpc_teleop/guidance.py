@@ -70,5 +70,5 @@ def acceleration_to_attitude(
     roll = float(np.arctan2(-fy, np.hypot(fx, fz)))
     pitch = float(np.clip(pitch, -gains.max_tilt, gains.max_tilt))
     roll = float(np.clip(roll, -gains.max_tilt, gains.max_tilt))
-    thrust = float(min(vehicle.mass * np.linalg.norm(f), vehicle.max_thrust))
+    thrust = min(vehicle.mass * float(np.linalg.norm(f)), vehicle.max_thrust)
     return thrust, roll, pitch

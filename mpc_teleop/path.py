@@ -46,8 +46,8 @@ class Path:
 
     def at(self, s: ArrayLike) -> FloatArray:
         """Positions at arc lengths ``s`` (linear interpolation), m."""
-        s = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
-        return np.stack([np.interp(s, self.arc_length, self.points[:, k]) for k in range(3)], axis=-1)
+        q = np.clip(np.asarray(s, dtype=float), 0.0, self.length)
+        return np.stack([np.interp(q, self.arc_length, self.points[:, k]) for k in range(3)], axis=-1)
 
 
 def _as_points(vertices: ArrayLike, name: str) -> FloatArray:

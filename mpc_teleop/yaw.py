@@ -105,7 +105,7 @@ class YawController:
             else:
                 self._slow_time = 0.0
             recently_moving = self._slow_time < p.release_after
-            if self._heading is not None and abs(wrap_angle(heading - self._heading)) > math.pi / 2:
+            if self._heading is not None and abs(float(wrap_angle(heading - self._heading))) > math.pi / 2:
                 if recently_moving:
                     self.flipped = not self.flipped
             if not recently_moving:
