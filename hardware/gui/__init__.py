@@ -1,0 +1,103 @@
+"""The ground station (section IV-C): the operator's web page, fed by a rosbridge-compatible
+WebSocket server, beside ``mpc-teleop sim`` and ``mpc-teleop fly``.
+
+A command that flies a mission uses it in three calls::
+
+    gui.add_arguments(parser)                     # --gui, --gui-host, --gui-port, ...
+    station = gui.start(args, trajectory, config, name="fly")   # None without --gui
+    ...Simulation(sinks=[station.sink]) or the onboard loop calling station.sink(t, state, diag, cmd)
+    station.stop()
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from mpc_teleop.params import ControllerConfig
+from mpc_teleop.trajectory import Trajectory
+
+from .config import GroundStationConfig, GroundStationError, is_loopback
+from .live import LiveOperator, RealtimePacer
+from .rosbridge import RosbridgeServer
+from .station import GroundStation
+
+__all__ = [
+    "GroundStation",
+    "GroundStationConfig",
+    "GroundStationError",
+    "LiveOperator",
+    "RealtimePacer",
+    "RosbridgeServer",
+    "add_arguments",
+    "config_from_args",
+    "is_loopback",
+    "start",
+]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ground-station options of a flying command."""
+    d = GroundStationConfig()
+    g = p.add_argument_group("ground station (the operator's web page)")
+    g.add_argument("--gui", action="store_true", help="serve the operator's page and its telemetry")
+    g.add_argument(
+        "--gui-host",
+        default=d.host,
+        help=f"interface to bind (default {d.host}; 0.0.0.0 serves the LAN and then needs the token)",
+    )
+    g.add_argument(
+        "--gui-port", type=int, default=d.http_port, help=f"page HTTP port (default {d.http_port})"
+    )
+    g.add_argument(
+        "--gui-ws-port", type=int, default=d.ws_port, help=f"rosbridge WebSocket port (default {d.ws_port})"
+    )
+    g.add_argument(
+        "--gui-token",
+        default=None,
+        help="access token for commands (and for everything on the LAN); default: a random one, printed",
+    )
+    g.add_argument(
+        "--gui-rate",
+        type=float,
+        default=d.telemetry_rate_hz,
+        help=f"telemetry rate, Hz (default {d.telemetry_rate_hz:g})",
+    )
+
+
+def config_from_args(args: argparse.Namespace) -> GroundStationConfig:
+    """The :class:`GroundStationConfig` the options describe (raises GroundStationError)."""
+    return GroundStationConfig(
+        host=args.gui_host,
+        ws_port=args.gui_ws_port,
+        http_port=args.gui_port,
+        token=args.gui_token or "",
+        telemetry_rate_hz=args.gui_rate,
+    ).with_token()
+
+
+def start(
+    args: argparse.Namespace,
+    trajectory: Trajectory,
+    controller_config: ControllerConfig | None = None,
+    *,
+    name: str = "mission",
+    world: Any = None,
+    operator: LiveOperator | None = None,
+    announce: bool = True,
+) -> GroundStation | None:
+    """Start the ground station if ``--gui`` was given; None otherwise. The caller adds
+    ``station.sink`` to its telemetry sinks and calls ``station.stop()`` at the end."""
+    if not getattr(args, "gui", False):
+        return None
+    station = GroundStation(
+        config_from_args(args),
+        trajectory,
+        controller_config or ControllerConfig(),
+        name=name,
+        world=world,
+        operator=operator,
+    ).start()
+    if announce:
+        station.announce()
+    return station
