@@ -168,6 +168,7 @@ class KalmanFilter:
         time: time of the initial state, s.
         position: initial position, world ENU, m.
         velocity: initial velocity, m/s.
+        yaw_offset: initial dpsi, true yaw minus the autopilot's, rad.
     """
 
     def __init__(
@@ -176,6 +177,7 @@ class KalmanFilter:
         time: float = 0.0,
         position: FloatArray | None = None,
         velocity: FloatArray | None = None,
+        yaw_offset: float = 0.0,
     ) -> None:
         self.params = p = params or KalmanParams()
         x = np.zeros(STATE_SIZE)
@@ -183,6 +185,9 @@ class KalmanFilter:
             x[P] = _vector3(position, "position")
         if velocity is not None:
             x[V] = _vector3(velocity, "velocity")
+        if not math.isfinite(yaw_offset):
+            raise EstimationError(f"yaw_offset must be finite, got {yaw_offset!r}")
+        x[PSI] = float(wrap_angle(yaw_offset))
         std = np.r_[
             [p.initial_position_std] * 3,
             [p.initial_velocity_std] * 3,

@@ -172,7 +172,7 @@ class StereoOdometry:
         if not stamp > self._last_time:
             raise FrameError(f"image at {stamp} s is not after the previous one at {self._last_time} s")
 
-    def _stereo_points(
+    def stereo_points(
         self, left: NDArray[np.uint8], right: NDArray[np.uint8]
     ) -> tuple[FloatArray, FloatArray]:
         """Corners of ``left`` with their 3-D points (keyframe camera frame): (N,1,2) px, (N,3) m."""
@@ -201,7 +201,7 @@ class StereoOdometry:
         return corners[ok], pts.astype(np.float32)
 
     def _start_keyframe(self, left: NDArray[np.uint8], right: NDArray[np.uint8], pose: FloatArray) -> int:
-        pts2d, pts3d = self._stereo_points(left, right)
+        pts2d, pts3d = self.stereo_points(left, right)
         self._kf_pose = np.asarray(pose, dtype=float).copy()
         self._kf_points = pts3d
         self._kf_count = len(pts3d)

@@ -55,8 +55,7 @@ def test_prediction_worked_values() -> None:
 
 def test_prediction_rotates_with_attitude_and_yaw_offset() -> None:
     # the autopilot reads yaw 0, the filter's offset is +90 deg: body x thrust goes to world +y
-    kf = KalmanFilter(KalmanParams(initial_yaw_offset_std=0.0))
-    kf._history[-1].x[9] = math.pi / 2
+    kf = KalmanFilter(KalmanParams(initial_yaw_offset_std=0.0), yaw_offset=math.pi / 2)
     kf.predict(level(0.1, (1.0, 0.0, G)))
     np.testing.assert_allclose(kf.velocity, [0.0, 0.1, 0.0], atol=1e-12)
 
@@ -154,8 +153,7 @@ def test_too_old_future_and_nonfinite_rejected() -> None:
 
 
 def test_yaw_offset_wraps() -> None:
-    kf = KalmanFilter(UNIT)
-    kf._history[-1].x[9] = math.pi - 0.05
+    kf = KalmanFilter(UNIT, yaw_offset=math.pi - 0.05)
     kf.correct(PoseMeasurement(0.0, np.zeros(3), yaw=-math.pi + 0.05, autopilot_yaw=0.0))
     # innovation +0.1 (across the cut), gain 1/2
     assert kf.yaw_offset == pytest.approx(-math.pi, abs=1e-9) or kf.yaw_offset == pytest.approx(math.pi)

@@ -1,0 +1,313 @@
+"""The on-board state estimator of section IV-B, as the simulator's state provider.
+
+At every 100 Hz control step :meth:`EstimatedStateProvider.update`:
+
+1. reads the autopilot's IMU stream (specific force, roll, pitch, yaw) and predicts the
+   :class:`~perception.kalman.KalmanFilter` with it;
+2. when an image is due (``camera_rate_hz``), renders the stereo pair, runs the
+   :class:`~perception.vo.StereoOdometry` on it and queues the body pose it gives, to be delivered
+   ``vo_latency`` seconds later (the image's processing and transport time);
+3. delivers the queued poses whose time has come: the filter applies each at its image's stamp and
+   propagates again (the delay is compensated, not ignored), rejecting outliers by their
+   Mahalanobis distance;
+4. returns the estimate as a :class:`~mpc_teleop.state.VehicleState` with the position covariance
+   trace, and ``healthy = False`` when no pose was accepted for ``vo_timeout`` seconds or the
+   trace passed ``max_position_variance``: the controller then brakes the MAV to a stop.
+
+The frame of the estimate is the world frame of the mission: the filter starts at the known first
+pose of the MAV (the paper's inertial frame is the IMU frame at the initial position; here the
+trajectory is given in the world frame and the MAV is placed at its start). After that the
+estimator sees the vehicle only through its sensors (the IMU and the cameras); the plant's true
+state is read only to render the images and, in :meth:`EstimatedStateProvider.metrics`, to score
+the estimate.
+
+The sensors come in through the constructor (any objects with the simulated IMU's ``measure`` and
+the stereo camera's ``render`` and ``poses``); :meth:`EstimatedStateProvider.simulated` builds the
+simulator's.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, fields
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mpc_teleop.state import VehicleState, rotation
+
+from .kalman import EstimationError, InertialInput, KalmanFilter, KalmanParams, PoseMeasurement
+from .vo import StereoOdometry, VoParams, VoResult, invert
+
+FloatArray = NDArray[np.float64]
+
+VO_STATUS_CODES = {"none": 0, "keyframe": 1, "tracking": 2, "new keyframe": 3, "lost": 4, "outage": 5}
+
+
+class InertialSensor(Protocol):
+    """The autopilot's inertial stream (``hardware.sim.imu.Imu`` in the simulator)."""
+
+    def measure(self, plant: Any) -> Any: ...
+
+
+class StereoSensor(Protocol):
+    """A stereo camera (``hardware.sim.camera.StereoCamera`` in the simulator)."""
+
+    def render(
+        self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0, time: float = 0.0
+    ) -> Any: ...
+
+    def poses(
+        self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0
+    ) -> tuple[FloatArray, FloatArray]: ...
+
+
+@dataclass(frozen=True)
+class EstimatorParams:
+    """How the estimator runs and when it declares itself lost."""
+
+    camera_rate_hz: float = 15.0  # stereo image rate, Hz
+    vo_latency: float = 0.06  # from image to pose available to the filter, s
+    vo_timeout: float = 0.5  # no accepted pose for this long and the estimate is unhealthy, s
+    max_position_variance: float = 0.09  # trace of the position covariance above which it is unhealthy, m^2
+    vo_outages: tuple[tuple[float, float], ...] = ()  # camera blackouts [start, end), s (tests, what-ifs)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            if f.name == "vo_outages":
+                continue
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise EstimationError(f"EstimatorParams.{f.name} = {value!r}: expected a finite number")
+            if value < 0 or (value == 0 and f.name != "vo_latency"):
+                raise EstimationError(f"EstimatorParams.{f.name} = {value!r}: must be positive")
+        for window in self.vo_outages:
+            if len(window) != 2 or not window[0] <= window[1]:
+                raise EstimationError(f"EstimatorParams.vo_outages: {window!r} is not a (start, end) pair")
+
+
+def _yaw_of(r: FloatArray) -> float:
+    return math.atan2(float(r[1, 0]), float(r[0, 0]))
+
+
+class EstimatedStateProvider:
+    """IMU + stereo VO + Kalman filter, behind the simulator's StateProvider protocol.
+
+    Args:
+        imu: the inertial stream.
+        camera: the stereo camera (its ``poses`` at the body origin give the rig's mounting).
+        K: camera matrix of the rectified images, px.
+        baseline: stereo baseline, m.
+        params: rates, latency and health thresholds.
+        kalman: the filter's noise model.
+        vo: the odometry's tuning.
+    """
+
+    def __init__(
+        self,
+        imu: InertialSensor,
+        camera: StereoSensor,
+        K: FloatArray,
+        baseline: float,
+        params: EstimatorParams | None = None,
+        kalman: KalmanParams | None = None,
+        vo: VoParams | None = None,
+    ) -> None:
+        self.imu = imu
+        self.camera = camera
+        self.params = params or EstimatorParams()
+        self.kalman_params = kalman or KalmanParams()
+        if self.params.vo_latency >= self.kalman_params.history:
+            raise EstimationError(
+                f"vo_latency {self.params.vo_latency} s must be shorter than the filter's history "
+                f"{self.kalman_params.history} s"
+            )
+        self.vo = StereoOdometry(K, baseline, vo)
+        self.body_to_camera = np.asarray(camera.poses(np.zeros(3), 0.0, 0.0, 0.0)[0], dtype=float)
+        self.filter: KalmanFilter | None = None
+        self._pending: deque[tuple[float, PoseMeasurement]] = deque()
+        self._next_frame = 0.0
+        self._last_accept = 0.0
+        self._attitude = (0.0, 0.0, 0.0)  # the autopilot's last roll, pitch, yaw
+        self._in_outage = False
+        self._log: dict[str, list[float]] = {k: [] for k in _LOG_KEYS}
+        self.vo_results: list[VoResult] = []
+        self.corrections: list[Any] = []
+
+    @classmethod
+    def simulated(
+        cls,
+        world: Any,
+        seed: int = 0,
+        image_scale: float = 1.0,
+        params: EstimatorParams | None = None,
+        kalman: KalmanParams | None = None,
+        vo: VoParams | None = None,
+        imu_params: Any = None,
+    ) -> EstimatedStateProvider:
+        """The simulator's sensors over ``world``: its IMU and its stereo rig (images
+        ``image_scale`` times smaller per side than the 640x480 rig, same field of view)."""
+        from hardware.sim.camera import StereoCamera, StereoRig
+        from hardware.sim.imu import Imu
+
+        rig = StereoRig() if image_scale == 1.0 else StereoRig().scaled(image_scale)
+        camera = StereoCamera(world, rig, seed=seed)
+        return cls(Imu(imu_params, seed=seed + 1), camera, rig.K, rig.baseline, params, kalman, vo)
+
+    # -- the loop ------------------------------------------------------------------------------------
+    def _start(self, t: float, plant: Any, autopilot_yaw: float) -> KalmanFilter:
+        truth = plant.true_state()
+        offset = math.remainder(float(truth.yaw) - autopilot_yaw, 2 * math.pi)
+        kf = KalmanFilter(self.kalman_params, t, truth.position, truth.velocity, offset)
+        self.filter = kf
+        self._last_accept = t
+        self._next_frame = t
+        return kf
+
+    def _camera_prior(self, kf: KalmanFilter, first: bool, plant: Any) -> FloatArray:
+        """T_world_cam where a keyframe starts: the known start pose, later the fused estimate."""
+        if first:
+            truth = plant.true_state()
+            r = rotation(truth.roll, truth.pitch, truth.yaw)
+            p = truth.position
+        else:
+            roll, pitch, yaw = self._attitude
+            r = rotation(roll, pitch, kf.yaw(yaw))
+            p = kf.position
+        t_wb = np.eye(4)
+        t_wb[:3, :3] = r
+        t_wb[:3, 3] = p
+        return t_wb @ self.body_to_camera
+
+    def _outage(self, t: float) -> bool:
+        return any(a <= t < b for a, b in self.params.vo_outages)
+
+    def _camera_step(self, t: float, kf: KalmanFilter, plant: Any) -> str:
+        if t + 1e-9 < self._next_frame:
+            return "none"
+        self._next_frame += 1.0 / self.params.camera_rate_hz
+        if self._outage(t):
+            if not self._in_outage:
+                self.vo.reset()
+                self._in_outage = True
+            return "outage"
+        self._in_outage = False
+        first = self.vo.frames == 0
+        prior = self._camera_prior(kf, first, plant) if not self.vo.has_keyframe else None
+        frame = self.camera.render(plant.position, plant.yaw, plant.pitch, plant.roll, t)
+        res = self.vo.process(frame.left, frame.right, t, prior)
+        self.vo_results.append(res)
+        if res.pose is not None:
+            t_wb = res.pose @ invert(self.body_to_camera)
+            z = PoseMeasurement(t, t_wb[:3, 3].copy(), _yaw_of(t_wb[:3, :3]), self._attitude[2])
+            self._pending.append((t + self.params.vo_latency, z))
+        return res.status
+
+    def update(self, t: float, plant: Any) -> VehicleState:
+        """The estimate at ``t`` (s): never raises on sensor trouble, reports it as ``healthy``."""
+        sample = self.imu.measure(plant)
+        if sample is not None:
+            self._attitude = (sample.roll, sample.pitch, sample.yaw)
+        kf = self.filter if self.filter is not None else self._start(t, plant, self._attitude[2])
+        if sample is not None:
+            if sample.time > kf.time:
+                kf.predict(InertialInput(sample.time, sample.specific_force, *self._attitude))
+        status = self._camera_step(t, kf, plant)
+        d2 = math.nan
+        while self._pending and self._pending[0][0] <= t + 1e-9:
+            _, z = self._pending.popleft()
+            c = kf.correct(z)
+            self.corrections.append(c)
+            d2 = c.mahalanobis2
+            if c.accepted:
+                self._last_accept = max(self._last_accept, z.time)
+        trace = kf.position_covariance_trace
+        lost = t - self._last_accept > self.params.vo_timeout
+        healthy = not lost and trace <= self.params.max_position_variance
+        roll, pitch, yaw = self._attitude
+        state = VehicleState(t, kf.position, kf.velocity, kf.yaw(yaw), roll, pitch, healthy, trace)
+        truth = plant.true_state()
+        row = (
+            t,
+            *state.position,
+            *truth.position,
+            *state.velocity,
+            *truth.velocity,
+            state.yaw,
+            truth.yaw,
+            trace,
+            float(healthy),
+            float(VO_STATUS_CODES.get(status, 0)),
+            d2,
+        )
+        for key, value in zip(_LOG_KEYS, row, strict=True):
+            self._log[key].append(float(value))
+        return state
+
+    # -- scoring -------------------------------------------------------------------------------------
+    def series(self) -> dict[str, FloatArray]:
+        """Per-step log: estimate and truth (position, velocity, yaw), covariance trace, health,
+        VO status code (:data:`VO_STATUS_CODES`) and the squared Mahalanobis distance of the pose
+        delivered at that step (nan: none)."""
+        return {k: np.asarray(v) for k, v in self._log.items()}
+
+    def metrics(self) -> dict[str, Any]:
+        """Figures for ``summary.json``.
+
+        ``ate_rmse_m``: RMS of the position error over the flight (no alignment: the estimate is
+        in the mission's frame). ``drift_percent``: final position error over the distance flown,
+        in %. Also the largest and final errors, the distance flown, the yaw error, the VO's
+        counts and frame times, the outliers rejected and the time spent unhealthy.
+        """
+        s = self.series()
+        if len(s["t"]) == 0:
+            return {"ate_rmse_m": math.nan, "drift_percent": math.nan}
+        est = np.column_stack([s["est_x"], s["est_y"], s["est_z"]])
+        true = np.column_stack([s["x"], s["y"], s["z"]])
+        err = np.linalg.norm(est - true, axis=1)
+        flown = float(np.sum(np.linalg.norm(np.diff(true, axis=0), axis=1)))
+        yaw_err = np.abs(np.remainder(s["est_yaw"] - s["yaw"] + np.pi, 2 * np.pi) - np.pi)
+        dt = float(np.median(np.diff(s["t"]))) if len(s["t"]) > 1 else 0.0
+        times = np.array([r.frame_time for r in self.vo_results if r.status != "keyframe" or r.ok]) * 1e3
+        rejected = sum(1 for c in self.corrections if not c.accepted)
+        return {
+            "ate_rmse_m": float(np.sqrt(np.mean(err**2))),
+            "drift_percent": float(100.0 * err[-1] / flown) if flown > 1e-6 else 0.0,
+            "position_error_max_m": float(np.max(err)),
+            "position_error_final_m": float(err[-1]),
+            "distance_flown_m": flown,
+            "yaw_error_rms_deg": float(np.degrees(np.sqrt(np.mean(yaw_err**2)))),
+            "vo_frames": self.vo.frames,
+            "vo_keyframes": self.vo.keyframes,
+            "vo_lost": self.vo.lost,
+            "vo_frame_time_p50_ms": float(np.percentile(times, 50)) if times.size else math.nan,
+            "vo_frame_time_p95_ms": float(np.percentile(times, 95)) if times.size else math.nan,
+            "vo_rejected": rejected,
+            "estimate_unhealthy_s": float(np.sum(s["healthy"] < 0.5) * dt),
+            "position_covariance_trace_max_m2": float(np.max(s["covariance_trace"])),
+        }
+
+
+_LOG_KEYS = (
+    "t",
+    "est_x",
+    "est_y",
+    "est_z",
+    "x",
+    "y",
+    "z",
+    "est_vx",
+    "est_vy",
+    "est_vz",
+    "vx",
+    "vy",
+    "vz",
+    "est_yaw",
+    "yaw",
+    "covariance_trace",
+    "healthy",
+    "vo_status",
+    "mahalanobis2",
+)
