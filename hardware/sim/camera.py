@@ -1,0 +1,432 @@
+"""A synthetic stereo rig: ray-cast images of the world's primitives, like the paper's on-board pair.
+
+The rig (section IV-A) is two synchronised cameras with a 22 cm baseline and about 100 degrees of
+field of view, looking along the body +x axis (optionally pitched). Each pixel's ray is cast against
+the world's :class:`~hardware.sim.world.Box` and :class:`~hardware.sim.world.Cylinder` primitives;
+the grey level is a procedural texture evaluated at the 3-D hit point (so it is fixed to the world's
+surfaces and stable from frame to frame, as feature tracking needs), shaded by a directional light,
+plus Gaussian image noise. The images come out rectified (ideal pinholes with parallel axes, no
+distortion); the calibration is written in OpenCV's FileStorage format so the stereo chain loads it
+as it would a real rig's.
+
+Frames: world ENU; body FLU (x forward, y left, z up); camera as OpenCV (x right, y down, z
+forward). The rig's centre is the body origin; the left camera sits ``baseline / 2`` to the left
+(body +y), the right camera ``baseline / 2`` to the right.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from mpc_teleop.state import rotation
+
+from .world import Box, Cylinder, World
+
+if TYPE_CHECKING:
+    from perception.pipeline import PerceivedMapProvider, PerceptionParams
+    from perception.stereo import StereoCalibration
+
+    from .scenarios import Scenario
+
+FloatArray = NDArray[np.float64]
+
+# camera axes (OpenCV: x right, y down, z forward) expressed in the body FLU frame
+_BODY_FROM_CAM = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+class CameraError(ValueError):
+    """A stereo rig was configured with bad values."""
+
+
+@dataclass(frozen=True)
+class StereoRig:
+    """The stereo pair's geometry and image model.
+
+    Attributes:
+        width: image width, px.
+        height: image height, px.
+        fov_deg: horizontal field of view, deg (the paper's rig: about 100).
+        baseline: distance between the optical centres, m (the paper's rig: 0.22).
+        pitch: mount pitch about body y, rad, positive nose down (as the body's pitch).
+        noise_std: standard deviation of the additive Gaussian image noise, grey levels.
+        texture_scale: cell size of the finest texture octave, m (the coarser two are 2.9x and 8.4x).
+    """
+
+    width: int = 640
+    height: int = 480
+    fov_deg: float = 100.0
+    baseline: float = 0.22
+    pitch: float = 0.0
+    noise_std: float = 2.0
+    texture_scale: float = 0.04
+
+    def __post_init__(self) -> None:
+        if not (
+            isinstance(self.width, int)
+            and isinstance(self.height, int)
+            and self.width >= 16
+            and self.height >= 16
+        ):
+            raise CameraError(
+                f"StereoRig: width and height must be integers >= 16, got {self.width}x{self.height}"
+            )
+        if not 10.0 <= self.fov_deg <= 160.0:
+            raise CameraError(f"StereoRig.fov_deg = {self.fov_deg}: allowed range is [10, 160]")
+        if not 0.01 <= self.baseline <= 2.0:
+            raise CameraError(f"StereoRig.baseline = {self.baseline}: allowed range is [0.01, 2] m")
+        if not abs(self.pitch) <= 1.5:
+            raise CameraError(f"StereoRig.pitch = {self.pitch}: allowed range is [-1.5, 1.5] rad")
+        if not 0.0 <= self.noise_std <= 50.0:
+            raise CameraError(f"StereoRig.noise_std = {self.noise_std}: allowed range is [0, 50]")
+        if not 0.001 <= self.texture_scale <= 1.0:
+            raise CameraError(
+                f"StereoRig.texture_scale = {self.texture_scale}: allowed range is [0.001, 1] m"
+            )
+
+    @property
+    def focal(self) -> float:
+        """f, focal length, px (square pixels)."""
+        return 0.5 * self.width / math.tan(math.radians(self.fov_deg) / 2)
+
+    @property
+    def K(self) -> FloatArray:  # noqa: N802 - the usual name of the intrinsic matrix
+        """3x3 intrinsic matrix (principal point at the image centre, OpenCV pixel convention)."""
+        f = self.focal
+        return np.array([[f, 0.0, (self.width - 1) / 2], [0.0, f, (self.height - 1) / 2], [0.0, 0.0, 1.0]])
+
+    def scaled(self, factor: float) -> StereoRig:
+        """The same rig with images ``factor`` times smaller per side (same field of view)."""
+        from dataclasses import replace
+
+        return replace(self, width=int(round(self.width / factor)), height=int(round(self.height / factor)))
+
+
+@dataclass(frozen=True)
+class StereoFrame:
+    """One synchronised stereo pair.
+
+    Attributes:
+        left: (H, W) uint8 grey image of the left camera.
+        right: (H, W) uint8 grey image of the right camera.
+        depth: (H, W) float32 ground-truth depth along the left camera's optical axis, m (inf: no hit).
+        K: 3x3 intrinsics of both cameras, px.
+        baseline: m.
+        T_world_cam: 4x4 pose of the left camera in the world (camera axes x right, y down, z forward).
+        time: image time, s.
+    """
+
+    left: NDArray[np.uint8]
+    right: NDArray[np.uint8]
+    depth: NDArray[np.float32]
+    K: FloatArray
+    baseline: float
+    T_world_cam: FloatArray
+    time: float
+    extras: dict[str, object] = field(default_factory=dict)
+
+
+def _rotate(rays: FloatArray, R: FloatArray) -> FloatArray:
+    """``rays @ R.T`` for (N, 3) rays (numpy's matmul is slow for a 3-wide inner dimension)."""
+    out = np.empty_like(rays)
+    for k in range(3):
+        out[:, k] = rays[:, 0] * R[k, 0] + rays[:, 1] * R[k, 1] + rays[:, 2] * R[k, 2]
+    return out
+
+
+def _ray_box(origin: FloatArray, inv: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+    """Slab test for rays given by their inverse directions: entry ray parameter (inf: miss)."""
+    t_near = np.full(len(inv), -np.inf, dtype=inv.dtype)
+    t_far = np.full(len(inv), np.inf, dtype=inv.dtype)
+    with np.errstate(invalid="ignore"):
+        for k in range(3):
+            a = (lo[k] - origin[k]) * inv[:, k]
+            b = (hi[k] - origin[k]) * inv[:, k]
+            # a ray parallel to a slab gives nan (0 * inf) when it grazes a face: count it as inside
+            lo_k = np.fmin(a, b)
+            hi_k = np.fmax(a, b)
+            np.fmax(t_near, lo_k, out=t_near)
+            np.fmin(t_far, hi_k, out=t_far)
+    hit = (t_far >= np.maximum(t_near, 0.0)) & (t_far > 0)
+    return np.where(hit, np.maximum(t_near, 0.0), np.inf)
+
+
+def _ray_cylinder(origin: FloatArray, dirs: FloatArray, c: Cylinder) -> FloatArray:
+    """First hit of the rays with a vertical capped cylinder: ray parameter (inf: miss)."""
+    ox, oy = origin[0] - c.x, origin[1] - c.y
+    dx, dy, dz = dirs[:, 0], dirs[:, 1], dirs[:, 2]
+    a = dx * dx + dy * dy
+    b = 2 * (ox * dx + oy * dy)
+    cc = ox * ox + oy * oy - c.radius**2
+    disc = b * b - 4 * a * cc
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_side = (-b - np.sqrt(np.maximum(disc, 0.0))) / (2 * a)
+    if cc < 0:  # origin inside the infinite cylinder: only caps can be hit from here
+        t_side = np.full_like(dx, np.inf)
+    z_side = origin[2] + t_side * dz
+    ok = (disc >= 0) & (a > 1e-12) & (t_side > 0) & (z_side >= c.z0) & (z_side <= c.z1)
+    t_best = np.where(ok, t_side, np.inf)
+    for zc in (c.z0, c.z1):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (zc - origin[2]) / dz
+        px, py = ox + t * dx, oy + t * dy
+        good = np.isfinite(t) & (t > 0) & (px * px + py * py <= c.radius**2) & (t < t_best)
+        t_best = np.where(good, t, t_best)
+    return t_best
+
+
+def _normals(points: FloatArray, o: Box | Cylinder) -> FloatArray:
+    """Outward unit normals of primitive ``o`` at surface ``points``."""
+    n = np.zeros_like(points)
+    if isinstance(o, Box):
+        lo, hi = np.asarray(o.lo), np.asarray(o.hi)
+        q = (points - (lo + hi) / 2) / ((hi - lo) / 2)
+        axis = np.argmax(np.abs(q), axis=1)
+        n[np.arange(len(points)), axis] = np.sign(q[np.arange(len(points)), axis])
+    else:
+        rx, ry = points[:, 0] - o.x, points[:, 1] - o.y
+        rr = np.hypot(rx, ry)
+        side = np.abs(rr - o.radius) < np.minimum(np.abs(points[:, 2] - o.z0), np.abs(points[:, 2] - o.z1))
+        n[:, 0] = np.where(side, rx / np.maximum(rr, 1e-9), 0.0)
+        n[:, 1] = np.where(side, ry / np.maximum(rr, 1e-9), 0.0)
+        n[:, 2] = np.where(side, 0.0, np.where(points[:, 2] > (o.z0 + o.z1) / 2, 1.0, -1.0))
+    return n
+
+
+def _corners(o: Box | Cylinder) -> FloatArray:
+    """The 8 corners of the primitive's bounding box, m."""
+    if isinstance(o, Box):
+        lo, hi = o.lo, o.hi
+    else:
+        lo = (o.x - o.radius, o.y - o.radius, o.z0)
+        hi = (o.x + o.radius, o.y + o.radius, o.z1)
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+
+class _Texture:
+    """Band-limited 3-D value noise fixed to the world (a periodic random lattice, trilinear)."""
+
+    def __init__(self, scale: float, seed: int, size: int = 32, octaves: int = 3) -> None:
+        rng = np.random.default_rng(seed)
+        self.tables = [rng.random(size**3, dtype=np.float32) for _ in range(octaves)]
+        # incommensurate octave ratios keep the lattice's period from showing
+        self.scales = [scale * 2.9**k for k in range(octaves)]
+        self.size = size
+
+    def __call__(self, points: FloatArray, footprint: FloatArray) -> NDArray[np.float32]:
+        """Texture value in [0, 1] at world ``points``, filtered for a pixel ``footprint`` (m)."""
+        total = np.zeros(len(points), dtype=np.float32)
+        weight_sum = np.zeros(len(points), dtype=np.float32)
+        S = self.size
+        m = S - 1
+        for table, s in zip(self.tables, self.scales, strict=True):
+            # octaves finer than ~2 px alias: fade them out (a cheap mip-mapping)
+            w = np.clip((s / np.maximum(footprint, 1e-9) - 2.0) / 2.0, 0.0, 1.0).astype(np.float32)
+            live = np.flatnonzero(w > 0)
+            if live.size == 0:
+                continue
+            q = points[live] / s
+            base = np.floor(q)
+            f = (q - base).astype(np.float32)
+            f = f * f * (3 - 2 * f)  # smoothstep keeps the interpolated texture C1
+            i = base.astype(np.int64) & m
+            i1 = (i + 1) & m
+            gx = (1 - f[:, 0], f[:, 0])
+            gy = (1 - f[:, 1], f[:, 1])
+            gz = (1 - f[:, 2], f[:, 2])
+            ix = (i[:, 0] * S * S, i1[:, 0] * S * S)
+            iy = (i[:, 1] * S, i1[:, 1] * S)
+            iz = (i[:, 2], i1[:, 2])
+            v = np.zeros(len(q), dtype=np.float32)
+            for a in (0, 1):
+                for b in (0, 1):
+                    wab = gx[a] * gy[b]
+                    ab = ix[a] + iy[b]
+                    v += wab * (gz[0] * table[ab + iz[0]] + gz[1] * table[ab + iz[1]])
+            amp = np.float32(s**0.5) * w[live]
+            total[live] += amp * v
+            weight_sum[live] += amp
+        return np.where(weight_sum > 0, total / np.maximum(weight_sum, 1e-9), 0.5).astype(np.float32)
+
+
+class StereoCamera:
+    """Renders the stereo rig's images of ``world``.
+
+    Args:
+        world: the scene (its Box and Cylinder primitives).
+        rig: the stereo geometry and image model.
+        seed: seed of the texture and the image noise.
+    """
+
+    def __init__(self, world: World, rig: StereoRig | None = None, seed: int = 0) -> None:
+        self.world = world
+        self.rig = rig or StereoRig()
+        self.rng = np.random.default_rng(seed)
+        self.texture = _Texture(self.rig.texture_scale, seed)
+        r = self.rig
+        u, v = np.meshgrid(np.arange(r.width, dtype=float), np.arange(r.height, dtype=float))
+        K = r.K
+        self._rays_cam = np.stack(
+            [(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1
+        ).reshape(-1, 3)
+        self._all_pixels = np.arange(r.width * r.height)
+        self._albedo = np.array(
+            [0.6 + 0.4 * (zlib.crc32(o.name.encode()) % 997) / 997.0 for o in world.obstacles]
+        )
+        self._light = np.array([0.3, 0.5, 0.81]) / np.linalg.norm([0.3, 0.5, 0.81])
+
+    def poses(
+        self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0
+    ) -> tuple[FloatArray, FloatArray]:
+        """4x4 world poses of the left and right cameras for a body pose (ZYX Euler, rad)."""
+        R_wb = rotation(roll, pitch, yaw)
+        cm, sm = math.cos(self.rig.pitch), math.sin(self.rig.pitch)
+        R_mount = np.array([[cm, 0.0, sm], [0.0, 1.0, 0.0], [-sm, 0.0, cm]])
+        R_wc = R_wb @ R_mount @ _BODY_FROM_CAM
+        half = R_wb @ np.array([0.0, self.rig.baseline / 2, 0.0])
+        out = []
+        for c in (np.asarray(position, dtype=float) + half, np.asarray(position, dtype=float) - half):
+            T = np.eye(4)
+            T[:3, :3] = R_wc
+            T[:3, 3] = c
+            out.append(T)
+        return out[0], out[1]
+
+    def _pixels_of(self, o: Box | Cylinder, T_wc: FloatArray) -> NDArray[np.intp] | None:
+        """Flat indices of the pixels whose rays can meet ``o`` (all when unsure; None: none)."""
+        r = self.rig
+        c = (_corners(o) - T_wc[:3, 3]) @ T_wc[:3, :3]  # camera frame
+        if np.all(c[:, 2] <= 0):
+            return None
+        if np.any(c[:, 2] <= 1e-3):
+            return self._all_pixels
+        K = r.K
+        u = K[0, 0] * c[:, 0] / c[:, 2] + K[0, 2]
+        v = K[1, 1] * c[:, 1] / c[:, 2] + K[1, 2]
+        u0, u1 = max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())), r.width - 1)
+        v0, v1 = max(int(np.floor(v.min())), 0), min(int(np.ceil(v.max())), r.height - 1)
+        if u0 > u1 or v0 > v1:
+            return None
+        if u0 == 0 and v0 == 0 and u1 == r.width - 1 and v1 == r.height - 1:
+            return self._all_pixels
+        return (np.arange(v0, v1 + 1)[:, None] * r.width + np.arange(u0, u1 + 1)[None, :]).ravel()
+
+    def _cast(self, T_wc: FloatArray) -> tuple[FloatArray, NDArray[np.intp]]:
+        """Depth along the optical axis (the rays have a unit z component) and the primitive hit."""
+        origin = T_wc[:3, 3]
+        dirs = _rotate(self._rays_cam, T_wc[:3, :3])
+        with np.errstate(divide="ignore"):
+            inv = 1.0 / dirs
+        n = len(dirs)
+        best = np.full(n, np.inf)
+        owner = np.full(n, -1, dtype=np.intp)
+        for k, o in enumerate(self.world.obstacles):
+            pix = self._pixels_of(o, T_wc)
+            if pix is None:
+                continue
+            if isinstance(o, Box):
+                t = _ray_box(origin, inv[pix], np.asarray(o.lo), np.asarray(o.hi))
+            else:
+                t = _ray_cylinder(origin, dirs[pix], o)
+            closer = t < best[pix]
+            sel = pix[closer]
+            best[sel] = t[closer]
+            owner[sel] = k
+        return best, owner
+
+    def _image(self, T_wc: FloatArray) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+        r = self.rig
+        depth, owner = self._cast(T_wc)
+        hit = np.isfinite(depth)
+        origin = T_wc[:3, 3]
+        dirs = _rotate(self._rays_cam[hit], T_wc[:3, :3])
+        pts = origin + dirs * depth[hit, None]
+        footprint = depth[hit] / r.focal
+        tex = self.texture(pts, footprint)
+        own = owner[hit]
+        albedo = self._albedo[own]
+        normal = np.zeros_like(pts)
+        for k in np.unique(own):
+            m = own == k
+            normal[m] = _normals(pts[m], self.world.obstacles[k])
+        lambert = np.abs(
+            normal[:, 0] * self._light[0] + normal[:, 1] * self._light[1] + normal[:, 2] * self._light[2]
+        )
+        grey = np.zeros(len(depth), dtype=np.float32)
+        grey[hit] = 255.0 * albedo * (0.35 + 0.65 * lambert) * (0.15 + 0.8 * tex)
+        if r.noise_std > 0:
+            grey += self.rng.normal(0.0, r.noise_std, len(grey)).astype(np.float32)
+        img = np.clip(np.rint(grey), 0, 255).astype(np.uint8).reshape(r.height, r.width)
+        return img, depth.astype(np.float32).reshape(r.height, r.width)
+
+    def render(
+        self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0, time: float = 0.0
+    ) -> StereoFrame:
+        """The stereo pair seen from a body pose (world ENU position, m; ZYX Euler angles, rad)."""
+        T_left, T_right = self.poses(position, yaw, pitch, roll)
+        left, depth = self._image(T_left)
+        right, _ = self._image(T_right)
+        return StereoFrame(left, right, depth, self.rig.K, self.rig.baseline, T_left, float(time))
+
+    def calibration(self) -> StereoCalibration:
+        """The rig's calibration as the stereo chain reads it."""
+        from perception.stereo import StereoCalibration
+
+        K = self.rig.K
+        return StereoCalibration(
+            K1=K,
+            D1=np.zeros(5),
+            K2=K.copy(),
+            D2=np.zeros(5),
+            R=np.eye(3),
+            T=np.array([-self.rig.baseline, 0.0, 0.0]),
+            image_size=(self.rig.width, self.rig.height),
+        )
+
+    def write_calibration(self, path: str | Path) -> Path:
+        """Write the calibration in OpenCV FileStorage format (YAML or XML by the file's suffix)."""
+        return write_calibration(path, self.rig)
+
+
+def write_calibration(path: str | Path, rig: StereoRig) -> Path:
+    """Write ``rig``'s calibration as OpenCV's stereo calibration: K1, D1, K2, D2, R, T (the right
+    camera's pose in the left camera's frame, X_r = R X_l + T, m) and image_width/height (px)."""
+    path = Path(path)
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    if not fs.isOpened():
+        raise CameraError(f"cannot write the calibration to {path}")
+    K = rig.K
+    fs.write("image_width", rig.width)
+    fs.write("image_height", rig.height)
+    fs.write("K1", K)
+    fs.write("D1", np.zeros((1, 5)))
+    fs.write("K2", K)
+    fs.write("D2", np.zeros((1, 5)))
+    fs.write("R", np.eye(3))
+    fs.write("T", np.array([[-rig.baseline], [0.0], [0.0]]))
+    fs.release()
+    return path
+
+
+def perceived_map(
+    scenario: Scenario,
+    rig: StereoRig | None = None,
+    params: PerceptionParams | None = None,
+    seed: int = 0,
+) -> PerceivedMapProvider:
+    """A :class:`perception.pipeline.PerceivedMapProvider` for a scenario: this rig's camera over the
+    scenario's world, mapping the mission volume with no prior."""
+    from perception.pipeline import PerceivedMapProvider
+
+    from .scenarios import field_region
+
+    camera = StereoCamera(scenario.world, rig, seed=seed)
+    region = field_region(scenario.trajectory, scenario.world)
+    return PerceivedMapProvider(camera, camera.calibration(), region, params)

@@ -1,0 +1,195 @@
+"""The occupancy map's distance field: the EDT of a window around the MAV, after each map update.
+
+Section IV-B: "an Euclidean Distance Transform is applied after each Octomap update", so that the
+collision filter can ask for the distance d_obs and the closest obstacle h_obs of any point. A full
+EDT of the mission volume costs more than a camera period, so the transform is taken over a window
+centred on the MAV, large enough for the path scanned ahead (``lookahead_length`` of
+``mpc_teleop.obstacles``: about 6 m at the default speeds) plus the avoidance ellipsoid. Points outside
+the window read as obstacle-free (inf), like the unknown space under the default policy below.
+
+The EDT (the ``edt`` package, two threads) gives distances only; the closest obstacle point is found
+by following the field's steepest descent from the query point, h_obs = xi + d_obs * g, where g is
+the unit descent direction of the voxel distances. One-sided differences toward the smaller
+neighbour keep g defined on the ridges half-way between two obstacles (the middle of an aisle).
+
+Unknown space (never observed) is a policy, ``MappingParams.unknown``:
+
+* ``"free"`` (default): unknown voxels do not repel. This is OctoMap/DynamicEDT3D's default
+  (``treatUnknownAsOccupied=False``) and what lets a MAV fly where its camera does not look: in the
+  wall and pillar missions the camera faces the inspected structure, not the path, so the corridor
+  ahead is never observed before the MAV is in it. Safety then relies on the camera seeing the
+  path ahead in time; see the README for what that means for the wall mission's crates.
+* ``"occupied"``: unknown voxels count as obstacles (the cautious choice for a camera looking
+  along the path: the MAV only advances into space it has seen free).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import edt
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from mpc_teleop.field import DistanceField
+
+from .errors import MapError
+from .occupancy import OccupancyMap
+
+FloatArray = NDArray[np.float64]
+
+UNKNOWN_POLICIES = ("free", "occupied")
+
+
+@dataclass(frozen=True)
+class MappingParams:
+    """Distance-field settings.
+
+    Attributes:
+        window_half_extent: half size of the EDT window around the MAV, (x, y, z), m.
+        unknown: "free" or "occupied": how never-observed voxels count (see the module).
+        threads: threads of the EDT.
+    """
+
+    window_half_extent: tuple[float, float, float] = (6.0, 6.0, 2.0)
+    unknown: str = "free"
+    threads: int = 2
+
+    def __post_init__(self) -> None:
+        w = tuple(float(x) for x in self.window_half_extent)
+        if len(w) != 3 or not all(math.isfinite(x) and 0.2 <= x <= 100.0 for x in w):
+            raise MapError(f"MappingParams.window_half_extent = {self.window_half_extent}: three values in [0.2, 100] m")
+        object.__setattr__(self, "window_half_extent", w)
+        if self.unknown not in UNKNOWN_POLICIES:
+            raise MapError(f"MappingParams.unknown = {self.unknown!r}: choose one of {UNKNOWN_POLICIES}")
+        if not 1 <= self.threads <= 64:
+            raise MapError(f"MappingParams.threads = {self.threads}: allowed range is [1, 64]")
+
+
+class MapDistanceField(DistanceField):
+    """A snapshot of the map's EDT over a window (implements :class:`mpc_teleop.field.DistanceField`).
+
+    Args:
+        distance: (nx, ny, nz) distance from each voxel centre to the closest obstacle voxel centre, m
+            (inf when the window holds no obstacle).
+        origin: world position of the window's minimum corner, m.
+        resolution: voxel edge, m.
+        stamp: time of the newest image in the map, s.
+    """
+
+    def __init__(self, distance: NDArray[np.float32], origin: ArrayLike, resolution: float, stamp: float) -> None:
+        d = np.asarray(distance, dtype=np.float32)
+        if d.ndim != 3 or min(d.shape) < 1:
+            raise MapError(f"distance grid must be 3-D and non-empty, got shape {d.shape}")
+        self.grid = d
+        self.origin = np.asarray(origin, dtype=float).reshape(3)
+        self.resolution = float(resolution)
+        self._stamp = float(stamp)
+        self._has_obstacle = bool(np.isfinite(d).any())
+
+    @property
+    def stamp(self) -> float:
+        return self._stamp
+
+    def query(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        n = len(pts)
+        dist = np.full(n, np.inf)
+        nearest = np.full((n, 3), np.nan)
+        finite = np.all(np.isfinite(pts), axis=1)
+        dist[~finite] = 0.0  # a non-finite query point is treated as touching an obstacle
+        if not self._has_obstacle:
+            return dist, nearest
+        res = self.resolution
+        shape = np.asarray(self.grid.shape)
+        c = (np.where(finite[:, None], pts, 0.0) - self.origin) / res - 0.5
+        inside = finite & np.all((c >= -0.5) & (c <= shape - 0.5), axis=1)
+        if not inside.any():
+            return dist, nearest
+        p = pts[inside]
+        c = np.clip(c[inside], 0.0, shape - 1)
+        g = self.grid
+        # trilinear distance between the voxel centres
+        i0 = np.minimum(np.floor(c).astype(np.intp), shape - 1)
+        i1 = np.minimum(i0 + 1, shape - 1)
+        f = c - i0
+        D = np.zeros(len(p))
+        for ax, wx in ((i0[:, 0], 1 - f[:, 0]), (i1[:, 0], f[:, 0])):
+            for ay, wy in ((i0[:, 1], 1 - f[:, 1]), (i1[:, 1], f[:, 1])):
+                for az, wz in ((i0[:, 2], 1 - f[:, 2]), (i1[:, 2], f[:, 2])):
+                    D += wx * wy * wz * g[ax, ay, az]
+        # steepest descent at the nearest voxel, one-sided toward the smaller neighbour
+        k = np.clip(np.rint(c).astype(np.intp), 0, shape - 1)
+        here = g[k[:, 0], k[:, 1], k[:, 2]].astype(float)
+        descent = np.zeros((len(p), 3))
+        for a in range(3):
+            up = k.copy()
+            dn = k.copy()
+            up[:, a] = np.minimum(k[:, a] + 1, shape[a] - 1)
+            dn[:, a] = np.maximum(k[:, a] - 1, 0)
+            gu = g[up[:, 0], up[:, 1], up[:, 2]].astype(float)
+            gd = g[dn[:, 0], dn[:, 1], dn[:, 2]].astype(float)
+            drop_up = np.where(up[:, a] != k[:, a], here - gu, 0.0)
+            drop_dn = np.where(dn[:, a] != k[:, a], here - gd, 0.0)
+            descent[:, a] = np.where(drop_up >= drop_dn, np.maximum(drop_up, 0.0), -np.maximum(drop_dn, 0.0))
+        norm = np.linalg.norm(descent, axis=1)
+        unit = descent / np.maximum(norm, 1e-12)[:, None]
+        surface = np.where(np.isfinite(D), np.maximum(D - 0.5 * res, 0.0), np.inf)
+        near = np.where((norm > 1e-9)[:, None], p + unit * surface[:, None], p)
+        near = np.where(np.isfinite(surface)[:, None], near, np.nan)
+        dist[inside] = surface
+        nearest[inside] = near
+        return dist, nearest
+
+
+@dataclass(frozen=True)
+class RefreshStats:
+    """One distance-field refresh: window shape and seconds spent."""
+
+    shape: tuple[int, int, int]
+    seconds: float
+
+
+class MapDistanceTransform:
+    """Turns an :class:`OccupancyMap` into a :class:`MapDistanceField` around a centre, on demand.
+
+    Args:
+        occupancy: the map.
+        params: window, unknown-space policy, threads.
+    """
+
+    def __init__(self, occupancy: OccupancyMap, params: MappingParams | None = None) -> None:
+        self.map = occupancy
+        self.params = params or MappingParams()
+
+    def obstacles(self, window: tuple[slice, slice, slice]) -> NDArray[np.bool_]:
+        """What repels in the window: occupied voxels, plus unknown ones under the "occupied" policy."""
+        m = self.map
+        occ = m.observed[window] & (m.logodds[window] > m.l_occ)
+        if self.params.unknown == "occupied":
+            occ |= ~m.observed[window]
+        return occ
+
+    def refresh(self, centre: ArrayLike, stamp: float) -> tuple[MapDistanceField, RefreshStats]:
+        """The EDT of the window around ``centre`` (world, m), stamped ``stamp`` (s)."""
+        t0 = time.perf_counter()
+        c = np.asarray(centre, dtype=float).reshape(3)
+        if not np.all(np.isfinite(c)):
+            raise MapError(f"window centre must be finite, got {c.tolist()}")
+        h = np.asarray(self.params.window_half_extent)
+        win = self.map.index_window(c - h, c + h)
+        if any(s.stop <= s.start for s in win):  # the MAV is outside the mapped volume
+            win = tuple(slice(0, 1) if s.stop <= s.start else s for s in win)  # type: ignore[assignment]
+        occ = self.obstacles(win)
+        origin = self.map.origin + np.array([s.start for s in win]) * self.map.resolution
+        res = self.map.resolution
+        if occ.any():
+            free = np.ascontiguousarray((~occ).astype(np.uint8))
+            dist = edt.edt(free, anisotropy=(res, res, res), black_border=False, parallel=self.params.threads)
+            dist = np.asarray(dist, dtype=np.float32)
+        else:
+            dist = np.full(occ.shape, np.inf, dtype=np.float32)
+        field = MapDistanceField(dist, origin, res, stamp)
+        return field, RefreshStats(occ.shape, time.perf_counter() - t0)  # type: ignore[arg-type]

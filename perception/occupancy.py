@@ -1,0 +1,264 @@
+"""A voxel occupancy map with OctoMap's semantics, dense over the mission volume and vectorised.
+
+Each voxel holds the log-odds L = log(p / (1 - p)) of being occupied (section IV-B: the paper's map
+is an OctoMap). Inserting a point cloud taken from a sensor origin works as OctoMap's
+``insertPointCloud``:
+
+* every voxel a ray crosses on its way to its end point is a *miss* (free space along the ray), the
+  end point's voxel is a *hit*; a voxel that is hit by any ray of the cloud is not also a miss;
+* a ray longer than ``max_range`` is cut there and clears free space only (no hit);
+* rays ending in the same voxel are cast once (OctoMap's ``discretize=True``);
+* each voxel is updated once per cloud, however many rays touch it:
+  L <- clamp(L + log-odds(p_hit or p_miss), L_min, L_max) (clamping keeps the map able to change);
+* a voxel never touched is *unknown*; it is *occupied* when L > log-odds(occupancy_threshold),
+  *free* otherwise.
+
+Rays are traversed by sampling them every ``ray_step * resolution`` (1.0 by default: a ray that
+only clips the corner of a voxel can miss it, where OctoMap's exact traversal would count it).
+The grid is dense and bounded: points and ray parts outside it are ignored.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import MapError
+
+FloatArray = NDArray[np.float64]
+
+UNKNOWN, FREE, OCCUPIED = -1, 0, 1
+
+
+def logodds(p: float) -> float:
+    """log(p / (1 - p))."""
+    return math.log(p / (1.0 - p))
+
+
+@dataclass(frozen=True)
+class OccupancyParams:
+    """Occupancy map settings (defaults are OctoMap's).
+
+    Attributes:
+        resolution: voxel edge, m.
+        prob_hit: p(occupied | hit), OctoMap's probHit.
+        prob_miss: p(occupied | ray passed through), OctoMap's probMiss.
+        clamp_min: lower clamping probability, OctoMap's clampingThresMin.
+        clamp_max: upper clamping probability, OctoMap's clampingThresMax.
+        occupancy_threshold: a voxel is occupied above this probability.
+        max_range: rays are cut at this length from the sensor, m (<= 0: no limit).
+        ray_step: sampling step along the rays, as a fraction of the resolution.
+    """
+
+    resolution: float = 0.1
+    prob_hit: float = 0.7
+    prob_miss: float = 0.4
+    clamp_min: float = 0.1192
+    clamp_max: float = 0.971
+    occupancy_threshold: float = 0.5
+    max_range: float = 6.0
+    ray_step: float = 1.0
+
+    def __post_init__(self) -> None:
+        def bad(name: str, allowed: str) -> MapError:
+            return MapError(f"OccupancyParams.{name} = {getattr(self, name)!r}: allowed range is {allowed}")
+
+        if not (math.isfinite(self.resolution) and 0.01 <= self.resolution <= 2.0):
+            raise bad("resolution", "[0.01, 2] m")
+        if not 0.5 < self.prob_hit < 1.0:
+            raise bad("prob_hit", "(0.5, 1)")
+        if not 0.0 < self.prob_miss < 0.5:
+            raise bad("prob_miss", "(0, 0.5)")
+        if not 0.0 < self.clamp_min < self.occupancy_threshold < self.clamp_max < 1.0:
+            raise MapError(
+                "OccupancyParams: need 0 < clamp_min < occupancy_threshold < clamp_max < 1, got "
+                f"{self.clamp_min}, {self.occupancy_threshold}, {self.clamp_max}"
+            )
+        if not (math.isfinite(self.max_range) and self.max_range <= 1000.0):
+            raise bad("max_range", "(-inf, 1000] m")
+        if not 0.05 <= self.ray_step <= 1.0:
+            raise bad("ray_step", "[0.05, 1]")
+
+
+@dataclass(frozen=True)
+class InsertStats:
+    """What one insertion changed: numbers of rays, hit voxels and free voxels updated."""
+
+    rays: int
+    hits: int
+    misses: int
+
+
+class OccupancyMap:
+    """Dense log-odds voxel grid over ``[lo, hi)``.
+
+    Args:
+        lo, hi: corners of the mapped volume, world ENU, m.
+        params: resolution, sensor model and clamping.
+    """
+
+    def __init__(self, lo: ArrayLike, hi: ArrayLike, params: OccupancyParams | None = None) -> None:
+        self.params = p = params or OccupancyParams()
+        lo_a, hi_a = np.asarray(lo, dtype=float).reshape(3), np.asarray(hi, dtype=float).reshape(3)
+        if not (np.all(np.isfinite(lo_a)) and np.all(np.isfinite(hi_a)) and np.all(hi_a > lo_a)):
+            raise MapError(f"map bounds need finite lo < hi, got lo={lo_a.tolist()} hi={hi_a.tolist()}")
+        self.origin = lo_a
+        self.resolution = p.resolution
+        self.shape = tuple(int(n) for n in np.maximum(np.ceil((hi_a - lo_a) / p.resolution), 1))
+        size = int(np.prod(self.shape))
+        if size > 200_000_000:
+            raise MapError(
+                f"map of {self.shape} voxels is too large; enlarge the resolution or shrink the volume"
+            )
+        self.logodds = np.zeros(self.shape, dtype=np.float32)
+        self.observed = np.zeros(self.shape, dtype=bool)
+        self.l_hit = np.float32(logodds(p.prob_hit))
+        self.l_miss = np.float32(logodds(p.prob_miss))
+        self.l_min = np.float32(logodds(p.clamp_min))
+        self.l_max = np.float32(logodds(p.clamp_max))
+        self.l_occ = np.float32(logodds(p.occupancy_threshold))
+        self._strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], dtype=np.int64)
+        self._mark = np.zeros(size, dtype=np.int64)
+        self._is_hit = np.zeros(size, dtype=bool)
+        self.updates = 0
+
+    @property
+    def hi(self) -> FloatArray:
+        return self.origin + np.asarray(self.shape) * self.resolution
+
+    def _flat(self, pts: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+        """Flat voxel index of each point and whether it lies inside the grid."""
+        flat = np.zeros(len(pts), dtype=np.int64)
+        inside = np.ones(len(pts), dtype=bool)
+        inv = 1.0 / self.resolution
+        for k in range(3):
+            i = np.floor((pts[:, k] - self.origin[k]) * inv).astype(np.int64)
+            inside &= (i >= 0) & (i < self.shape[k])
+            flat += i * self._strides[k]
+        return flat, inside
+
+    def _unique(self, flat: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Positions of one occurrence of each distinct value of ``flat``, in O(n) (no sort)."""
+        pos = np.arange(flat.size, dtype=np.int64)
+        if flat.size == 0:
+            return pos
+        self._mark[flat] = pos  # whichever duplicate wins, exactly one position matches it
+        return pos[self._mark[flat] == pos]
+
+    def insert_point_cloud(self, points: ArrayLike, origin: ArrayLike) -> InsertStats:
+        """Insert a cloud of end points seen from the sensor ``origin`` (world frame, m).
+
+        Raises:
+            MapError: points not (N, 3), or a non-finite origin.
+        """
+        pts = np.asarray(points, dtype=float)
+        o = np.asarray(origin, dtype=float).reshape(-1)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise MapError(f"a point cloud must be (N, 3), got shape {pts.shape}")
+        if o.size != 3 or not np.all(np.isfinite(o)):
+            raise MapError(f"the sensor origin must be 3 finite values, got {o.tolist()}")
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if len(pts) == 0:
+            return InsertStats(0, 0, 0)
+        p = self.params
+        res = self.resolution
+        d = pts - o
+        r = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + d[:, 2] ** 2)
+        keep = r > 1e-9
+        pts, d, r = pts[keep], d[keep], r[keep]
+        unit = d / r[:, None]
+        limited = p.max_range > 0
+        is_hit = (r <= p.max_range) if limited else np.ones(len(r), dtype=bool)
+        length = np.minimum(r, p.max_range) if limited else r
+        end = o + unit * length[:, None]
+
+        # hits: the end voxel of each ray that ends within range
+        hit_flat, hit_in = self._flat(pts[is_hit])
+        hit_flat = hit_flat[hit_in]
+        hits = hit_flat[self._unique(hit_flat)]
+
+        # misses: one ray per distinct end voxel (rays into the same voxel cross the same ones,
+        # as OctoMap's discretized insertion), sampled short of that end voxel
+        end_flat, _ = self._flat(end)
+        rep = self._unique(end_flat)
+        unit, length, end_flat = unit[rep], length[rep], end_flat[rep]
+        step = p.ray_step * res
+        n = np.maximum(np.floor(length / step).astype(np.int64), 0)
+        total = int(n.sum())
+        if total:
+            ray = np.repeat(np.arange(len(n)), n)
+            first = np.cumsum(n) - n
+            s = ((np.arange(total, dtype=np.int64) - np.repeat(first, n)) * step).astype(np.float32)
+            u32 = unit.astype(np.float32)
+            samples = np.empty((total, 3), dtype=np.float32)
+            for k in range(3):
+                samples[:, k] = np.float32(o[k]) + u32[ray, k] * s
+            flat, inside = self._flat(samples)
+            flat = flat[inside & (flat != end_flat[ray])]
+            free = flat[self._unique(flat)]
+        else:
+            free = np.zeros(0, dtype=np.int64)
+        if free.size and hits.size:
+            self._is_hit[hits] = True
+            free = free[~self._is_hit[free]]
+            self._is_hit[hits] = False
+
+        lo_v = self.logodds.reshape(-1)
+        obs = self.observed.reshape(-1)
+        if free.size:
+            lo_v[free] = np.clip(lo_v[free] + self.l_miss, self.l_min, self.l_max)
+            obs[free] = True
+        if hits.size:
+            lo_v[hits] = np.clip(lo_v[hits] + self.l_hit, self.l_min, self.l_max)
+            obs[hits] = True
+        self.updates += 1
+        return InsertStats(len(pts), int(hits.size), int(free.size))
+
+    # --- reading the map -------------------------------------------------------------------------
+
+    def occupied(self) -> NDArray[np.bool_]:
+        """(nx, ny, nz) True where the voxel is occupied."""
+        return self.observed & (self.logodds > self.l_occ)
+
+    def free(self) -> NDArray[np.bool_]:
+        return self.observed & (self.logodds <= self.l_occ)
+
+    def unknown(self) -> NDArray[np.bool_]:
+        return ~self.observed
+
+    def state(self) -> NDArray[np.int8]:
+        """UNKNOWN (-1), FREE (0) or OCCUPIED (1) per voxel."""
+        out = np.full(self.shape, UNKNOWN, dtype=np.int8)
+        out[self.free()] = FREE
+        out[self.occupied()] = OCCUPIED
+        return out
+
+    def probability(self) -> NDArray[np.float32]:
+        """p(occupied) per voxel (0.5 where unknown)."""
+        return (1.0 / (1.0 + np.exp(-self.logodds))).astype(np.float32)
+
+    def state_at(self, points: ArrayLike) -> NDArray[np.int8]:
+        """UNKNOWN/FREE/OCCUPIED at world points (UNKNOWN outside the grid)."""
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        flat, inside = self._flat(pts)
+        out = np.full(len(pts), UNKNOWN, dtype=np.int8)
+        f = flat[inside]
+        occ = self.observed.reshape(-1)[f]
+        val = self.logodds.reshape(-1)[f]
+        out[inside] = np.where(occ, np.where(val > self.l_occ, OCCUPIED, FREE), UNKNOWN)
+        return out
+
+    def centres(self, mask: NDArray[np.bool_]) -> FloatArray:
+        """World centres of the voxels where ``mask`` is True, m."""
+        return self.origin + (np.argwhere(mask) + 0.5) * self.resolution
+
+    def index_window(self, lo: ArrayLike, hi: ArrayLike) -> tuple[slice, slice, slice]:
+        """Index slices of the voxels overlapping the box [lo, hi] (clipped to the grid)."""
+        a = np.floor((np.asarray(lo, dtype=float) - self.origin) / self.resolution).astype(int)
+        b = np.ceil((np.asarray(hi, dtype=float) - self.origin) / self.resolution).astype(int)
+        a = np.clip(a, 0, np.asarray(self.shape))
+        b = np.clip(b, a, np.asarray(self.shape))
+        return (slice(a[0], b[0]), slice(a[1], b[1]), slice(a[2], b[2]))

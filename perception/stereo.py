@@ -1,0 +1,370 @@
+"""Stereo: calibration, rectification, disparity (OpenCV), depth and the point cloud in the world.
+
+Section IV-B: the disparity map of each stereo pair is turned into a dense 3-D point cloud in the
+inertial frame with the pose estimated at the image time, before it is inserted in the map. The
+paper used ELAS; here OpenCV's semi-global matcher (``StereoSGBM``, ``MODE_SGBM_3WAY``) is the
+default and block matching (``StereoBM``) the faster alternative; ``benchmarks/perception.py``
+measures both (time, valid pixels, bad-pixel rates) on the simulator's images.
+
+Depth from disparity d (px) of a rectified pair with focal f (px) and baseline b (m): Z = f b / d.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import CalibrationError, FrameError, PerceptionError
+
+FloatArray = NDArray[np.float64]
+
+MATCHERS = ("sgbm", "bm")
+
+
+@dataclass(frozen=True)
+class StereoCalibration:
+    """A stereo pair's calibration in OpenCV's conventions.
+
+    Attributes:
+        K1, K2: 3x3 intrinsics of the left and right cameras, px.
+        D1, D2: distortion coefficients (OpenCV order k1, k2, p1, p2[, k3...]).
+        R: rotation of the right camera relative to the left (X_r = R X_l + T).
+        T: translation of the right camera relative to the left, m (about (-baseline, 0, 0)).
+        image_size: (width, height), px.
+    """
+
+    K1: FloatArray
+    D1: FloatArray
+    K2: FloatArray
+    D2: FloatArray
+    R: FloatArray
+    T: FloatArray
+    image_size: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        for name in ("K1", "K2", "R"):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if a.shape != (3, 3) or not np.all(np.isfinite(a)):
+                raise CalibrationError(f"calibration {name} must be a finite 3x3 matrix, got shape {a.shape}")
+            object.__setattr__(self, name, a)
+        for name in ("K1", "K2"):
+            K = getattr(self, name)
+            if not (K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] == 1.0 and K[2, 0] == 0 and K[2, 1] == 0):
+                raise CalibrationError(
+                    f"calibration {name} is not an intrinsic matrix (f > 0, last row 0 0 1): {K.tolist()}"
+                )
+        for name in ("D1", "D2"):
+            d = np.asarray(getattr(self, name), dtype=float).ravel()
+            if d.size not in (4, 5, 8, 12, 14) or not np.all(np.isfinite(d)):
+                raise CalibrationError(
+                    f"calibration {name} must hold 4, 5, 8, 12 or 14 finite coefficients, got {d.size}"
+                )
+            object.__setattr__(self, name, d)
+        R = self.R
+        if np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+            raise CalibrationError("calibration R is not a rotation matrix")
+        T = np.asarray(self.T, dtype=float).ravel()
+        if T.size != 3 or not np.all(np.isfinite(T)):
+            raise CalibrationError(f"calibration T must be 3 finite values, got {T.size}")
+        b = float(np.linalg.norm(T))
+        if not 1e-3 < b < 10.0 or abs(T[0]) < 0.9 * b:
+            raise CalibrationError(
+                f"calibration T = {T.tolist()}: expected a horizontal baseline between 1 mm and 10 m"
+            )
+        object.__setattr__(self, "T", T)
+        w, h = (int(x) for x in self.image_size)
+        if w < 16 or h < 16:
+            raise CalibrationError(f"calibration image size {self.image_size} is too small")
+        object.__setattr__(self, "image_size", (w, h))
+
+    @property
+    def baseline(self) -> float:
+        """b, distance between the optical centres, m."""
+        return float(np.linalg.norm(self.T))
+
+    @classmethod
+    def load(cls, path: str | Path) -> StereoCalibration:
+        """Read an OpenCV FileStorage file (YAML/XML) with K1, D1, K2, D2, R, T, image_width,
+        image_height; a missing file or node raises :class:`CalibrationError`."""
+        path = Path(path)
+        if not path.is_file():
+            raise CalibrationError(f"no calibration file at {path}")
+        try:
+            fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        except cv2.error as exc:
+            raise CalibrationError(f"{path}: not an OpenCV FileStorage file ({exc})") from exc
+        if not fs.isOpened():
+            raise CalibrationError(f"{path}: not an OpenCV FileStorage file")
+        try:
+            mats = {}
+            for name in ("K1", "D1", "K2", "D2", "R", "T"):
+                node = fs.getNode(name)
+                m = None if node.empty() else node.mat()
+                if m is None:
+                    raise CalibrationError(f"{path}: calibration node '{name}' is missing")
+                mats[name] = m
+            size = []
+            for name in ("image_width", "image_height"):
+                node = fs.getNode(name)
+                if node.empty():
+                    raise CalibrationError(f"{path}: calibration node '{name}' is missing")
+                size.append(int(node.real()))
+        finally:
+            fs.release()
+        return cls(image_size=(size[0], size[1]), **mats)
+
+
+@dataclass(frozen=True)
+class StereoParams:
+    """Disparity and point-cloud settings.
+
+    Attributes:
+        matcher: "sgbm" (StereoSGBM, MODE_SGBM_3WAY) or "bm" (StereoBM).
+        num_disparities: disparity search range, px, a multiple of 16 (96 at f = 268 px and b = 0.22 m
+            resolves depths down to 0.62 m, about d_safe).
+        block_size: matching window, px (odd).
+        uniqueness_ratio: margin of the best match over the second, %.
+        speckle_window: largest speckle removed, px (0: off).
+        speckle_range: disparity range inside a speckle, px.
+        lr_max_diff: left-right consistency tolerance, px (-1: off).
+        min_depth: points nearer than this are dropped, m.
+        max_depth: points beyond this are marked invalid for hits (the map clears free space up to
+            its own max range instead), m.
+        stride: keep every stride-th pixel in each direction for the point cloud.
+    """
+
+    matcher: str = "sgbm"
+    num_disparities: int = 96
+    block_size: int = 5
+    uniqueness_ratio: int = 10
+    speckle_window: int = 100
+    speckle_range: int = 2
+    lr_max_diff: int = 1
+    min_depth: float = 0.3
+    max_depth: float = 20.0
+    stride: int = 4
+
+    def __post_init__(self) -> None:
+        if self.matcher not in MATCHERS:
+            raise PerceptionError(f"StereoParams.matcher = {self.matcher!r}: choose one of {MATCHERS}")
+        if self.num_disparities < 16 or self.num_disparities % 16:
+            raise PerceptionError(
+                f"StereoParams.num_disparities = {self.num_disparities}: a positive multiple of 16"
+            )
+        if self.block_size < 3 or self.block_size % 2 == 0 or self.block_size > 31:
+            raise PerceptionError(f"StereoParams.block_size = {self.block_size}: odd, in [3, 31]")
+        if not 0 < self.min_depth < self.max_depth:
+            raise PerceptionError(
+                f"StereoParams: need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}"
+            )
+        if not 1 <= self.stride <= 32:
+            raise PerceptionError(f"StereoParams.stride = {self.stride}: allowed range is [1, 32]")
+
+
+@dataclass
+class StereoOutput:
+    """What one stereo pair gives.
+
+    Attributes:
+        disparity: (H, W) float32 disparity in the rectified left image, px (nan: invalid).
+        points: (N, 3) points in the world frame, m (valid pixels within the depth range, strided).
+        ranges: (N,) distance of each point from the camera centre, m.
+        origin: the left camera centre in the world, m (the sensor origin of every ray).
+        time: image time, s.
+        timings: seconds spent in "rectify", "disparity", "cloud".
+    """
+
+    disparity: NDArray[np.float32]
+    points: FloatArray
+    ranges: FloatArray
+    origin: FloatArray
+    time: float
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+class StereoProcessor:
+    """Rectifies stereo pairs, computes disparity, and back-projects the points into the world.
+
+    Args:
+        calibration: the rig's calibration.
+        params: matcher and cloud settings.
+    """
+
+    def __init__(self, calibration: StereoCalibration, params: StereoParams | None = None) -> None:
+        self.calibration = c = calibration
+        self.params = p = params or StereoParams()
+        w, h = c.image_size
+        try:
+            R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(
+                c.K1,
+                c.D1,
+                c.K2,
+                c.D2,
+                (w, h),
+                c.R,
+                c.T.reshape(3, 1),
+                flags=cv2.CALIB_ZERO_DISPARITY,
+                alpha=0,
+            )
+        except cv2.error as exc:
+            raise CalibrationError(f"OpenCV could not rectify this calibration: {exc}") from exc
+        self.R1 = R1  # rotation of the left camera into the rectified frame
+        self.P1 = P1
+        self.focal = float(P1[0, 0])
+        self.cx, self.cy = float(P1[0, 2]), float(P1[1, 2])
+        self.baseline = c.baseline
+        self._maps = [
+            cv2.initUndistortRectifyMap(K, D, Rr, P, (w, h), cv2.CV_16SC2)
+            for K, D, Rr, P in ((c.K1, c.D1, R1, P1), (c.K2, c.D2, R2, P2))
+        ]
+        # an ideal, already rectified rig (the simulator's) needs no resampling
+        grid = np.stack(np.meshgrid(np.arange(w), np.arange(h)), axis=-1)
+        self.identity = (
+            all(np.array_equal(m[0], grid) and not np.any(m[1]) for m in self._maps)
+            and np.allclose(P1[:3, :3], c.K1)
+            and np.allclose(R1, np.eye(3))
+        )
+        self._matcher = self._make_matcher()
+        self.last_time = -math.inf
+        u, v = np.meshgrid(np.arange(0, w, p.stride), np.arange(0, h, p.stride))
+        self._u = ((u - self.cx) / self.focal).astype(np.float32)
+        self._v = ((v - self.cy) / self.focal).astype(np.float32)
+
+    def _make_matcher(self) -> cv2.StereoMatcher:
+        p = self.params
+        if p.matcher == "bm":
+            m = cv2.StereoBM.create(numDisparities=p.num_disparities, blockSize=max(p.block_size, 5))
+            m.setUniquenessRatio(p.uniqueness_ratio)
+            m.setSpeckleWindowSize(p.speckle_window)
+            m.setSpeckleRange(p.speckle_range)
+            m.setDisp12MaxDiff(p.lr_max_diff)
+            m.setTextureThreshold(10)
+            return m
+        bs = p.block_size
+        return cv2.StereoSGBM.create(
+            minDisparity=0,
+            numDisparities=p.num_disparities,
+            blockSize=bs,
+            P1=8 * bs * bs,
+            P2=32 * bs * bs,
+            disp12MaxDiff=p.lr_max_diff,
+            uniquenessRatio=p.uniqueness_ratio,
+            speckleWindowSize=p.speckle_window,
+            speckleRange=p.speckle_range,
+            mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+        )
+
+    def check_images(self, left: np.ndarray, right: np.ndarray) -> None:
+        """Raise :class:`FrameError` unless both are uint8 grey images of the calibrated size."""
+        w, h = self.calibration.image_size
+        for name, img in (("left", left), ("right", right)):
+            if not isinstance(img, np.ndarray):
+                raise FrameError(f"{name} image is a {type(img).__name__}, expected a numpy array")
+            if img.dtype != np.uint8:
+                raise FrameError(f"{name} image has dtype {img.dtype}, expected uint8")
+            if img.shape != (h, w):
+                raise FrameError(
+                    f"{name} image is {img.shape}, expected a grey {h}x{w} image (calibrated size)"
+                )
+
+    def rectify(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The pair resampled into the rectified geometry (unchanged for an ideal rig)."""
+        if self.identity:
+            return left, right
+        out = [
+            cv2.remap(img, m[0], m[1], cv2.INTER_LINEAR)
+            for img, m in zip((left, right), self._maps, strict=True)
+        ]
+        return out[0], out[1]
+
+    def disparity(self, left: np.ndarray, right: np.ndarray) -> NDArray[np.float32]:
+        """Disparity of a rectified pair, px (nan where the matcher found no valid match)."""
+        raw = self._matcher.compute(left, right)
+        d = raw.astype(np.float32) / 16.0
+        d[raw <= 0] = np.nan  # OpenCV marks invalid pixels with (minDisparity - 1) * 16
+        return d
+
+    def depth(self, disparity: NDArray[np.float32]) -> NDArray[np.float32]:
+        """Z = f b / d along the rectified optical axis, m (nan where invalid)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return (self.focal * self.baseline / disparity).astype(np.float32)
+
+    def process(
+        self, left: np.ndarray, right: np.ndarray, T_world_cam: FloatArray, time_s: float
+    ) -> StereoOutput:
+        """Disparity and the world point cloud of one pair taken at ``time_s`` from the left-camera
+        pose ``T_world_cam`` (4x4, OpenCV camera axes).
+
+        Raises:
+            FrameError: wrong image size or type, a non-finite pose, or a time not after the last.
+        """
+        self.check_images(left, right)
+        T = np.asarray(T_world_cam, dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise FrameError(f"camera pose must be a finite 4x4 matrix, got shape {T.shape}")
+        if not math.isfinite(time_s) or time_s <= self.last_time:
+            raise FrameError(f"frame time {time_s} is not after the previous frame's {self.last_time}")
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        rl, rr = self.rectify(left, right)
+        t1 = time.perf_counter()
+        disp = self.disparity(rl, rr)
+        t2 = time.perf_counter()
+        points, ranges, origin = self.cloud(disp, T)
+        t3 = time.perf_counter()
+        timings.update(rectify=t1 - t0, disparity=t2 - t1, cloud=t3 - t2)
+        self.last_time = float(time_s)
+        return StereoOutput(disp, points, ranges, origin, float(time_s), timings)
+
+    def cloud(
+        self, disparity: NDArray[np.float32], T_world_cam: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """World points of the strided valid pixels of ``disparity``, their ranges and the origin."""
+        p = self.params
+        d = disparity[:: p.stride, :: p.stride]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = self.focal * self.baseline / d
+        ok = np.isfinite(z) & (z >= p.min_depth) & (z <= p.max_depth)
+        z = z[ok]
+        x = self._u[ok] * z
+        y = self._v[ok] * z
+        # rectified left frame -> left camera frame -> world
+        R = T_world_cam[:3, :3] @ self.R1.T
+        o = T_world_cam[:3, 3]
+        pts = np.empty((z.size, 3))
+        for k in range(3):
+            pts[:, k] = R[k, 0] * x + R[k, 1] * y + R[k, 2] * z + o[k]
+        ranges = np.sqrt(x.astype(float) ** 2 + y.astype(float) ** 2 + z.astype(float) ** 2)
+        return pts, ranges, o.copy()
+
+
+def bad_pixel_rates(
+    disparity: NDArray[np.float32],
+    depth_truth: NDArray[np.float32],
+    focal: float,
+    baseline: float,
+    thresholds: tuple[float, ...] = (1.0, 3.0),
+) -> dict[str, float]:
+    """Bad-pixel rates of a disparity map against ground-truth depth (Middlebury style).
+
+    Over pixels with a finite true depth: the fraction whose estimate is invalid or off by more than
+    each threshold (px), and the fraction with an estimate (density). Returns ``bad_1px`` etc.
+    """
+    with np.errstate(divide="ignore"):
+        d_true = focal * baseline / depth_truth.astype(float)
+    has = np.isfinite(d_true)
+    est = disparity.astype(float)[has]
+    ref = d_true[has]
+    valid = np.isfinite(est)
+    err = np.abs(est - ref)
+    out = {"density": float(valid.mean()) if has.any() else 0.0}
+    for th in thresholds:
+        out[f"bad_{th:g}px"] = float(np.mean(~valid | (err > th))) if has.any() else float("nan")
+        out[f"bad_{th:g}px_valid"] = float(np.mean(err[valid] > th)) if valid.any() else float("nan")
+    return out
