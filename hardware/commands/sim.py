@@ -30,6 +30,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--map",
+        choices=("truth", "perceived"),
+        default="truth",
+        help="distance field: the world's own geometry, or the map built online by the stereo chain",
+    )
 
 
 def load_config(path: Path | None, law: str | None) -> ControllerConfig:
@@ -53,13 +59,24 @@ def run(args: argparse.Namespace) -> int:
         scenario = scenarios.with_trajectory(scenario, Trajectory.load(args.trajectory))
     out = args.out or Path("runs") / f"{scenario.name}-{cfg.law}"
     out.mkdir(parents=True, exist_ok=True)
+    perceived = None
+    if args.map == "perceived":
+        from hardware.sim.camera import perceived_map
+
+        perceived = perceived_map(scenario, seed=args.seed)
     sim = Simulation(
-        scenario, cfg, SimOptions(seed=args.seed, progress=not args.quiet and sys.stderr.isatty())
+        scenario,
+        cfg,
+        SimOptions(seed=args.seed, progress=not args.quiet and sys.stderr.isatty()),
+        field_provider=perceived,
     )
     result = sim.run()
     report.write_summary(out / "summary.json", result.summary)
     report.write_series(out / "series.csv", result.series)
     figures = [] if args.no_plots else report.plot(result, out)
+    if perceived is not None:
+        report.write_summary(out / "perception.json", perceived.stats())
+        figures += [] if args.no_plots else perceived.plot(result, out)
     print(report.format_summary(result.summary))
     print(f"\nwrote {out / 'summary.json'}, {out / 'series.csv'}" + "".join(f", {p}" for p in figures))
     return 0
