@@ -36,6 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="truth",
         help="distance field: the world's own geometry, or the map built online by the stereo chain",
     )
+    from hardware.gui.session import add_sim_arguments
+
+    add_sim_arguments(p)  # --gui, --realtime, --duration, --log, --foxglove-port
 
 
 def load_config(path: Path | None, law: str | None) -> ControllerConfig:
@@ -64,13 +67,22 @@ def run(args: argparse.Namespace) -> int:
         from hardware.sim.camera import perceived_map
 
         perceived = perceived_map(scenario, seed=args.seed)
+    from hardware.gui.session import SimSession
+
+    session = SimSession(args, scenario, cfg, out)
     sim = Simulation(
-        scenario,
+        session.scenario,
         cfg,
         SimOptions(seed=args.seed, progress=not args.quiet and sys.stderr.isatty()),
+        sinks=session.sinks,
+        operator=session.operator,
         field_provider=perceived,
     )
-    result = sim.run()
+    result = None
+    try:
+        result = sim.run()
+    finally:
+        session.close(result)
     report.write_summary(out / "summary.json", result.summary)
     report.write_series(out / "series.csv", result.series)
     figures = [] if args.no_plots else report.plot(result, out)
@@ -79,4 +91,6 @@ def run(args: argparse.Namespace) -> int:
         figures += [] if args.no_plots else perceived.plot(result, out)
     print(report.format_summary(result.summary))
     print(f"\nwrote {out / 'summary.json'}, {out / 'series.csv'}" + "".join(f", {p}" for p in figures))
+    if session.log_path is not None:
+        print(f"mission log: {session.log_path}")
     return 0
