@@ -1,0 +1,68 @@
+"""The estimator in the loop: a short wall mission flown on the estimate, then the odometry is lost."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from hardware.sim import scenarios
+from hardware.sim.runner import SimOptions, Simulation
+from mpc_teleop.params import ControllerConfig
+from perception.estimator import VO_STATUS_CODES, EstimatedStateProvider, EstimatorParams
+from perception.kalman import EstimationError
+
+OUTAGE = 4.0  # s: the cameras go dark
+DURATION = 9.0
+
+
+@pytest.fixture(scope="module")
+def flight():
+    sc = dataclasses.replace(scenarios.get("wall"), duration=DURATION)
+    params = EstimatorParams(vo_outages=((OUTAGE, 1e9),))
+    provider = EstimatedStateProvider.simulated(sc.world, seed=0, image_scale=2.0, params=params)
+    result = Simulation(sc, ControllerConfig(), SimOptions(seed=0), state_provider=provider).run()
+    return provider, result
+
+
+def test_estimate_tracks_truth_while_vo_runs(flight) -> None:
+    provider, _ = flight
+    s = provider.series()
+    before = s["t"] < OUTAGE
+    err = np.hypot(np.hypot(s["est_x"] - s["x"], s["est_y"] - s["y"]), s["est_z"] - s["z"])
+    assert np.sqrt(np.mean(err[before] ** 2)) < 0.1
+    assert np.all(s["healthy"][before] == 1.0)
+    assert np.sum(s["vo_status"] == VO_STATUS_CODES["tracking"]) > 40
+    m = provider.metrics()
+    assert m["ate_rmse_m"] > 0 and m["drift_percent"] >= 0 and m["vo_frames"] > 40
+
+
+def test_vo_loss_brings_the_mav_to_a_stop(flight) -> None:
+    provider, result = flight
+    s, r = provider.series(), result.series
+    timeout = provider.params.vo_timeout
+    moving = (r["t"] > OUTAGE - 1.0) & (r["t"] < OUTAGE)
+    assert np.mean(r["speed"][moving]) > 0.5  # it was flying when the cameras went dark
+    lost = s["t"] > OUTAGE + timeout
+    assert np.all(s["healthy"][lost] == 0.0)
+    assert np.all(s["healthy"][(s["t"] > 1.0) & (s["t"] < OUTAGE)] == 1.0)
+    # the controller is told and brakes: stopping status, then at rest while the operator pushes on
+    assert np.all(r["status_code"][r["t"] > OUTAGE + timeout + 0.05] == 4)
+    assert np.all(r["operator_speed"][r["t"] > OUTAGE] > 0.5)
+    # at rest within 2 s of being told (then only the inertial drift of dead reckoning remains)
+    told = OUTAGE + timeout
+    assert np.min(r["speed"][(r["t"] > told) & (r["t"] < told + 2.0)]) < 0.1
+    travelled = np.sum(r["speed"][r["t"] > told]) * 0.01
+    v0 = r["speed"][r["t"] > told][0]
+    assert travelled < v0**2 / 2 + 1.0  # braking at a_stop = 1 m/s^2, plus the drift
+    # and the reported uncertainty grew while dead-reckoning
+    assert s["covariance_trace"][-1] > 5 * s["covariance_trace"][r["t"] < OUTAGE][-1]
+    assert result.summary["collisions"] == 0
+
+
+def test_bad_params() -> None:
+    with pytest.raises(EstimationError, match="camera_rate_hz"):
+        EstimatorParams(camera_rate_hz=0.0)
+    with pytest.raises(EstimationError, match="vo_outages"):
+        EstimatorParams(vo_outages=((2.0, 1.0),))
