@@ -133,6 +133,7 @@ class EstimatedStateProvider:
         self._attitude = (0.0, 0.0, 0.0)  # the autopilot's last roll, pitch, yaw
         self._in_outage = False
         self._log: dict[str, list[float]] = {k: [] for k in _LOG_KEYS}
+        self.last_state: VehicleState | None = None
         self.vo_results: list[VoResult] = []
         self.corrections: list[Any] = []
 
@@ -141,14 +142,16 @@ class EstimatedStateProvider:
         cls,
         world: Any,
         seed: int = 0,
-        image_scale: float = 1.0,
+        image_scale: float = 2.0,
         params: EstimatorParams | None = None,
         kalman: KalmanParams | None = None,
         vo: VoParams | None = None,
         imu_params: Any = None,
     ) -> EstimatedStateProvider:
-        """The simulator's sensors over ``world``: its IMU and its stereo rig (images
-        ``image_scale`` times smaller per side than the 640x480 rig, same field of view)."""
+        """The simulator's sensors over ``world``: its IMU and its stereo rig, with images
+        ``image_scale`` times smaller per side than the 640x480 rig (same field of view). The
+        default 2 (320x240) is for flying whole missions: the ray-cast renderer, not the odometry,
+        dominates the cost of a simulated frame at full size."""
         from hardware.sim.camera import StereoCamera, StereoRig
         from hardware.sim.imu import Imu
 
@@ -244,7 +247,13 @@ class EstimatedStateProvider:
         )
         for key, value in zip(_LOG_KEYS, row, strict=True):
             self._log[key].append(float(value))
+        self.last_state = state
         return state
+
+    def pose_at(self, t: float) -> VehicleState | None:
+        """The latest estimate (at or before ``t``): a pose source for the online mapping, which
+        places its clouds with the estimated pose as on the vehicle."""
+        return self.last_state
 
     # -- scoring -------------------------------------------------------------------------------------
     def series(self) -> dict[str, FloatArray]:

@@ -36,6 +36,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="truth",
         help="distance field: the world's own geometry, or the map built online by the stereo chain",
     )
+    p.add_argument(
+        "--state",
+        choices=("truth", "estimated"),
+        default="truth",
+        help="state: the plant's (noisy) truth, or the on-board estimator (IMU + stereo VO + Kalman filter)",
+    )
     from hardware.gui.session import add_sim_arguments
 
     add_sim_arguments(p)  # --gui, --realtime, --duration, --log, --foxglove-port
@@ -67,6 +73,13 @@ def run(args: argparse.Namespace) -> int:
         from hardware.sim.camera import perceived_map
 
         perceived = perceived_map(scenario, seed=args.seed)
+    estimator = None
+    if args.state == "estimated":
+        from perception.estimator import EstimatedStateProvider
+
+        estimator = EstimatedStateProvider.simulated(scenario.world, seed=args.seed)
+        if perceived is not None:
+            perceived.pose_source = estimator.pose_at  # clouds placed with the estimated pose
     from hardware.gui.session import SimSession
 
     session = SimSession(args, scenario, cfg, out)
@@ -77,18 +90,25 @@ def run(args: argparse.Namespace) -> int:
         sinks=session.sinks,
         operator=session.operator,
         field_provider=perceived,
+        state_provider=estimator,
     )
     result = None
     try:
         result = sim.run()
     finally:
         session.close(result)
+    if estimator is not None:
+        result.summary.update(estimator.metrics())
     report.write_summary(out / "summary.json", result.summary)
     report.write_series(out / "series.csv", result.series)
     figures = [] if args.no_plots else report.plot(result, out)
     if perceived is not None:
         report.write_summary(out / "perception.json", perceived.stats())
         figures += [] if args.no_plots else perceived.plot(result, out)
+    if estimator is not None and not args.no_plots:
+        from perception import estimation_plots
+
+        figures += estimation_plots.plot(estimator, out, f"{scenario.name} ({cfg.law})")
     print(report.format_summary(result.summary))
     print(f"\nwrote {out / 'summary.json'}, {out / 'series.csv'}" + "".join(f", {p}" for p in figures))
     if session.log_path is not None:
