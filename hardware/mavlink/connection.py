@@ -124,6 +124,9 @@ class Link:
             if msg is None:
                 break
             kind = msg.get_type()
+            if kind.startswith("UNKNOWN_"):  # a frame that decoded to no known message id
+                self.counters.malformed += 1
+                continue
             if kind == "BAD_DATA":
                 if "signature" in str(getattr(msg, "reason", "")).lower():
                     self.counters.rejected_signature += 1

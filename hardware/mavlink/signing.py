@@ -99,6 +99,6 @@ def signing_counts(conn: Any) -> dict[str, int]:
         "signed": int(s.sig_count),
         "good": int(s.goodsig_count),
         "bad_signature": int(s.badsig_count),
-        "rejected_unsigned": int(s.reject_count),
+        "rejected": int(s.reject_count),  # unsigned or badly signed, refused
         "accepted_unsigned": int(s.unsigned_count),
     }

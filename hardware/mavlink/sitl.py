@@ -92,12 +92,13 @@ class SimulatedAutopilot:
 
     Args:
         world: obstacles (collisions and clearance are measured against its exact geometry).
-        start: spawn position on the floor, ENU, m.
+        start: spawn position, ENU, m (above ``ground``: spawned in the air, holding position).
         yaw: spawn yaw, ENU, rad.
         onboard: the link to the companion computer.
         gcs: the link to the ground station, or None.
         params: see :class:`SitlParams`.
         seed: seed of the plant's random draws.
+        ground: height of the floor, m.
     """
 
     def __init__(
@@ -109,17 +110,18 @@ class SimulatedAutopilot:
         gcs: Link | None = None,
         params: SitlParams | None = None,
         seed: int = 0,
+        ground: float = 0.0,
     ) -> None:
         self.p = params or SitlParams()
         self.world = world
         self._obstacles = world.without("floor")  # the floor is landed on, not collided with
         self.plant = QuadrotorPlant(self.p.plant, np.asarray(start, dtype=float), yaw, seed=seed)
-        self.ground = float(self.plant.position[2])
+        self.ground = float(ground)
         self.onboard = onboard
         self.gcs = gcs
         self.mode = m.px4_custom_mode("POSCTL")
         self.armed = False
-        self.landed = True
+        self.landed = bool(self.plant.position[2] <= self.ground + 0.01)
         self.time = 0.0
         self.setpoint: AttitudeCommand | None = None
         self.setpoint_time = -math.inf
