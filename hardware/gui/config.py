@@ -50,6 +50,8 @@ class GroundStationConfig:
         burst_messages: incoming messages a client may send at once above that rate.
         max_subscriptions: subscriptions per client.
         deadman_timeout: operator input older than this is replaced by a stop (link lost), s.
+        token_for_read: reading (subscribe, services) needs the token too; None: only when serving
+            the LAN.
     """
 
     host: str = "127.0.0.1"
@@ -65,6 +67,7 @@ class GroundStationConfig:
     burst_messages: int = 400
     max_subscriptions: int = 64
     deadman_timeout: float = 0.5
+    token_for_read: bool | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.host, str) or not self.host:
@@ -87,6 +90,11 @@ class GroundStationConfig:
     def on_lan(self) -> bool:
         """True when the servers are reachable from other machines."""
         return not is_loopback(self.host)
+
+    @property
+    def read_needs_token(self) -> bool:
+        """True when subscribing and calling services need the token."""
+        return self.on_lan if self.token_for_read is None else bool(self.token_for_read)
 
     def with_token(self) -> GroundStationConfig:
         """This configuration, with a random token when none was given."""

@@ -418,7 +418,7 @@ class RosbridgeServer:
         LOG.debug("rosbridge: %s", text)
 
     def _readable(self, client: _Client) -> bool:
-        return client.authorized or not self.config.on_lan
+        return client.authorized or not self.config.read_needs_token
 
     # --- operations ------------------------------------------------------------------------------
     def _op_auth(self, client: _Client, msg: dict[str, Any]) -> None:

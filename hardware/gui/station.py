@@ -195,6 +195,6 @@ class GroundStation:
             "track_service": TRACK_SERVICE,
             "rate_hz": self.config.telemetry_rate_hz,
             "interactive": self.operator is not None,
-            "token_required_for_read": self.config.on_lan,
+            "token_required_for_read": self.config.read_needs_token,
             "deadman_timeout": self.config.deadman_timeout,
         }

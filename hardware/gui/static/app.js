@@ -55,15 +55,15 @@ function scaleY(v, lo, hi) {
 function buildVelocity(vmax) {
   const g = $("velocity-gauge");
   g.innerHTML = "";
-  el("rect", { x: 40, y: 20, width: 40, height: 180, class: "track" }, g);
+  el("rect", { x: 50, y: 20, width: 40, height: 180, class: "track" }, g);
   for (const v of [-vmax, -vmax / 2, 0, vmax / 2, vmax]) {
     const y = scaleY(v, -vmax, vmax);
-    el("line", { x1: 34, x2: 40, y1: y, y2: y, class: "tick" }, g);
-    el("text", { x: 30, y: y + 4, class: "ticklabel", "text-anchor": "end" }, g).textContent = v.toFixed(1);
+    el("line", { x1: 44, x2: 50, y1: y, y2: y, class: "tick" }, g);
+    el("text", { x: 42, y: y + 6, class: "ticklabel", "text-anchor": "end" }, g).textContent = v.toFixed(1);
   }
-  el("rect", { id: "vg-real", x: 44, y: 110, width: 32, height: 0, class: "bar real" }, g);
-  el("line", { id: "vg-operator", x1: 36, x2: 84, y1: 110, y2: 110, class: "mark operator" }, g);
-  el("path", { id: "vg-filtered", d: "M84,110 l14,-8 v16 z", class: "pointer filtered" }, g);
+  el("rect", { id: "vg-real", x: 54, y: 110, width: 32, height: 0, class: "bar real" }, g);
+  el("line", { id: "vg-operator", x1: 46, x2: 94, y1: 110, y2: 110, class: "mark operator" }, g);
+  el("path", { id: "vg-filtered", d: "M94,110 l16,-10 v20 z", class: "pointer filtered" }, g);
 }
 
 function drawVelocity(m, vmax) {
@@ -75,7 +75,7 @@ function drawVelocity(m, vmax) {
   const yo = scaleY(m.speed_operator ?? 0, -vmax, vmax);
   $("vg-operator").setAttribute("y1", yo);
   $("vg-operator").setAttribute("y2", yo);
-  $("vg-filtered").setAttribute("d", `M84,${scaleY(m.speed_filtered ?? 0, -vmax, vmax)} l14,-8 v16 z`);
+  $("vg-filtered").setAttribute("d", `M94,${scaleY(m.speed_filtered ?? 0, -vmax, vmax)} l16,-10 v20 z`);
   setValue("v-real", m.speed_real, fmt(m.speed_real));
   setValue("v-operator", m.speed_operator, fmt(m.speed_operator));
   setValue("v-filtered", m.speed_filtered, fmt(m.speed_filtered));
@@ -84,13 +84,13 @@ function drawVelocity(m, vmax) {
 function buildProgress() {
   const g = $("progress-gauge");
   g.innerHTML = "";
-  el("rect", { x: 40, y: 20, width: 40, height: 180, class: "track" }, g);
-  for (const p of [0, 25, 50, 75, 100]) {
+  el("rect", { x: 50, y: 20, width: 40, height: 180, class: "track" }, g);
+  for (const p of [0, 50, 100]) {
     const y = scaleY(p, 0, 100);
-    el("line", { x1: 34, x2: 40, y1: y, y2: y, class: "tick" }, g);
-    el("text", { x: 30, y: y + 4, class: "ticklabel", "text-anchor": "end" }, g).textContent = p + "%";
+    el("line", { x1: 44, x2: 50, y1: y, y2: y, class: "tick" }, g);
+    el("text", { x: 42, y: y + 6, class: "ticklabel", "text-anchor": "end" }, g).textContent = p + "%";
   }
-  el("rect", { id: "pg-bar", x: 44, y: 200, width: 32, height: 0, class: "bar progress" }, g);
+  el("rect", { id: "pg-bar", x: 54, y: 200, width: 32, height: 0, class: "bar progress" }, g);
   el("path", { id: "pg-dir", d: "", class: "pointer direction" }, g);
 }
 
@@ -99,7 +99,7 @@ function drawProgress(m) {
   const y = scaleY(pct, 0, 100);
   $("pg-bar").setAttribute("y", y);
   $("pg-bar").setAttribute("height", 200 - y);
-  $("pg-dir").setAttribute("d", m.direction >= 0 ? `M86,${y} l10,0 l-5,-12 z` : `M86,${y} l10,0 l-5,12 z`);
+  $("pg-dir").setAttribute("d", m.direction >= 0 ? `M96,${y} l14,0 l-7,-16 z` : `M96,${y} l14,0 l-7,16 z`);
   setValue("progress", pct, fmt(pct, 1) + " %");
   setValue("arc", m.arc_length, `${fmt(m.arc_length, 1)} / ${fmt(m.length, 1)} m`);
   setValue("direction", m.direction, m.direction >= 0 ? "forward" : "backward");
@@ -150,9 +150,8 @@ function buildDistance(mission) {
   }
   for (const [v, name] of [[mission.d_safe, "safe"], [mission.d_des, "des"], [mission.d_act, "act"]]) {
     const y = scaleY(v, 0, top);
-    el("line", { x1: 34, x2: 86, y1: y, y2: y, class: "tick" }, g);
-    el("text", { x: 30, y: y + 4, class: "ticklabel", "text-anchor": "end" }, g).textContent = v.toFixed(1);
-    el("text", { x: 90, y: y + 4, class: "ticklabel" }, g).textContent = name;
+    el("line", { x1: 40, x2: 98, y1: y, y2: y, class: "tick" }, g);
+    el("text", { x: 100, y: y + 6, class: "ticklabel" }, g).textContent = v.toFixed(1) + " " + name;
   }
   el("path", { id: "dg-pointer", d: "", class: "pointer clearance" }, g);
   el("path", { id: "dg-ahead", d: "", class: "pointer ahead" }, g);
@@ -162,9 +161,9 @@ function drawDistance(m, mission) {
   const top = mission.d_act * 1.5;
   const c = m.clearance;
   const yc = scaleY(c ?? top, 0, top);
-  $("dg-pointer").setAttribute("d", `M38,${yc} l-12,-8 v16 z`);
+  $("dg-pointer").setAttribute("d", `M38,${yc} l-16,-10 v20 z`);
   const a = m.obstacle_distance;
-  $("dg-ahead").setAttribute("d", a === null ? "" : `M82,${scaleY(a, 0, top)} l12,-7 v14 z`);
+  $("dg-ahead").setAttribute("d", a === null ? "" : `M82,${scaleY(a, 0, top)} l14,-9 v18 z`);
   setValue("clearance", c, fmt(c) + " m");
   setValue("ahead", a, a === null ? "clear" : fmt(a) + " m");
   const area = $("area-distance");
@@ -264,12 +263,14 @@ function drawTopview() {
     }
   }
   ctx.restore();
-  ctx.fillStyle = "#333";
-  ctx.font = "12px sans-serif";
   const bar = Math.pow(10, Math.floor(Math.log10(60 / s)));
-  const len = (bar * s < 30 ? bar * 5 : bar);
-  ctx.fillRect(10, h - 14, len * s, 4);
-  ctx.fillText(`${len} m`, 14 + len * s, h - 9);
+  const len = bar * s < 30 ? bar * 5 : bar;
+  ctx.fillStyle = "rgba(255,255,255,0.85)";
+  ctx.fillRect(4, 4, len * s + 52, 22);
+  ctx.fillStyle = "#222";
+  ctx.font = "bold 13px sans-serif";
+  ctx.fillRect(10, 13, len * s, 4);
+  ctx.fillText(`${len} m`, 16 + len * s, 20);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -337,6 +338,7 @@ function onMission(mission) {
   sp.min = -mission.max_speed; sp.max = mission.max_speed;
   yr.min = -mission.max_yaw_rate; yr.max = mission.max_yaw_rate;
   $("area-controls").hidden = !mission.interactive;
+  $("area-topview").classList.toggle("solo", !mission.interactive);
   if (state.last) onTelemetry(state.last);
 }
 
