@@ -135,6 +135,12 @@ def mpc_solvers() -> list[str]:
         return []
     from mpc_teleop.laws import mpc
 
+    try:
+        from mpc_teleop.laws.solvers import installed_solvers
+
+        return [str(s) for s in installed_solvers()]
+    except ImportError:
+        pass
     for attr in ("installed_solvers", "available_solvers", "solvers"):
         fn = getattr(mpc, attr, None)
         if callable(fn):
