@@ -295,6 +295,7 @@ def measure(
         "d_des_m": av.desired_distance,
         "min_dist_m": float(np.min(dist)),
         "released": release is not None,
+        "fallbacks": int(np.sum(s["fallback"] > 0)),
     }
     act = np.flatnonzero(dist <= case.activation)
     nan = float("nan")
@@ -421,6 +422,7 @@ TABLE_COLUMNS = (
     "t_rest_s",
     "ratio_opt",
     "overshoot_mps",
+    "fallbacks",
 )
 
 
