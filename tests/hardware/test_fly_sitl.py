@@ -1,0 +1,134 @@
+"""``mpc-teleop sitl`` and ``mpc-teleop fly`` as separate processes on 127.0.0.1: the wall mission over
+MAVLink, compared with the in-process simulation; and the runner refusing to start in the wrong mode.
+
+The mission is shortened to its first approach (22 s of tele-operation: full speed into the crates,
+the stop, the start of the reversal) and flown in lockstep so it runs faster than real time.
+Tolerance against :class:`hardware.sim.runner.Simulation`: 0.05 m on the stop distance and the
+closest approach, 0.01 on the final progress.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from hardware.sim import scenarios
+from hardware.sim.runner import SimOptions, Simulation, stop_distances
+from mpc_teleop.params import ControllerConfig
+
+TELEOP = 22.0
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "hardware", *args]
+
+
+def read_series(path) -> dict[str, np.ndarray]:
+    rows = list(csv.DictReader(path.open()))
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+@pytest.mark.slow
+def test_wall_mission_over_mavlink(tmp_path):
+    port = free_port()
+    sitl = subprocess.Popen(
+        cli("sitl", "--world", "wall", "--onboard", f"udpin:127.0.0.1:{port}", "--gcs", "none", "--lockstep",
+            "--position-hz", "100", "--exit-after-landing", "--out", str(tmp_path / "sitl")),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        fly = subprocess.run(
+            cli("fly", "--connect", f"udpout:127.0.0.1:{port}", "--autopilot", "px4", "--trajectory",
+                "scenario:wall", "--map", "scenario:wall", "--operator", "script:wall", "--duration", str(TELEOP),
+                "--request-mode", "--lockstep", "--out", str(tmp_path / "fly")),
+            capture_output=True, text=True, timeout=150,
+        )  # fmt: skip
+        sitl.wait(timeout=30)
+    finally:
+        if sitl.poll() is None:
+            sitl.terminate()
+            sitl.wait(timeout=10)
+    assert fly.returncode == 0, fly.stderr
+    summary = json.loads((tmp_path / "fly" / "fly_summary.json").read_text())
+    assert summary["final_state"] == "landed"
+    states = [e["to"] for e in summary["events"] if e["accepted"]]
+    assert states == ["waiting", "takeoff", "teleop", "landing", "landed"]
+    truth = json.loads((tmp_path / "sitl" / "sitl_summary.json").read_text())
+    cfg = ControllerConfig()
+    assert truth["collisions"] == 0
+    assert truth["min_obstacle_distance_m"] > cfg.avoidance.safety_distance  # no breach, all flight long
+    assert summary["link"]["malformed"] == 0 and summary["link"]["rejected_signature"] == 0
+
+    sc = scenarios.get("wall")
+    s = read_series(tmp_path / "fly" / "fly_series.csv")
+    s["clearance_true"] = sc.world.signed_distance(np.c_[s["x"], s["y"], s["z"]])
+    stops = stop_distances(s, cfg.timestep)
+
+    ref = Simulation(dataclasses.replace(sc, duration=TELEOP), cfg, SimOptions()).run()
+    ref_stops = ref.summary["stop_distances_m"]
+    assert len(stops) == len(ref_stops) >= 1
+    # the MAV stops before the obstacle, between d_safe and about d_des, as in-process
+    for got, want in zip(stops, ref_stops, strict=True):
+        assert cfg.avoidance.safety_distance < got < cfg.avoidance.desired_distance + 0.1
+        assert abs(got - want) < 0.05
+    assert abs(float(np.min(s["clearance_true"])) - ref.summary["min_obstacle_distance_m"]) < 0.05
+    assert abs(s["progress"][-1] - ref.summary["final_progress"]) < 0.01
+    assert np.any(s["avoidance_active"] > 0)
+
+
+def test_runner_refuses_to_start_outside_offboard(tmp_path):
+    port = free_port()
+    sitl = subprocess.Popen(
+        cli("sitl", "--world", "wall", "--onboard", f"udpin:127.0.0.1:{port}", "--gcs", "none"),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        time.sleep(0.5)
+        fly = subprocess.run(
+            cli("fly", "--connect", f"udpout:127.0.0.1:{port}", "--trajectory", "scenario:wall",
+                "--operator", "manual", "--mode-timeout", "1.5", "--out", str(tmp_path)),
+            capture_output=True, text=True, timeout=90,
+        )  # fmt: skip
+    finally:
+        sitl.terminate()
+        sitl.wait(timeout=10)
+    assert fly.returncode == 2
+    assert "refused to start" in fly.stderr
+    assert "disarmed in mode POSCTL" in fly.stderr and "OFFBOARD" in fly.stderr
+    assert "Traceback" not in fly.stderr
+    summary = json.loads((tmp_path / "fly_summary.json").read_text())
+    assert summary["final_state"] == "aborted" and summary["counts"]["setpoints"] > 0
+
+
+def test_runner_refuses_the_wrong_autopilot(tmp_path):
+    port = free_port()
+    sitl = subprocess.Popen(
+        cli("sitl", "--world", "wall", "--onboard", f"udpin:127.0.0.1:{port}", "--gcs", "none"),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        time.sleep(0.5)
+        fly = subprocess.run(
+            cli("fly", "--connect", f"udpout:127.0.0.1:{port}", "--autopilot", "ardupilot",
+                "--trajectory", "scenario:wall", "--mode-timeout", "1"),
+            capture_output=True, text=True, timeout=90,
+        )  # fmt: skip
+    finally:
+        sitl.terminate()
+        sitl.wait(timeout=10)
+    assert fly.returncode == 2
+    assert "reports PX4, but --autopilot ardupilot" in fly.stderr
