@@ -13,8 +13,8 @@ from hardware.mavlink.frames import (
     controller_quaternion,
     convert,
     euler_zyx,
-    mavlink_attitude,
     matrix_to_quaternion,
+    mavlink_attitude,
     quaternion_to_matrix,
     yaw_rate_from_body_rate,
 )

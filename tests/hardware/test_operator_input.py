@@ -95,7 +95,11 @@ def test_manual_control_over_loopback():
     try:
         cm = ChannelMap(deadband=0.0, expo=0.0)
         fields = to_manual_control(0.6, -0.25, True, False, cm)
-        tx.send(lambda mav: mav.manual_control_encode(1, fields["x"], fields["y"], fields["z"], fields["r"], fields["buttons"]))
+        tx.send(
+            lambda mav: mav.manual_control_encode(
+                1, fields["x"], fields["y"], fields["z"], fields["r"], fields["buttons"]
+            )
+        )
         got = [msg for msg in rx.poll(1.0) if msg.get_type() == "MANUAL_CONTROL"]
         assert got
         s = from_manual_control(got[0], cm, 1.0, 0.5)
