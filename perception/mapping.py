@@ -60,7 +60,9 @@ class MappingParams:
     def __post_init__(self) -> None:
         w = tuple(float(x) for x in self.window_half_extent)
         if len(w) != 3 or not all(math.isfinite(x) and 0.2 <= x <= 100.0 for x in w):
-            raise MapError(f"MappingParams.window_half_extent = {self.window_half_extent}: three values in [0.2, 100] m")
+            raise MapError(
+                f"MappingParams.window_half_extent = {self.window_half_extent}: three values in [0.2, 100] m"
+            )
         object.__setattr__(self, "window_half_extent", w)
         if self.unknown not in UNKNOWN_POLICIES:
             raise MapError(f"MappingParams.unknown = {self.unknown!r}: choose one of {UNKNOWN_POLICIES}")
@@ -79,7 +81,9 @@ class MapDistanceField(DistanceField):
         stamp: time of the newest image in the map, s.
     """
 
-    def __init__(self, distance: NDArray[np.float32], origin: ArrayLike, resolution: float, stamp: float) -> None:
+    def __init__(
+        self, distance: NDArray[np.float32], origin: ArrayLike, resolution: float, stamp: float
+    ) -> None:
         d = np.asarray(distance, dtype=np.float32)
         if d.ndim != 3 or min(d.shape) < 1:
             raise MapError(f"distance grid must be 3-D and non-empty, got shape {d.shape}")

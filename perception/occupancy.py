@@ -182,8 +182,9 @@ class OccupancyMap:
 
         # misses: one ray per distinct end voxel (rays into the same voxel cross the same ones,
         # as OctoMap's discretized insertion), sampled short of that end voxel
-        end_flat, _ = self._flat(end)
-        rep = self._unique(end_flat)
+        end_flat, end_in = self._flat(end)
+        inner = np.flatnonzero(end_in)
+        rep = np.concatenate([inner[self._unique(end_flat[inner])], np.flatnonzero(~end_in)])
         unit, length, end_flat = unit[rep], length[rep], end_flat[rep]
         step = p.ray_step * res
         n = np.maximum(np.floor(length / step).astype(np.int64), 0)

@@ -38,9 +38,13 @@ NO_MAP_STAMP = -1e9  # stamp of the field before the first image: far in the pas
 class Camera(Protocol):
     """What the provider needs of a camera (``hardware.sim.camera.StereoCamera`` is one)."""
 
-    def render(self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0, time: float = 0.0) -> Any: ...
+    def render(
+        self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0, time: float = 0.0
+    ) -> Any: ...
 
-    def poses(self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0) -> tuple[FloatArray, FloatArray]: ...
+    def poses(
+        self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0
+    ) -> tuple[FloatArray, FloatArray]: ...
 
 
 @dataclass(frozen=True)
@@ -63,7 +67,9 @@ class PerceptionParams:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.camera_rate_hz) and 0.1 <= self.camera_rate_hz <= 200.0):
-            raise PerceptionError(f"PerceptionParams.camera_rate_hz = {self.camera_rate_hz}: allowed range is [0.1, 200] Hz")
+            raise PerceptionError(
+                f"PerceptionParams.camera_rate_hz = {self.camera_rate_hz}: allowed range is [0.1, 200] Hz"
+            )
         if not (math.isfinite(self.latency) and 0.0 <= self.latency <= 5.0):
             raise PerceptionError(f"PerceptionParams.latency = {self.latency}: allowed range is [0, 5] s")
 
@@ -74,7 +80,12 @@ STAGES = ("disparity", "cloud", "insertion", "edt")
 class MappingChain:
     """Stereo processing, occupancy map and distance transform, frame by frame (no camera)."""
 
-    def __init__(self, calibration: StereoCalibration, region: tuple[ArrayLike, ArrayLike], params: PerceptionParams | None = None) -> None:
+    def __init__(
+        self,
+        calibration: StereoCalibration,
+        region: tuple[ArrayLike, ArrayLike],
+        params: PerceptionParams | None = None,
+    ) -> None:
         self.params = p = params or PerceptionParams()
         self.stereo = StereoProcessor(calibration, p.stereo)
         self.map = OccupancyMap(region[0], region[1], p.occupancy)
@@ -82,7 +93,9 @@ class MappingChain:
         self.timings: dict[str, list[float]] = {k: [] for k in STAGES}
         self.frames = 0
 
-    def process(self, left: np.ndarray, right: np.ndarray, T_world_cam: FloatArray, time_s: float, centre: ArrayLike) -> MapDistanceField:
+    def process(
+        self, left: np.ndarray, right: np.ndarray, T_world_cam: FloatArray, time_s: float, centre: ArrayLike
+    ) -> MapDistanceField:
         """One frame in, the refreshed field out (raises :class:`PerceptionError` on a bad frame)."""
         out = self.stereo.process(left, right, T_world_cam, time_s)
         if len(out.points) == 0:
@@ -91,7 +104,12 @@ class MappingChain:
         self.map.insert_point_cloud(out.points, out.origin)
         t1 = time.perf_counter()
         fld, stats = self.transform.refresh(centre, out.time)
-        for k, v in (("disparity", out.timings["disparity"] + out.timings["rectify"]), ("cloud", out.timings["cloud"]), ("insertion", t1 - t0), ("edt", stats.seconds)):
+        for k, v in (
+            ("disparity", out.timings["disparity"] + out.timings["rectify"]),
+            ("cloud", out.timings["cloud"]),
+            ("insertion", t1 - t0),
+            ("edt", stats.seconds),
+        ):
             self.timings[k].append(v)
         self.frames += 1
         return fld
@@ -124,7 +142,9 @@ class PerceivedMapProvider:
         self.pose_source = pose_source
         self.period = 1.0 / self.params.camera_rate_hz
         self.next_frame = 0.0
-        self.field: DistanceField = MapDistanceField(np.full((1, 1, 1), np.inf, np.float32), region[0], self.chain.map.resolution, NO_MAP_STAMP)
+        self.field: DistanceField = MapDistanceField(
+            np.full((1, 1, 1), np.inf, np.float32), region[0], self.chain.map.resolution, NO_MAP_STAMP
+        )
         self._pending: deque[tuple[float, MapDistanceField]] = deque()
         self.dropped: list[tuple[float, str]] = []
         self.render_time: list[float] = []

@@ -137,18 +137,22 @@ class StereoParams:
         max_depth: points beyond this are marked invalid for hits (the map clears free space up to
             its own max range instead), m.
         stride: keep every stride-th pixel in each direction for the point cloud.
+        min_texture: pixels whose mean horizontal gradient |dI/du| over the matching window is below
+            this are invalid (a flat patch, a horizontal edge or sensor noise alone matches
+            anywhere), grey levels per px (0: off).
     """
 
     matcher: str = "sgbm"
     num_disparities: int = 96
     block_size: int = 5
-    uniqueness_ratio: int = 10
+    uniqueness_ratio: int = 15
     speckle_window: int = 100
     speckle_range: int = 2
     lr_max_diff: int = 1
     min_depth: float = 0.3
     max_depth: float = 20.0
     stride: int = 4
+    min_texture: float = 1.0
 
     def __post_init__(self) -> None:
         if self.matcher not in MATCHERS:
@@ -288,6 +292,12 @@ class StereoProcessor:
         raw = self._matcher.compute(left, right)
         d = raw.astype(np.float32) / 16.0
         d[raw <= 0] = np.nan  # OpenCV marks invalid pixels with (minDisparity - 1) * 16
+        if self.params.min_texture > 0:
+            # matching along the rows needs texture along the rows: a patch with no horizontal
+            # gradient (flat, or a horizontal edge against a dark background) matches anywhere
+            gx = np.abs(cv2.Sobel(left, cv2.CV_32F, 1, 0, ksize=3)) * np.float32(1 / 8)
+            k = (self.params.block_size + 2,) * 2
+            d[cv2.boxFilter(gx, -1, k) < self.params.min_texture] = np.nan
         return d
 
     def depth(self, disparity: NDArray[np.float32]) -> NDArray[np.float32]:
@@ -356,9 +366,10 @@ def bad_pixel_rates(
     Over pixels with a finite true depth: the fraction whose estimate is invalid or off by more than
     each threshold (px), and the fraction with an estimate (density). Returns ``bad_1px`` etc.
     """
+    z = depth_truth.astype(float)
+    has = np.isfinite(z) & (z > 0)
     with np.errstate(divide="ignore"):
-        d_true = focal * baseline / depth_truth.astype(float)
-    has = np.isfinite(d_true)
+        d_true = focal * baseline / z
     est = disparity.astype(float)[has]
     ref = d_true[has]
     valid = np.isfinite(est)

@@ -250,7 +250,7 @@ class _Texture:
                     wab = gx[a] * gy[b]
                     ab = ix[a] + iy[b]
                     v += wab * (gz[0] * table[ab + iz[0]] + gz[1] * table[ab + iz[1]])
-            amp = np.float32(s**0.5) * w[live]
+            amp = w[live]  # equal octave weights: texture at every scale
             total[live] += amp * v
             weight_sum[live] += amp
         return np.where(weight_sum > 0, total / np.maximum(weight_sum, 1e-9), 0.5).astype(np.float32)

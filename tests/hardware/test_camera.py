@@ -1,0 +1,104 @@
+"""The synthetic stereo rig: geometry of the rendered depth, stereo consistency, texture, calibration."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from hardware.sim.camera import CameraError, StereoCamera, StereoRig, write_calibration
+from hardware.sim.world import Box, Cylinder, World
+
+BOUNDS = ((-1.0, -10.0, -1.0), (20.0, 10.0, 10.0))
+
+
+def wall_world(x: float = 5.0) -> World:
+    return World(
+        (Box((x, -10.0, 0.0), (x + 0.5, 10.0, 8.0), "wall"), Box((-1, -10, -1), (20, 10, 0.0), "floor")),
+        BOUNDS,
+    )
+
+
+def test_rig_defaults_match_the_paper() -> None:
+    rig = StereoRig()
+    assert (rig.width, rig.height, rig.baseline) == (640, 480, 0.22)
+    # 100 degrees across 640 px: f = 320 / tan(50 deg) = 268.5 px
+    assert rig.focal == pytest.approx(320 / math.tan(math.radians(50)), rel=1e-9)
+    assert rig.K[0, 2] == pytest.approx(319.5) and rig.K[1, 2] == pytest.approx(239.5)
+
+
+@pytest.mark.parametrize("kw", [{"width": 8}, {"fov_deg": 170.0}, {"baseline": 0.0}, {"noise_std": -1.0}])
+def test_bad_rig_is_rejected(kw: dict) -> None:
+    with pytest.raises(CameraError):
+        StereoRig(**kw)
+
+
+def test_depth_of_a_wall_ahead_is_its_distance_along_the_axis() -> None:
+    cam = StereoCamera(wall_world(5.0), StereoRig(width=80, height=60), seed=1)
+    f = cam.render(np.array([0.0, 0.0, 2.0]), yaw=0.0)
+    # looking along +x at a wall 5 m ahead, the depth along the optical axis is 5 m at every
+    # pixel that sees the wall (the floor takes the bottom rows)
+    top = f.depth[:20]
+    assert np.allclose(top, 5.0, atol=1e-4)
+    assert f.left.dtype == np.uint8 and f.left.shape == (60, 80)
+    # left camera 0.11 m to the left (world +y) of the body, camera z along world +x
+    T = f.T_world_cam
+    assert np.allclose(T[:3, 3], [0.0, 0.11, 2.0])
+    assert np.allclose(T[:3, 2], [1.0, 0.0, 0.0]) and np.allclose(T[:3, 0], [0.0, -1.0, 0.0])
+
+
+def test_depth_back_projects_onto_the_surfaces() -> None:
+    world = World(
+        (
+            Cylinder(6.0, 1.0, 0.5, 0.0, 5.0, "pillar"),
+            Box((9.0, -10, 0), (9.5, 10, 8), "wall"),
+            Box((-1, -10, -1), (20, 10, 0), "floor"),
+        ),
+        BOUNDS,
+    )
+    cam = StereoCamera(world, StereoRig(width=64, height=48), seed=0)
+    f = cam.render(np.array([1.0, 0.5, 1.5]), yaw=0.2, pitch=0.1, roll=-0.05)
+    v, u = np.mgrid[0:48, 0:64]
+    K = f.K
+    d = f.depth
+    ok = np.isfinite(d)
+    pc = np.stack([(u - K[0, 2]) / K[0, 0] * d, (v - K[1, 2]) / K[1, 1] * d, d], axis=-1)[ok]
+    pw = pc @ f.T_world_cam[:3, :3].T + f.T_world_cam[:3, 3]
+    assert np.abs(world.signed_distance(pw)).max() < 1e-6
+    hits_pillar = np.abs(world.obstacles[0].signed_distance(pw)) < 1e-6
+    assert hits_pillar.sum() > 20
+
+
+def test_right_image_is_the_left_shifted_by_the_disparity() -> None:
+    cam = StereoCamera(wall_world(3.0), StereoRig(width=160, height=120, noise_std=0.0), seed=2)
+    f = cam.render(np.array([0.0, 0.0, 3.0]), yaw=0.0)
+    disp = cam.rig.focal * cam.rig.baseline / 3.0  # f b / Z, px
+    shift = int(round(disp))
+    assert abs(disp - shift) < 0.3  # (67.1 / 4 -> 4.92 px, close to an integer shift)
+    rows = slice(10, 50)
+    a = f.left[rows, shift + 5 : 150].astype(float)
+    b = f.right[rows, 5 : 150 - shift].astype(float)
+    assert np.corrcoef(a.ravel(), b.ravel())[0, 1] > 0.9
+    # the texture is fixed to the world: a step sideways moves it across the image, it does not change it
+    g = cam.render(np.array([0.0, 0.3, 3.0]), yaw=0.0)
+    assert not np.array_equal(f.left, g.left)
+    assert f.left.std() > 10  # something to match
+
+
+def test_noise_is_seeded() -> None:
+    w = wall_world()
+    a = StereoCamera(w, StereoRig(width=32, height=24), seed=3).render(np.array([0.0, 0.0, 2.0]), 0.0)
+    b = StereoCamera(w, StereoRig(width=32, height=24), seed=3).render(np.array([0.0, 0.0, 2.0]), 0.0)
+    assert np.array_equal(a.left, b.left) and np.array_equal(a.right, b.right)
+
+
+def test_calibration_file_is_opencv_filestorage(tmp_path) -> None:
+    rig = StereoRig(width=320, height=240)
+    path = write_calibration(tmp_path / "stereo.yaml", rig)
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    assert np.allclose(fs.getNode("K1").mat(), rig.K)
+    assert np.allclose(fs.getNode("T").mat().ravel(), [-0.22, 0.0, 0.0])
+    assert int(fs.getNode("image_width").real()) == 320
+    fs.release()

@@ -1,0 +1,97 @@
+"""The voxel map: OctoMap's log-odds updates worked by hand, clamping, free space, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from perception.errors import MapError
+from perception.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyMap, OccupancyParams, logodds
+
+L_HIT = math.log(0.7 / 0.3)  # 0.8473
+L_MISS = math.log(0.4 / 0.6)  # -0.4055
+
+
+def small_map(**kw) -> OccupancyMap:
+    return OccupancyMap((0.0, 0.0, 0.0), (2.0, 1.0, 1.0), OccupancyParams(**kw))
+
+
+def test_one_ray_hits_its_end_and_clears_the_voxels_before() -> None:
+    m = small_map()
+    st_ = m.insert_point_cloud([[1.05, 0.05, 0.05]], [0.05, 0.05, 0.05])
+    assert m.logodds[10, 0, 0] == pytest.approx(L_HIT, abs=1e-6)
+    assert np.allclose(m.logodds[:10, 0, 0], L_MISS, atol=1e-6)
+    assert st_.hits == 1 and st_.misses == 10
+    assert m.state_at([[1.05, 0.05, 0.05], [0.55, 0.05, 0.05], [1.55, 0.05, 0.05]]).tolist() == [
+        OCCUPIED,
+        FREE,
+        UNKNOWN,
+    ]
+    assert m.observed.sum() == 11
+
+
+def test_updates_clamp_at_octomaps_thresholds() -> None:
+    m = small_map()
+    for _ in range(20):
+        m.insert_point_cloud([[1.05, 0.05, 0.05]], [0.05, 0.05, 0.05])
+    assert m.logodds[10, 0, 0] == pytest.approx(logodds(0.971), abs=1e-5)  # 3.51
+    assert m.logodds[3, 0, 0] == pytest.approx(logodds(0.1192), abs=1e-5)  # -1.99
+    # clamping keeps the map able to change: 5 hits turn a clamped free voxel occupied again
+    for _ in range(5):
+        m.insert_point_cloud([[0.35, 0.05, 0.05]], [0.05, 0.05, 0.05])
+    assert m.state_at([[0.35, 0.05, 0.05]])[0] == OCCUPIED
+
+
+def test_a_voxel_is_updated_once_per_cloud_and_a_hit_wins_over_a_miss() -> None:
+    m = small_map()
+    # three rays along the same row: ends at 0.55, 1.05 and 1.05 again
+    m.insert_point_cloud([[0.55, 0.05, 0.05], [1.05, 0.05, 0.05], [1.06, 0.06, 0.04]], [0.05, 0.05, 0.05])
+    assert m.logodds[5, 0, 0] == pytest.approx(L_HIT, abs=1e-6)  # crossed by a ray, yet hit
+    assert m.logodds[10, 0, 0] == pytest.approx(L_HIT, abs=1e-6)  # two end points, one update
+    assert m.logodds[2, 0, 0] == pytest.approx(L_MISS, abs=1e-6)  # crossed by three rays, one update
+
+
+def test_rays_beyond_max_range_clear_free_space_only() -> None:
+    m = small_map(max_range=0.5)
+    st_ = m.insert_point_cloud([[1.55, 0.05, 0.05]], [0.05, 0.05, 0.05])
+    assert st_.hits == 0
+    assert m.occupied().sum() == 0
+    assert m.state_at([[0.35, 0.05, 0.05]])[0] == FREE and m.state_at([[1.05, 0.05, 0.05]])[0] == UNKNOWN
+
+
+def test_points_outside_the_grid_are_ignored() -> None:
+    m = small_map()
+    m.insert_point_cloud([[5.0, 0.5, 0.5]], [0.05, 0.55, 0.55])
+    assert m.occupied().sum() == 0 and m.free().sum() > 10
+
+
+def test_bad_input_is_a_clear_error() -> None:
+    m = small_map()
+    with pytest.raises(MapError, match=r"\(N, 3\)"):
+        m.insert_point_cloud(np.zeros((4, 2)), [0, 0, 0])
+    with pytest.raises(MapError, match="origin"):
+        m.insert_point_cloud(np.zeros((4, 3)), [0, np.nan, 0])
+    assert m.insert_point_cloud(np.zeros((0, 3)), [0, 0, 0]).rays == 0
+    with pytest.raises(MapError):
+        OccupancyMap((0, 0, 0), (0, 1, 1))
+    with pytest.raises(MapError):
+        OccupancyParams(clamp_min=0.6)
+
+
+@settings(max_examples=40, derandomize=True, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 200))
+def test_random_clouds_keep_the_log_odds_clamped_and_the_states_consistent(seed: int, n: int) -> None:
+    rng = np.random.default_rng(seed)
+    m = small_map(max_range=1.5)
+    for _ in range(3):
+        origin = rng.uniform([0.1, 0.1, 0.1], [0.5, 0.9, 0.9])
+        m.insert_point_cloud(rng.uniform([-0.2, -0.2, -0.2], [2.2, 1.2, 1.2], (n, 3)), origin)
+    lo = m.logodds
+    assert np.all(lo >= m.l_min - 1e-6) and np.all(lo <= m.l_max + 1e-6)
+    assert np.all(lo[~m.observed] == 0)
+    s = m.state()
+    assert np.array_equal(s == OCCUPIED, m.occupied()) and np.array_equal(s == UNKNOWN, ~m.observed)

@@ -1,0 +1,133 @@
+"""Stereo: calibration loading and checks, disparity of rendered pairs, depth, the world cloud."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hardware.sim.camera import StereoCamera, StereoRig, write_calibration
+from hardware.sim.world import Box, World
+from perception.errors import CalibrationError, FrameError, PerceptionError
+from perception.stereo import StereoCalibration, StereoParams, StereoProcessor, bad_pixel_rates
+
+BOUNDS = ((-1.0, -10.0, -1.0), (20.0, 10.0, 10.0))
+RIG = StereoRig(width=320, height=240)
+
+
+def wall_world(x: float) -> World:
+    return World(
+        (Box((x, -10.0, 0.0), (x + 0.5, 10.0, 8.0), "wall"), Box((-1, -10, -1), (20, 10, 0.0), "floor")),
+        BOUNDS,
+    )
+
+
+def calib(**changes) -> StereoCalibration:
+    K = RIG.K
+    kw = dict(
+        K1=K,
+        D1=np.zeros(5),
+        K2=K,
+        D2=np.zeros(5),
+        R=np.eye(3),
+        T=np.array([-0.22, 0, 0]),
+        image_size=(320, 240),
+    )
+    kw.update(changes)
+    return StereoCalibration(**kw)
+
+
+def test_calibration_round_trips_through_opencv_filestorage(tmp_path) -> None:
+    c = StereoCalibration.load(write_calibration(tmp_path / "rig.yaml", RIG))
+    assert np.allclose(c.K1, RIG.K) and c.baseline == pytest.approx(0.22) and c.image_size == (320, 240)
+    assert StereoProcessor(c).identity  # an ideal rig needs no resampling
+
+
+def test_missing_or_broken_calibration_is_a_clear_error(tmp_path) -> None:
+    with pytest.raises(CalibrationError, match="no calibration file"):
+        StereoCalibration.load(tmp_path / "absent.yaml")
+    p = tmp_path / "partial.yaml"
+    p.write_text("%YAML:1.0\n---\nimage_width: 320\n")
+    with pytest.raises(CalibrationError, match="missing"):
+        StereoCalibration.load(p)
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ({"K1": np.eye(2)}, "3x3"),
+        ({"K1": np.diag([-1.0, 1.0, 1.0])}, "intrinsic"),
+        ({"R": np.diag([1.0, 1.0, -1.0])}, "rotation"),
+        ({"T": np.array([0.0, -0.22, 0.0])}, "horizontal baseline"),
+        ({"D1": np.zeros(3)}, "coefficients"),
+        ({"image_size": (8, 8)}, "too small"),
+    ],
+)
+def test_inconsistent_calibration_is_rejected(changes, match) -> None:
+    with pytest.raises(CalibrationError, match=match):
+        calib(**changes)
+
+
+def test_bad_params_are_rejected() -> None:
+    for kw in ({"matcher": "elas"}, {"num_disparities": 40}, {"block_size": 4}, {"stride": 0}):
+        with pytest.raises(PerceptionError):
+            StereoParams(**kw)
+
+
+def test_depth_is_f_b_over_d() -> None:
+    sp = StereoProcessor(calib())
+    d = np.array([[10.0, np.nan]], dtype=np.float32)
+    z = sp.depth(d)
+    assert z[0, 0] == pytest.approx(RIG.focal * 0.22 / 10.0) and np.isnan(z[0, 1])
+
+
+@pytest.mark.parametrize("matcher", ["sgbm", "bm"])
+def test_disparity_of_a_wall_matches_the_truth(matcher: str) -> None:
+    cam = StereoCamera(wall_world(3.0), RIG, seed=4)
+    f = cam.render(np.array([0.0, 0.0, 3.0]), yaw=0.0, time=0.0)
+    sp = StereoProcessor(cam.calibration(), StereoParams(matcher=matcher, num_disparities=48))
+    out = sp.process(f.left, f.right, f.T_world_cam, 0.0)
+    true_d = RIG.focal * 0.22 / 3.0  # 9.84 px
+    assert np.nanmedian(out.disparity[:100]) == pytest.approx(true_d, abs=0.25)
+    rates = bad_pixel_rates(out.disparity, f.depth, sp.focal, sp.baseline)
+    assert rates["bad_3px_valid"] < 0.02
+    # the world cloud lies on the wall face x = 3 (and the floor)
+    on_wall = out.points[out.points[:, 2] > 0.5]
+    assert len(on_wall) > 100
+    assert np.median(np.abs(on_wall[:, 0] - 3.0)) < 0.05
+
+
+def test_cloud_uses_the_pose_at_the_image_time() -> None:
+    sp = StereoProcessor(calib(), StereoParams(stride=8))
+    disp = np.full((240, 320), RIG.focal * 0.22 / 2.0, dtype=np.float32)  # everything 2 m ahead
+    T = np.eye(4)
+    T[:3, :3] = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # camera z = world x
+    T[:3, 3] = [1.0, 2.0, 3.0]
+    pts, ranges, origin = sp.cloud(disp, T)
+    assert np.allclose(pts[:, 0], 3.0, atol=1e-5)  # 2 m ahead of x = 1
+    assert np.allclose(origin, [1, 2, 3]) and np.all(ranges >= 2.0 - 1e-6)
+    centre = np.argmin(np.linalg.norm(pts[:, 1:] - [2.0, 3.0], axis=1))
+    assert np.allclose(pts[centre], [3.0, 2.0, 3.0], atol=0.05)
+
+
+def test_bad_frames_raise_frame_errors() -> None:
+    sp = StereoProcessor(calib())
+    img = np.zeros((240, 320), np.uint8)
+    with pytest.raises(FrameError, match="expected a grey"):
+        sp.process(np.zeros((240, 321), np.uint8), img, np.eye(4), 0.0)
+    with pytest.raises(FrameError, match="dtype"):
+        sp.process(img.astype(np.float32), img, np.eye(4), 0.0)
+    with pytest.raises(FrameError, match="finite 4x4"):
+        sp.process(img, img, np.full((4, 4), np.nan), 0.0)
+    sp.process(img, img, np.eye(4), 1.0)
+    with pytest.raises(FrameError, match="not after"):
+        sp.process(img, img, np.eye(4), 0.5)
+
+
+def test_bad_pixel_rates_hand_worked() -> None:
+    depth = np.array([[2.0, 2.0, 2.0, np.inf]], dtype=np.float32)
+    f, b = 100.0, 0.2  # true disparity 10 px
+    disp = np.array([[10.5, 12.0, np.nan, 3.0]], dtype=np.float32)
+    r = bad_pixel_rates(disp, depth, f, b)
+    # over the 3 pixels with a true depth: one within 1 px, one 2 px off, one invalid
+    assert r["bad_1px"] == pytest.approx(2 / 3) and r["bad_3px"] == pytest.approx(1 / 3)
+    assert r["density"] == pytest.approx(2 / 3) and r["bad_1px_valid"] == pytest.approx(0.5)
