@@ -59,10 +59,8 @@ def run(args: argparse.Namespace) -> int:
                 link.send(lambda mav: mav.heartbeat_encode(6, 8, 0, 0, 4))  # MAV_TYPE_GCS
             s = device.read()
             f = to_manual_control(s.speed, s.yaw, s.relative, s.gui, cmap)
-            link.send(
-                lambda mav: mav.manual_control_encode(
-                    args.target, f["x"], f["y"], f["z"], f["r"], f["buttons"]
-                )
+            msg = link.mav.manual_control_encode(args.target, f["x"], f["y"], f["z"], f["r"], f["buttons"])
+            link.send(lambda _mav, msg=msg: msg)
             )
             for msg in link.poll(0.0):
                 if msg.get_type() == "STATUSTEXT":
