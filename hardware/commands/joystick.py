@@ -61,10 +61,9 @@ def run(args: argparse.Namespace) -> int:
             f = to_manual_control(s.speed, s.yaw, s.relative, s.gui, cmap)
             msg = link.mav.manual_control_encode(args.target, f["x"], f["y"], f["z"], f["r"], f["buttons"])
             link.send(lambda _mav, msg=msg: msg)
-            )
-            for msg in link.poll(0.0):
-                if msg.get_type() == "STATUSTEXT":
-                    print(f"vehicle: {msg.text}", file=sys.stderr)
+            for reply in link.poll(0.0):
+                if reply.get_type() == "STATUSTEXT":
+                    print(f"vehicle: {reply.text}", file=sys.stderr)
             time.sleep(max(period - (time.monotonic() - now), 0.0))
     except KeyboardInterrupt:
         pass
