@@ -1,0 +1,391 @@
+"""The MPC speed law: a receding-horizon QP on progress along the trajectory, the analytic law as fallback.
+
+Each 100 Hz step (see :mod:`mpc_teleop.laws.qp` for the problem itself):
+
+1. frame: everything is multiplied by the direction s, so the obstacle is ahead and reversing is a
+   negative speed, never constrained;
+2. reference: the operator's speed v_des is recovered from eq. (2) (v_des = (v_f - alpha v_f(k-1)) /
+   (1 - alpha)) and the filter predicted over the horizon, r_j = v_des + (v_f - v_des) alpha^(j-1);
+3. boundary b: progress from the current reference to where the test of eq. (14) with d_des starts
+   to hold, refined between the scan's last free point and its first hit against the obstacle point
+   found there, and shortened by how far the MAV runs ahead of its reference (tracking lag < 0);
+4. vectors q, l, u updated, the solver (OSQP by default, set up once, warm-started) solves;
+5. supervisor: the first input is flown unless the QP was not solved, returned non-finite values,
+   needed a slack above tolerance (infeasible), or the whole step overran its time budget; then the
+   analytic law decides in the same step (``fallback=True``), and the reason is counted and logged.
+
+The first input's acceleration and jerk bounds are enforced exactly on the speed sent (clipped to
+the first-input box), whatever the solver's tolerance. Progress is the trajectory time scaled by
+v_ref, so the speed this law outputs is the v_f of eq. (3) and its acceleration the controller's
+dmu * v_ref in eq. (6).
+
+Options (``ControllerConfig.mpc``, TOML table ``[mpc]``) are those of :class:`MpcParams`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from collections import Counter
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..obstacles import ellipsoid_norm_sq
+from ..params import ControllerConfig
+from ..stopping import stop_distance, stop_time
+from ..trajectory import Trajectory
+from .analytic import AnalyticLaw, stopping_distance
+from .base import LawInput, SpeedDecision, SpeedLaw
+from .qp import (
+    ProgressQp,
+    QpLimits,
+    QpVectors,
+    QpWeights,
+    build_qp,
+    constant_vectors,
+    cycle_vectors,
+    first_input_bounds,
+    horizon_steps,
+)
+from .solvers import OsqpSettings, QpSolver, make_solver
+
+log = logging.getLogger(__name__)
+
+
+def _number(obj: object, name: str, lo: float, hi: float, *, lo_open: bool = False) -> None:
+    value = getattr(obj, name)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"MpcParams.{name} = {value!r}: expected a number")
+    ok = math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
+    if not ok:
+        raise ConfigError(
+            f"MpcParams.{name} = {value!r}: allowed range is {'(' if lo_open else '['}{lo}, {hi}]"
+        )
+
+
+@dataclass(frozen=True)
+class MpcParams:
+    """Options of the MPC law (``ControllerConfig.mpc``).
+
+    Attributes:
+        solver: QP solver name: "osqp" (set up once, warm-started) or any installed qpsolvers name.
+        horizon: N, number of intervals of the horizon grid.
+        interval: length of every interval but the first (which is the control period t_s), s.
+        max_acceleration: a_max on the path acceleration, m/s^2 (None: a_stop of eq. 15).
+        max_jerk: j_max on the path jerk, m/s^3.
+        speed_weight: w_v, tracking of the filtered operator speed (eq. 2), per s per (m/s)^2.
+        acceleration_weight: w_a, per s per (m/s^2)^2.
+        jerk_weight: w_j, per s per (m/s^3)^2.
+        discount_time: tau_d, the tracking term at horizon time t weighs exp(-t / tau_d), s (see
+            :class:`~mpc_teleop.laws.qp.QpWeights`: without it the plan creeps to the boundary).
+        slack_price: M, linear price of the boundary and speed slacks (per m, per m/s).
+        horizon_margin: the horizon must last this many times the quickest stop from v_max.
+        terminal_margin: factor on the terminal coefficient c = D(v_max) / v_max.
+        position_tolerance: slack on the boundary accepted before the QP counts as infeasible, m.
+        speed_tolerance: slack on |v| <= v_max accepted before the QP counts as infeasible, m/s.
+        time_budget: a step that takes longer falls back to the analytic law, s.
+        eps_abs: OSQP absolute tolerance.
+        eps_rel: OSQP relative tolerance.
+        polish: OSQP solution polishing.
+        lag_compensation: shorten the boundary by how far the MAV runs ahead of its reference.
+        refine_points: points used to refine the admissible-region boundary between two scan points.
+    """
+
+    solver: str = "osqp"
+    horizon: int = 25
+    interval: float = 0.1
+    max_acceleration: float | None = None
+    max_jerk: float = 5.0
+    speed_weight: float = 10.0
+    acceleration_weight: float = 0.1
+    jerk_weight: float = 0.005
+    discount_time: float = 0.3
+    slack_price: float = 100.0
+    horizon_margin: float = 1.5
+    terminal_margin: float = 1.05
+    position_tolerance: float = 0.02
+    speed_tolerance: float = 0.02
+    time_budget: float = 0.004
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
+    polish: bool = True
+    lag_compensation: bool = True
+    refine_points: int = 11
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.solver, str):
+            raise ConfigError(f"MpcParams.solver = {self.solver!r}: expected a string")
+        for name in ("horizon", "refine_points"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 2 <= value <= 500:
+                raise ConfigError(f"MpcParams.{name} = {value!r}: expected an integer in [2, 500]")
+        _number(self, "interval", 0.0, 2.0, lo_open=True)
+        if self.max_acceleration is not None:
+            _number(self, "max_acceleration", 0.0, 50.0, lo_open=True)
+        _number(self, "max_jerk", 0.0, 1000.0, lo_open=True)
+        for name in ("speed_weight", "acceleration_weight", "jerk_weight", "discount_time", "slack_price"):
+            _number(self, name, 0.0, 1e6, lo_open=True)
+        _number(self, "horizon_margin", 1.0, 10.0)
+        _number(self, "terminal_margin", 1.0, 10.0)
+        _number(self, "position_tolerance", 0.0, 1.0)
+        _number(self, "speed_tolerance", 0.0, 1.0)
+        _number(self, "time_budget", 0.0, 1.0, lo_open=True)
+        _number(self, "eps_abs", 1e-10, 1.0)
+        _number(self, "eps_rel", 0.0, 1.0)
+        for name in ("polish", "lag_compensation"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"MpcParams.{name} = {getattr(self, name)!r}: expected true or false")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> MpcParams:
+        """From the ``[mpc]`` table; unknown keys are errors."""
+        known = {f.name for f in fields(cls)}
+        for key in data:
+            if key not in known:
+                raise ConfigError(f"unknown key 'mpc.{key}' (known: {', '.join(sorted(known))})")
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class MpcStep:
+    """What the MPC computed at its last step (for tests, benchmarks and plots).
+
+    Attributes:
+        vectors: the QP vectors of the step.
+        boundary: b, progress to the admissible region's end used, m (inf: none).
+        speed0: v_0 in the direction frame, m/s.
+        previous_acceleration: a_prev in the direction frame, m/s^2.
+        reference: r at the nodes, direction frame, m/s.
+        x: the solver's decision vector (nan if not solved).
+        iterations: solver iterations.
+        solve_time: s.
+        status: the solver's status.
+    """
+
+    vectors: QpVectors
+    boundary: float
+    speed0: float
+    previous_acceleration: float
+    reference: np.ndarray
+    x: np.ndarray
+    iterations: int
+    solve_time: float
+    status: str
+
+
+class MpcLaw(SpeedLaw):
+    """Receding-horizon QP on progress, with the analytic law (eqs. 15-16) as fallback.
+
+    Args:
+        config: controller parameters; the MPC's options are ``config.mpc`` (:class:`MpcParams`).
+        trajectory: the reference trajectory.
+        solver: a solver object to use instead of ``MpcParams.solver`` (set up here).
+    """
+
+    name = "mpc"
+
+    def __init__(
+        self, config: ControllerConfig, trajectory: Trajectory, solver: QpSolver | None = None
+    ) -> None:
+        super().__init__(config, trajectory)
+        self.params = MpcParams.from_dict(dict(config.mpc))
+        p = self.params
+        av, spd = config.avoidance, config.speed
+        a_max = p.max_acceleration if p.max_acceleration is not None else av.braking_acceleration
+        self.steps = horizon_steps(config.timestep, p.interval, p.horizon)
+        needed = p.horizon_margin * stop_time(spd.max_speed, a_max, p.max_jerk)
+        if float(np.sum(self.steps)) + 1e-9 < needed:
+            raise ConfigError(
+                f"MPC horizon {float(np.sum(self.steps)):.2f} s (mpc.horizon = {p.horizon} x mpc.interval = "
+                f"{p.interval} s) is shorter than {p.horizon_margin} x the quickest stop from v_max "
+                f"({needed:.2f} s): raise mpc.horizon or mpc.interval"
+            )
+        self.limits = QpLimits(
+            max_speed=spd.max_speed,
+            max_acceleration=a_max,
+            max_jerk=p.max_jerk,
+            terminal_coefficient=p.terminal_margin
+            * stop_distance(spd.max_speed, a_max, p.max_jerk)
+            / spd.max_speed,
+        )
+        self.weights = QpWeights(
+            speed=p.speed_weight,
+            acceleration=p.acceleration_weight,
+            jerk=p.jerk_weight,
+            discount_time=p.discount_time,
+            slack_position=p.slack_price,
+            slack_speed=p.slack_price,
+        )
+        self.qp: ProgressQp = build_qp(self.steps, self.weights, self.limits)
+        self.solver: QpSolver = solver or make_solver(
+            p.solver,
+            osqp=OsqpSettings(
+                eps_abs=p.eps_abs, eps_rel=p.eps_rel, polish=p.polish, time_limit=p.time_budget
+            ),
+        )
+        alpha = spd.filter_alpha
+        self._decay = alpha ** (np.round(self.qp.times / config.timestep) - 1.0)
+        self._scale = trajectory.timestep * spd.reference_speed  # progress per index, m
+        self._vectors = cycle_vectors(
+            self.qp, 0.0, 0.0, np.zeros(self.qp.n), math.inf, constant_vectors(self.qp)
+        )
+        self.solver.setup(self.qp, self._vectors)
+        self.fallback = AnalyticLaw(config, trajectory)
+        self.fallbacks: Counter[str] = Counter()
+        self.last: MpcStep | None = None
+        self._last_previous: float | None = None
+
+    def reset(self) -> None:
+        """Forget the previous step (the acceleration estimate restarts from zero)."""
+        self._last_previous = None
+        self.fallback.reset()
+        self.last = None
+
+    # ------------------------------------------------------------------------------------------
+    def boundary(self, inp: LawInput) -> float:
+        """b: progress from the current reference to the admissible region's end, m (inf if none).
+
+        The scan's first hit is refined between it and the last free point before it, against the
+        obstacle point h_obs found at the hit (eq. 14 evaluated exactly on the path there), then
+        shortened by the MAV's lead over its reference when it runs ahead (tracking lag < 0).
+        """
+        scan = inp.scan
+        if not scan.found:
+            return math.inf
+        av = self.config.avoidance
+        i_hit = float(scan.index)
+        i_free = float(scan.free_index)
+        i_b = i_hit
+        if math.isfinite(i_free) and abs(i_hit - i_free) > 1e-9 and np.all(np.isfinite(scan.obstacle)):
+            idx = np.linspace(i_free, i_hit, self.params.refine_points)
+            pts = self._positions(idx)
+            m = ellipsoid_norm_sq(scan.obstacle[None, :] - pts, av.desired_distance, av.vertical_ratio)
+            inside = np.flatnonzero(m <= 1.0)
+            if inside.size and inside[0] > 0:
+                k = int(inside[0])
+                r0, r1 = math.sqrt(m[k - 1]), math.sqrt(m[k])
+                w = (r0 - 1.0) / (r0 - r1) if r0 > r1 else 1.0
+                i_b = float(idx[k - 1] + w * (idx[k] - idx[k - 1]))
+            elif inside.size:
+                i_b = i_free
+        b = abs(i_b - inp.index) * self._scale
+        if self.params.lag_compensation and math.isfinite(inp.tracking_lag):
+            b += min(inp.tracking_lag, 0.0)
+        return max(b, 0.0)
+
+    def _positions(self, idx: np.ndarray) -> np.ndarray:
+        tr = self.trajectory
+        i = np.clip(idx, 0.0, float(tr.n))
+        k = np.minimum(i.astype(int), tr.n - 1)
+        w = (i - k)[:, None]
+        return tr.position[k] + w * (tr.position[k + 1] - tr.position[k])
+
+    def problem(self, inp: LawInput) -> tuple[QpVectors, float, float, float, np.ndarray]:
+        """The QP vectors of this step and the values they came from (direction frame):
+        (vectors, b, v_0, a_prev, r)."""
+        s = inp.direction
+        ts = self.config.timestep
+        vmax = self.limits.max_speed
+        v0 = float(np.clip(s * inp.previous_speed, -vmax, vmax))
+        if self._last_previous is not None:
+            a_prev = s * (inp.previous_speed - self._last_previous) / ts
+        else:
+            a_prev = 0.0
+        alpha = self.config.speed.filter_alpha
+        if alpha < 1.0:
+            v_op = (inp.filtered_speed - alpha * inp.previous_speed) / (1.0 - alpha)
+        else:
+            v_op = inp.filtered_speed
+        v_op = float(np.clip(v_op, -vmax, vmax))
+        reference = s * (v_op + (inp.filtered_speed - v_op) * self._decay)
+        b = self.boundary(inp)
+        vectors = cycle_vectors(self.qp, v0, a_prev, reference, b, self._vectors)
+        return vectors, b, v0, a_prev, reference
+
+    def step(self, inp: LawInput) -> SpeedDecision:
+        """The MPC's speed for this step, or the analytic law's when the MPC fails; never raises."""
+        t0 = time.perf_counter()
+        try:
+            decision = self._step(inp, t0)
+        except Exception as exc:  # failure is data inside the step
+            decision = self._fall_back(inp, f"error: {exc!r}", t0)
+        self._last_previous = float(inp.previous_speed)
+        return decision
+
+    def _step(self, inp: LawInput, t0: float) -> SpeedDecision:
+        vectors, b, v0, a_prev, reference = self.problem(inp)
+        res = self.solver.solve(vectors)
+        self.last = MpcStep(
+            vectors, b, v0, a_prev, reference, res.x, res.iterations, res.solve_time, res.status
+        )
+        qp = self.qp
+        p = self.params
+        if not res.found:
+            return self._fall_back(inp, f"QP not solved ({res.status})", t0)
+        x = res.x
+        if not np.all(np.isfinite(x)):
+            return self._fall_back(inp, "QP returned non-finite values", t0)
+        e_p, e_v = x[qp.col_slack_position], x[qp.col_slack_speed]
+        if e_p > p.position_tolerance:
+            return self._fall_back(
+                inp, f"infeasible: cannot stop before the boundary ({e_p:.3f} m short)", t0
+            )
+        if e_v > p.speed_tolerance:
+            return self._fall_back(inp, f"infeasible: speed bound exceeded by {e_v:.3f} m/s", t0)
+        elapsed = time.perf_counter() - t0
+        if elapsed > p.time_budget:
+            return self._fall_back(inp, f"deadline: step took {elapsed * 1e3:.2f} ms", t0)
+        s = inp.direction
+        ts = self.config.timestep
+        lo, hi = first_input_bounds(a_prev, self.limits.max_acceleration, self.limits.max_jerk, ts)
+        u0 = float(np.clip(x[0], lo, hi))
+        v1 = float(np.clip(v0 + u0 * ts, -self.limits.max_speed, self.limits.max_speed))
+        u0 = (v1 - v0) / ts
+        active = False
+        if math.isfinite(b):
+            pos, speeds, _ = qp.plan(x)
+            margin = np.append(b - pos, b - pos[-1] - self.limits.terminal_coefficient * speeds[-1]) + e_p
+            active = bool(np.any(margin < 5e-3))
+        if active and abs(v1) < self.config.speed.stabilize_below:
+            status, reason = "hold", f"holding before the obstacle ({b:.2f} m of progress left)"
+        elif active:
+            status, reason = "braking", f"plan limited by the obstacle {b:.2f} m ahead along the path"
+        else:
+            status, reason = "free", "no obstacle limits the plan"
+        av = self.config.avoidance
+        d_stop = stopping_distance(
+            inp.mav_speed, av.braking_acceleration, av.activation_distance, av.desired_distance
+        )
+        return SpeedDecision(
+            speed=s * v1,
+            acceleration=s * u0,
+            avoidance_active=active,
+            stopping_distance=d_stop,
+            status=status,
+            reason=reason,
+            law=self.name,
+            fallback=False,
+            solve_time=res.solve_time,
+        )
+
+    def _fall_back(self, inp: LawInput, why: str, t0: float) -> SpeedDecision:
+        kind = why.split(":")[0].split(" (")[0]
+        self.fallbacks[kind] += 1
+        if self.fallbacks[kind] == 1:
+            log.warning("MPC fell back to the analytic law: %s", why)
+        else:
+            log.debug("MPC fell back to the analytic law: %s", why)
+        d = self.fallback.step(inp)
+        return dataclasses.replace(
+            d,
+            status="fallback",
+            reason=f"MPC {why}; analytic law: {d.status}, {d.reason}",
+            law=self.fallback.name,
+            fallback=True,
+            solve_time=time.perf_counter() - t0,
+        )
