@@ -343,10 +343,17 @@ class RosbridgeServer:
             self._ready.set()
             await self._stop
             self._loop = None
-            server.close()
-            for c in list(self._clients.values()):
-                with contextlib.suppress(Exception):
-                    await asyncio.wait_for(c.ws.close(1001, "ground station stopping"), 1.0)
+            # a graceful close for every client, briefly; then cut whoever did not answer
+            clients = list(self._clients.values())
+            closing = [asyncio.ensure_future(c.ws.close(1001, "ground station stopping")) for c in clients]
+            if closing:
+                await asyncio.wait(closing, timeout=0.5)
+            for c in clients:
+                if c.ws.transport is not None:
+                    c.ws.transport.abort()
+            server.close(close_connections=False)
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(server.wait_closed(), 1.0)
 
     # --- connections -----------------------------------------------------------------------------
     def _admit(self, connection: ServerConnection, request: Any) -> Any:

@@ -87,7 +87,9 @@ class PageServer:
             raise GroundStationError(f"cannot serve the page on {host}:{port}: {exc}") from exc
         self.httpd.daemon_threads = True
         self.port = int(self.httpd.server_address[1])
-        self._thread = threading.Thread(target=self.httpd.serve_forever, name="gui-http", daemon=True)
+        self._thread = threading.Thread(
+            target=self.httpd.serve_forever, kwargs={"poll_interval": 0.1}, name="gui-http", daemon=True
+        )
 
     def start(self) -> int:
         self._thread.start()

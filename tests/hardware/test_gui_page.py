@@ -7,6 +7,7 @@ the test's temporary directory.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import threading
@@ -16,7 +17,8 @@ import pytest
 
 from hardware.gui import GroundStation, GroundStationConfig, LiveOperator, RealtimePacer
 from hardware.sim import scenarios
-from hardware.sim.runner import Simulation
+from hardware.sim.runner import Simulation, TruthField
+from hardware.sim.scenarios import field_region
 from mpc_teleop.params import ControllerConfig
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -36,11 +38,18 @@ pytestmark = pytest.mark.skipif(
 )
 
 
+@functools.cache
+def _wall():
+    """The wall mission and a coarse ground-truth map of it (built once: the EDT is the slow part)."""
+    sc = scenarios.get("wall")
+    return sc, TruthField(sc.world, field_region(sc.trajectory, sc.world), resolution=0.2)
+
+
 class Mission:
     """A wall mission paced at ``speedup`` times real time in a thread, with a ground station."""
 
     def __init__(self, duration: float, speedup: float, interactive: bool = False) -> None:
-        self.scenario = dataclasses.replace(scenarios.get("wall"), duration=duration)
+        self.scenario = dataclasses.replace(_wall()[0], duration=duration)
         self.config = ControllerConfig()
         self.operator = LiveOperator() if interactive else None
         self.station = GroundStation(
@@ -63,6 +72,7 @@ class Mission:
         self.sim = Simulation(
             self.scenario,
             self.config,
+            field_provider=_wall()[1],
             sinks=[self.station.sink, record, RealtimePacer(self.config.timestep, speedup)],
             operator=self.operator,
         )
@@ -204,8 +214,14 @@ def test_on_screen_controls_fly_only_with_the_token(browser) -> None:
         page.click("#btn-stop")
         page.wait_for_timeout(400)
         assert op(0.0).speed == 0.0
+        page.click("#btn-fwd")
+        page.wait_for_timeout(300)
+        assert op(0.0).speed == pytest.approx(0.25)
         page.close()
         locked.close()
         # the page is gone: after the dead-man timeout the operator input is a stop
-        page = None
+        import time
+
+        time.sleep(mission.station.config.deadman_timeout + 0.3)
+        assert op(0.0).speed == 0.0
     assert mission.error is None
