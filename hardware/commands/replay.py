@@ -55,9 +55,16 @@ def compare_table(recorded: dict[str, Any], replayed: dict[str, Any], laws: tupl
 
 
 def replay(
-    log_path: Path, law: str, scenario_name: str | None = None, progress: bool = False
+    log_path: Path,
+    law: str,
+    scenario_name: str | None = None,
+    progress: bool = False,
+    field_provider: Any = None,
 ) -> tuple[Any, Any]:
-    """Re-fly a log with ``law``; returns (the log read back, the new flight's SimResult)."""
+    """Re-fly a log with ``law``; returns (the log read back, the new flight's SimResult).
+
+    ``field_provider`` replaces the distance field (default: the kind the mission flew on,
+    ground truth or the perceived map)."""
     from hardware.logs import LogError, read_log
     from hardware.sim import scenarios
     from hardware.sim.runner import SimOptions, Simulation
@@ -84,8 +91,10 @@ def replay(
 
     scenario = dataclasses.replace(scenario, duration=duration)
     seed = int(m.get("seed") or 0)
-    perceived = None
-    if (m.get("options") or {}).get("map") == "perceived":  # the map built online, as in the mission
+    perceived = field_provider
+    if (
+        perceived is None and (m.get("options") or {}).get("map") == "perceived"
+    ):  # the map built online, as in the mission
         from hardware.sim.camera import perceived_map
 
         perceived = perceived_map(scenario, seed=seed)

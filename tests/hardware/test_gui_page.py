@@ -170,7 +170,7 @@ def test_four_areas_show_the_telemetry_and_screenshots(browser, tmp_path: Path) 
 
 
 def test_page_reconnects_after_the_server_restarts(browser) -> None:
-    with Mission(duration=6.0, speedup=1.0) as mission:
+    with Mission(duration=4.0, speedup=1.0) as mission:
         page = browser.new_page(viewport={"width": 844, "height": 390})
         page.goto(mission.page_url)
         page.wait_for_function("document.getElementById('link').dataset.value === 'ok'", timeout=15000)
@@ -189,7 +189,7 @@ def test_page_reconnects_after_the_server_restarts(browser) -> None:
 
 
 def test_on_screen_controls_fly_only_with_the_token(browser) -> None:
-    with Mission(duration=8.0, speedup=1.0, interactive=True) as mission:
+    with Mission(duration=6.0, speedup=1.0, interactive=True) as mission:
         op = mission.operator
         locked = browser.new_page(viewport={"width": 390, "height": 844})
         locked.goto(mission.page_url)
