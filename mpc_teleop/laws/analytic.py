@@ -1,25 +1,33 @@
 """The paper's speed filter and early-braking law, eqs. (15)-(16) (section III).
 
 Given the MAV speed v_c and the distance d_mav_obs from the MAV to the obstacle found along the
-path ahead:
+path ahead, the printed law is:
 
 * d_stop = max(v_c^2 / (2 a_stop), d_act - d_des)                          (eq. 15)
 * d_mav_obs > d_stop + d_des: v_f unchanged;
-* d_des < d_mav_obs <= d_stop + d_des: v_f = s (v_c - v_c^2 t_s / (2 d_stop))  (eq. 16),
-  never faster than the operator asks;
+* d_des < d_mav_obs <= d_stop + d_des: v_f = s (v_c - v_c^2 t_s / (2 d_stop))  (eq. 16);
 * d_mav_obs <= d_des: v_f = 0.
 
-Two readings of the printed law are ours (``AvoidanceParams.literal_eq16 = False``, the default):
+Eq. (16) is one step of a constant deceleration a = v_c^2 / (2 d_stop) from the speed the MAV has
+now. Taken literally (``AvoidanceParams.literal_eq16 = True``) it misbehaves on a real vehicle:
 
-* v_c in eqs. (15)-(16) is min(|v_k|, |v_f(k-1)|). Taken literally (|v_k| alone), each step only
-  asks for a speed a hair under the one the MAV has *now*; a vehicle that lags its reference (any
-  real one) then never accumulates braking and arrives at d_des near full speed.
-* d_stop in eq. (16) is the braking distance left, min(d_stop(k), d_mav_obs - d_des). With the fixed
-  d_stop of eq. (15) the speed only decays exponentially (v' = -v^2 / (2 d_stop)), still about
-  0.6 v_0 when d_des is reached, where the hard stop v_f = 0 takes over. With the distance left, (16)
-  is the constant deceleration that comes to rest exactly at d_des.
+* each step asks for a speed a hair under the MAV's *current* speed, so a vehicle that lags its
+  reference never accumulates braking and reaches d_des near full speed, where the hard stop
+  v_f = 0 takes over (late, hard braking above a_stop);
+* with the fixed d_stop the speed only decays exponentially, v' = -v^2 / (2 d_stop);
+* from rest inside the zone (v_c = 0) it allows no speed at all: the MAV is stuck short of d_des.
 
-``literal_eq16 = True`` restores the printed law; the braking benchmark compares both.
+By default (``literal_eq16 = False``) the law is the closed form of the same braking: the speed
+envelope of Fig. 2, the largest speed from which a constant deceleration a_env still comes to rest
+at d_des,
+
+    v_f = s min(|v_f|, sqrt(2 a_env (d_mav_obs - d_des))),  a_env = min(a_stop, v_max^2 / (2 (d_act - d_des))),
+
+which is eq. (16) integrated (dv/dt = -v^2 / (2 (d_mav_obs - d_des)) along it). Entering at v_max the
+envelope starts exactly at d_act (the early-braking profile v1 of Fig. 2); when a_stop binds it
+starts at d_stop + d_des with v_max^2 / (2 a_stop) = d_stop (profile v2). It depends on the distance
+only, so it neither stalls where the trajectory itself is slow (corners, ramps) nor traps a MAV at
+rest, and it never exceeds a_stop. The braking benchmark compares both.
 """
 
 from __future__ import annotations
@@ -41,8 +49,20 @@ def braking_speed(mav_speed: float, stop_distance: float, timestep: float) -> fl
     return max(mav_speed - mav_speed**2 * timestep / (2.0 * stop_distance), 0.0)
 
 
+def envelope_deceleration(
+    max_speed: float, braking_acceleration: float, activation: float, desired: float
+) -> float:
+    """a_env = min(a_stop, v_max^2 / (2 (d_act - d_des))), m/s^2."""
+    return min(braking_acceleration, max_speed**2 / (2.0 * (activation - desired)))
+
+
+def envelope_speed(distance_left: float, deceleration: float) -> float:
+    """sqrt(2 a_env (d_mav_obs - d_des)): the fastest speed that still stops at d_des, m/s."""
+    return math.sqrt(2.0 * deceleration * max(distance_left, 0.0))
+
+
 class AnalyticLaw(SpeedLaw):
-    """Eqs. (15)-(16)."""
+    """Eqs. (15)-(16): the closed-form envelope by default, the printed step with ``literal_eq16``."""
 
     name = "analytic"
 
@@ -55,31 +75,36 @@ class AnalyticLaw(SpeedLaw):
             return SpeedDecision(
                 inp.filtered_speed, None, False, d_stop, "free", "no obstacle within reach", self.name
             )
-        if scan.mav_distance > av.desired_distance:
-            if av.literal_eq16:
-                v = braking_speed(vc, d_stop, self.config.timestep)
-            else:
-                v_now = min(vc, abs(inp.previous_speed))
-                left = min(d_stop, scan.mav_distance - av.desired_distance)
-                v = braking_speed(v_now, left, self.config.timestep)
-            speed = inp.direction * min(abs(inp.filtered_speed), v)
-            if math.copysign(1.0, inp.filtered_speed) != inp.direction:
-                speed = inp.filtered_speed
+        if scan.mav_distance <= av.desired_distance:
             return SpeedDecision(
-                speed,
+                0.0,
                 None,
                 True,
                 d_stop,
-                "braking",
-                f"obstacle {scan.mav_distance:.2f} m ahead, braking over {d_stop:.2f} m (eq. 16)",
+                "hold",
+                f"obstacle {scan.mav_distance:.2f} m ahead, within d_des",
                 self.name,
             )
+        if av.literal_eq16:
+            cap = braking_speed(vc, d_stop, self.config.timestep)
+        else:
+            a_env = envelope_deceleration(
+                self.config.speed.max_speed,
+                av.braking_acceleration,
+                av.activation_distance,
+                av.desired_distance,
+            )
+            cap = envelope_speed(scan.mav_distance - av.desired_distance, a_env)
+        limited = abs(inp.filtered_speed) > cap
+        speed = math.copysign(min(abs(inp.filtered_speed), cap), inp.filtered_speed)
         return SpeedDecision(
-            0.0,
+            speed,
             None,
-            True,
+            limited,
             d_stop,
-            "hold",
-            f"obstacle {scan.mav_distance:.2f} m ahead, within d_des",
+            "braking" if limited else "free",
+            f"obstacle {scan.mav_distance:.2f} m ahead, speed limited to {cap:.2f} m/s (eq. 16)"
+            if limited
+            else f"obstacle {scan.mav_distance:.2f} m ahead, operator slower than the braking envelope",
             self.name,
         )

@@ -47,8 +47,8 @@ def test_three_regimes(literal, straight_trajectory):
     if literal:
         assert braking.speed == pytest.approx(1 - 0.01 / 3.6)  # eq. (16) with d_stop = 1.8
     else:
-        # distance left 2.5 - 1.2 = 1.3 m < 1.8 m: 1 - 0.01 / 2.6
-        assert braking.speed == pytest.approx(1 - 0.01 / 2.6)
+        # a_env = min(1, 1 / (2 * 1.8)) = 0.2778; left 1.3 m: sqrt(2 * 0.2778 * 1.3) = 0.8498
+        assert braking.speed == pytest.approx(np.sqrt(2 / 3.6 * 1.3))
     hold = law.step(_input(1.1))
     assert hold.speed == 0.0 and hold.status == "hold"
 
@@ -57,6 +57,24 @@ def test_never_faster_than_the_operator(straight_trajectory):
     law = AnalyticLaw(ControllerConfig(), straight_trajectory)
     d = law.step(_input(2.5, vf=0.3, vc=1.0, previous=1.0))
     assert d.speed == pytest.approx(0.3)
+
+
+def test_envelope_starts_at_d_act_at_full_speed_and_lets_a_mav_at_rest_creep_on(straight_trajectory):
+    law = AnalyticLaw(ControllerConfig(), straight_trajectory)
+    # at d_mav_obs = d_act the envelope equals v_max: no speed jump when braking begins
+    assert law.step(_input(3.0 - 1e-9)).speed == pytest.approx(1.0)
+    # a MAV at rest 2 m from the obstacle may still approach d_des (the printed law would trap it)
+    at_rest = law.step(_input(2.0, vf=0.3, vc=0.0, previous=0.0))
+    assert at_rest.speed == pytest.approx(0.3)
+    literal = AnalyticLaw(ControllerConfig(avoidance=AvoidanceParams(literal_eq16=True)), straight_trajectory)
+    assert literal.step(_input(2.0, vf=0.3, vc=0.0, previous=0.0)).speed == 0.0
+
+
+def test_envelope_uses_a_stop_when_the_activation_zone_is_short(straight_trajectory):
+    cfg = ControllerConfig(avoidance=AvoidanceParams(activation_distance=1.5, desired_distance=1.2))
+    law = AnalyticLaw(cfg, straight_trajectory)
+    # a_env = min(1, 1 / 0.6) = 1 = a_stop; d_stop = 0.5 m: left 0.32 m -> sqrt(0.64) = 0.8
+    assert law.step(_input(1.52)).speed == pytest.approx(0.8)
 
 
 def test_ours_accumulates_braking_when_the_mav_lags(straight_trajectory):
