@@ -126,6 +126,12 @@ class Controller:
         self.law = law
 
     # ------------------------------------------------------------------------------------------
+    def reanchor(self, position: FloatArray) -> float:
+        """Move the progress index to the trajectory point closest to ``position`` (within 2 m of
+        path around the current index), e.g. after a hold away from the reference; returns it."""
+        self.index = self._project(np.asarray(position, dtype=float), self.index)
+        return self.index
+
     def _project(self, position: FloatArray, around: float) -> float:
         """Fractional index of the trajectory point closest to ``position`` within +-2 m of path."""
         tr = self.trajectory

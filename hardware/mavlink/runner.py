@@ -546,7 +546,7 @@ class OnboardRunner:
         elif st is State.POSE_HOLD and not fs.pose_lost:
             self.mission.request(self._resume, now, "position telemetry back")
             if self._resume is State.TELEOP and self.pose is not None:
-                self.controller.index = self.controller._project(self.pose.position, self.controller.index)
+                self.controller.reanchor(self.pose.position)
         elif st is State.POSE_HOLD and fs.land:
             self._failsafe("pose lost too long: autopilot landing")
             self.mission.request(State.FAILSAFE_LAND, now, "no pose: land")
