@@ -62,7 +62,7 @@ TELEMETRY_FIELDS: dict[str, str] = {
     "reference_position": "xi_r, eq. (4), m",
     "avoidance_active": "the collision filter is limiting the speed",
     "emergency": "closer than d_safe: emergency stabilisation",
-    "status": "free | braking | hold | emergency | stopping | fallback",
+    "status": "free, braking, hold, emergency, stopping or fallback",
     "reason": "why the speed is limited (empty when free)",
     "law": "the law that decided the step (analytic, mpc, supervisor)",
     "fallback": "the configured law failed this step and the fallback decided",
