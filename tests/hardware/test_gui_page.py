@@ -125,7 +125,7 @@ def _shots_dir(tmp_path: Path) -> Path:
 
 def test_four_areas_show_the_telemetry_and_screenshots(browser, tmp_path: Path) -> None:
     shots = _shots_dir(tmp_path)
-    with Mission(duration=16.0, speedup=2.0) as mission:
+    with Mission(duration=16.0, speedup=3.0) as mission:
         pages = {}
         for name, (w, h) in VIEWPORTS.items():
             page = browser.new_page(viewport={"width": w, "height": h}, device_scale_factor=1)
