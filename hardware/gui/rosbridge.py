@@ -305,8 +305,13 @@ class RosbridgeServer:
         """Close every connection and end the thread."""
         loop, fut = self._loop, self._stop
         if loop is not None and fut is not None and not loop.is_closed():
+
+            def finish() -> None:
+                if not fut.done():
+                    fut.set_result(None)
+
             with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(lambda: fut.done() or fut.set_result(None))
+                loop.call_soon_threadsafe(finish)
         if self._thread is not None:
             self._thread.join(timeout)
         self._loop = None
@@ -464,7 +469,8 @@ class RosbridgeServer:
         if len(client.advertised) >= self.config.max_subscriptions:
             self._refuse(client, "too many advertised topics", msg.get("id"))
             return
-        type_ = msg.get("type") if isinstance(msg.get("type"), str) else ""
+        given = msg.get("type")
+        type_ = given if isinstance(given, str) else ""
         client.advertised[topic] = type_
         if known is None:
             self._topics[topic] = _Topic(topic, type_)
