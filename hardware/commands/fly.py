@@ -59,6 +59,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pose-hold-time", type=float, default=2.0, help="then land after, s (default 2)")
     p.add_argument("--system", type=int, default=1, help="the vehicle's MAVLink system id (default 1)")
     p.add_argument("--out", type=Path, default=None, help="write fly_summary.json and fly_series.csv here")
+    from hardware import gui
+
+    gui.add_arguments(p)
 
 
 class GroundTruthMap:
@@ -157,7 +160,19 @@ def run(args: argparse.Namespace) -> int:
     except MavlinkError as exc:
         print(f"mpc-teleop fly: error: {exc}", file=sys.stderr)
         return 2
-    runner = OnboardRunner(link, trajectory, cfg, field, operator, params, operator_links=extra)
+    from hardware import gui
+
+    station = gui.start(args, trajectory, cfg, name="fly")
+    runner = OnboardRunner(
+        link,
+        trajectory,
+        cfg,
+        field,
+        operator,
+        params,
+        operator_links=extra,
+        sinks=(station.sink,) if station is not None else (),
+    )
 
     def stop(_sig: int, _frame: object) -> None:
         if runner.stop_requested:
@@ -176,6 +191,8 @@ def run(args: argparse.Namespace) -> int:
         link.close()
         for x in extra:
             x.close()
+        if station is not None:
+            station.stop()
     if code == 0 and summary["final_state"] != "landed":
         code = 3
     if args.out is not None:

@@ -184,6 +184,7 @@ class OnboardRunner:
         estimator: Callable[[float], VehicleState | None] | None = None,
         operator_links: tuple[Link, ...] = (),
         listeners: tuple[Callable[[Event], None], ...] = (),
+        sinks: tuple[Callable[[float, VehicleState, Any, AttitudeCommand], None], ...] = (),
     ) -> None:
         self.link = link
         self.trajectory = trajectory
@@ -193,6 +194,7 @@ class OnboardRunner:
         self.p = params or RunnerParams()
         self.estimator = estimator
         self.operator_links = operator_links
+        self.sinks = sinks  # telemetry consumers (ground station, logs): sink(t, state, diagnostics, command)
         self.controller = Controller(trajectory, config)
         self.monitor = FailsafeMonitor(self.p.failsafe)
         self.mission = Mission(
@@ -624,6 +626,8 @@ class OnboardRunner:
             op = sample.value
             self._last_op = op
         out = self.controller.step(state, op, self.field_source.update(self._now), now=self._now)
+        for sink in self.sinks:
+            sink(self._now, state, out.diagnostics, out.command)
         return out.command, out.diagnostics
 
     def _begin_landing(self, why: str) -> None:
