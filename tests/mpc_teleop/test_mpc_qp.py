@@ -1,0 +1,157 @@
+"""The progress QP: hand-worked dynamics, incremental update, and the plan against IPOPT."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mpc_teleop.laws.base import LawInput
+from mpc_teleop.laws.mpc import MpcLaw
+from mpc_teleop.laws.qp import (
+    QpLimits,
+    QpWeights,
+    build_qp,
+    constant_vectors,
+    cycle_vectors,
+    dynamics_maps,
+    first_input_bounds,
+    horizon_steps,
+    violation,
+)
+from mpc_teleop.laws.reference_nlp import solve_reference
+from mpc_teleop.laws.solvers import make_solver
+from mpc_teleop.obstacles import PathScanner
+from mpc_teleop.params import ControllerConfig
+from tests.conftest import field_of, straight, wall_world
+
+LIMITS = QpLimits(max_speed=1.0, max_acceleration=1.0, max_jerk=5.0, terminal_coefficient=0.6)
+
+
+def test_dynamics_maps_by_hand():
+    # dt = (0.01, 0.1): v_1 = v0 + 0.01 u0, v_2 = v_1 + 0.1 u1; p_1 = 0.01 v0 + 0.00005 u0,
+    # p_2 = p_1 + 0.1 v_1 + 0.005 u1 = 0.11 v0 + (0.00005 + 0.001) u0 + 0.005 u1
+    t, sv, spm = dynamics_maps(np.array([0.01, 0.1]))
+    assert t == pytest.approx([0.01, 0.11])
+    assert sv == pytest.approx(np.array([[0.01, 0.0], [0.01, 0.1]]))
+    assert spm == pytest.approx(np.array([[0.00005, 0.0], [0.00105, 0.005]]))
+
+
+def test_sparse_rows_reproduce_the_condensed_dynamics():
+    qp = build_qp(horizon_steps(0.01, 0.1, 8), QpWeights(), LIMITS)
+    rng = np.random.default_rng(3)
+    u = rng.uniform(-1, 1, qp.n)
+    v0 = 0.7
+    v = v0 + qp.speed_map @ u
+    p = v0 * qp.times + qp.position_map @ u
+    z = np.concatenate([u, v, p, [0.0, 0.0]])
+    vec = cycle_vectors(qp, v0, 0.0, np.zeros(qp.n), math.inf)
+    az = qp.A @ z
+    dyn = qp.rows_dynamics
+    assert az[dyn] == pytest.approx(vec.lower[dyn], abs=1e-12)
+    assert az[dyn] == pytest.approx(vec.upper[dyn], abs=1e-12)
+
+
+def test_first_input_bounds_are_never_empty():
+    assert first_input_bounds(0.0, 1.0, 5.0, 0.01) == pytest.approx((-0.05, 0.05))
+    assert first_input_bounds(3.0, 1.0, 5.0, 0.01) == pytest.approx((1.0, 1.0))  # after a switch
+    assert first_input_bounds(-0.98, 1.0, 5.0, 0.01) == pytest.approx((-1.0, -0.93))
+
+
+@settings(derandomize=True, max_examples=30, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(-1, 1),
+            st.floats(-1, 1),
+            st.floats(-1, 1),
+            st.one_of(st.just(math.inf), st.floats(0, 5)),
+        ),
+        min_size=2,
+        max_size=5,
+    )
+)
+def test_incremental_update_equals_a_full_rebuild(cycles):
+    qp = build_qp(horizon_steps(0.01, 0.1, 10), QpWeights(), LIMITS)
+    vec = constant_vectors(qp)
+    for v0, a_prev, r, b in cycles:
+        ref = np.full(qp.n, r)
+        cycle_vectors(qp, v0, a_prev, ref, b, vec)  # in place, over the previous cycle
+        fresh = cycle_vectors(qp, v0, a_prev, ref, b)
+        assert np.array_equal(vec.q, fresh.q)
+        assert np.array_equal(vec.lower, fresh.lower) and np.array_equal(vec.upper, fresh.upper)
+    again = build_qp(horizon_steps(0.01, 0.1, 10), QpWeights(), LIMITS)
+    assert (again.P != qp.P).nnz == 0 and (again.A != qp.A).nnz == 0
+
+
+# ---------------------------------------------------------------------------------- against IPOPT
+@pytest.fixture(scope="module")
+def setting():
+    tr = straight()
+    world = wall_world()
+    field = field_of(world)
+    cfg = ControllerConfig(law="mpc")
+    scanner = PathScanner(tr, cfg.avoidance, cfg.speed.max_speed)
+    return tr, field, cfg, scanner
+
+
+def law_input(tr, scanner, field, x, speed, prev_speed, operator, lag=0.0):
+    index = float(tr.index_at_arc_length(x))
+    pos = tr.sample(index)[0] - np.array([lag, 0.0, 0.0])
+    scan = scanner.scan(index, 1, field, pos)
+    vf = 0.95 * prev_speed + 0.05 * operator
+    return LawInput(0.0, vf, 1, speed, speed, index, scan, prev_speed, pos, lag)
+
+
+@settings(derandomize=True, max_examples=20, deadline=None)
+@given(
+    x=st.floats(6.0, 10.7),
+    speed=st.floats(0.0, 1.0),
+    accel=st.floats(-0.8, 0.8),
+    operator=st.floats(-1.0, 1.0),
+    lag=st.floats(-0.05, 0.15),
+)
+def test_plan_respects_every_constraint_and_matches_ipopt(setting, x, speed, accel, operator, lag):
+    tr, field, cfg, scanner = setting
+    law = MpcLaw(cfg.replace(mpc={"solver": "daqp"}), tr)
+    prev = speed - accel * 0.01
+    law.step(law_input(tr, scanner, field, x, prev, prev, operator, lag))  # primes a_prev
+    inp = law_input(tr, scanner, field, x, speed, speed, operator, lag)
+    ref = solve_reference(law, inp)  # before the step: it reads the law's state
+    d = law.step(inp)
+    qp, lim = law.qp, law.limits
+    if d.fallback:  # this state cannot stop before the boundary: the QP must say so, not the law
+        assert "infeasible" in d.reason
+        return
+    z = law.last.x
+    vec = law.last.vectors
+    assert violation(qp, vec, z) < 1e-6
+    p, v, u = qp.plan(z)
+    assert np.all(np.abs(u) <= lim.max_acceleration + 1e-6) and np.all(np.abs(v) <= lim.max_speed + 1e-6)
+    assert abs(d.acceleration - law.last.previous_acceleration) <= lim.max_jerk * 0.01 + 1e-9
+    assert ref.found, ref.status
+    # the QP's linearised boundary and chord terminal are within 2 cm of the exact constraint; on the
+    # first input that is a few hundredths of m/s^2 at most
+    assert d.acceleration == pytest.approx(ref.first_input, abs=0.05)
+    assert v == pytest.approx(ref.v, abs=0.05)
+
+
+def test_osqp_first_input_matches_the_exact_solver(setting):
+    tr, field, cfg, scanner = setting
+    exact = MpcLaw(cfg.replace(mpc={"solver": "daqp"}), tr)
+    osqp = MpcLaw(cfg, tr)
+    errors = []
+    for k, x in enumerate(np.linspace(7.0, 10.6, 40)):
+        inp = law_input(tr, scanner, field, x, 0.9 - 0.02 * k, 0.9 - 0.02 * k, 1.0)
+        a, b = exact.step(inp), osqp.step(inp)
+        assert not a.fallback and not b.fallback
+        errors.append(abs(a.acceleration - b.acceleration))
+    assert max(errors) < 0.03  # OSQP eps = 1e-3 with polishing
+
+
+def test_unknown_solver_lists_the_installed_ones():
+    from mpc_teleop.errors import SolverError
+
+    with pytest.raises(SolverError, match="installed: osqp"):
+        make_solver("no-such-solver")
