@@ -36,7 +36,7 @@ def plot_map_3d(
     fig = plt.figure(figsize=(10, 8))
     ax = fig.add_subplot(projection="3d")
     if len(pts):
-        ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c=pts[:, 2], cmap="viridis", s=1, alpha=0.5, linewidths=0)
+        ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c=pts[:, 2], cmap="viridis", s=4, alpha=0.8, linewidths=0)
     ax.plot(reference[:, 0], reference[:, 1], reference[:, 2], "g-", lw=2, label="reference")
     ax.plot(flown[:, 0], flown[:, 1], flown[:, 2], "r-", lw=1.5, label="flown")
     if last_feasible is not None and np.all(np.isfinite(last_feasible)):

@@ -41,7 +41,7 @@ class Plant:
 @pytest.mark.slow
 def test_wall_ahead_on_the_perceived_map_stops_before_the_wall() -> None:
     sc = scenario(wall_world(8.0), straight(), [Segment(0.5, 1.0)], 11.0, "wall-ahead")
-    prov = provider(sc.world)
+    prov = provider(sc.world, dataclasses.replace(PARAMS, camera_rate_hz=5.0))
     res = Simulation(sc, ControllerConfig(), SimOptions(seed=0), field_provider=prov).run()
     s = res.summary
     av = ControllerConfig().avoidance
@@ -51,7 +51,7 @@ def test_wall_ahead_on_the_perceived_map_stops_before_the_wall() -> None:
     assert 8.0 - av.activation_distance < x_final < 8.0 - av.safety_distance
     assert abs(res.series["speed"][-1]) < 0.1  # at rest before the wall
     st = prov.stats()
-    assert st["dropped"] == 0 and st["frames"] == 110 and st["occupied_voxels"] > 100
+    assert st["dropped"] == 0 and st["frames"] == 55 and st["occupied_voxels"] > 100
 
 
 def test_a_map_that_stops_updating_brings_the_mav_to_rest() -> None:
