@@ -102,3 +102,11 @@ def test_calibration_file_is_opencv_filestorage(tmp_path) -> None:
     assert np.allclose(fs.getNode("T").mat().ravel(), [-0.22, 0.0, 0.0])
     assert int(fs.getNode("image_width").real()) == 320
     fs.release()
+
+
+def test_mount_pitch_tilts_the_optical_axis_down() -> None:
+    cam = StereoCamera(wall_world(), StereoRig(width=32, height=24, pitch=0.3))
+    T_left, T_right = cam.poses(np.array([0.0, 0.0, 2.0]), yaw=0.0)
+    # positive pitch is nose down, as the body's: the optical axis is (cos 0.3, 0, -sin 0.3)
+    assert np.allclose(T_left[:3, 2], [math.cos(0.3), 0.0, -math.sin(0.3)])
+    assert np.allclose(T_right[:3, 3] - T_left[:3, 3], [0.0, -0.22, 0.0])  # right camera to the right
