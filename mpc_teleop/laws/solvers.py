@@ -132,7 +132,7 @@ class OsqpSolver(QpSolver):
             return _failed("not set up", self._n, t0)
         try:
             self._prob.update(q=vectors.q, l=vectors.lower, u=vectors.upper)
-            res = self._prob.solve()
+            res = self._prob.solve(raise_error=False)  # the status is checked below
         except Exception as exc:  # a solver error is data here
             return _failed(f"error: {exc!r}", self._n, t0)
         status = str(res.info.status)
