@@ -155,7 +155,7 @@ class ControllerConfig:
     """Everything the 100 Hz controller step needs."""
 
     timestep: float = 0.01  # t_s, control period and trajectory timestep, eq. (1) and (8), s
-    law: str = "analytic"  # speed law: "analytic" (eq. 14-16) or "mpc"
+    law: str = "mpc"  # speed law: "mpc" (the receding-horizon QP) or "analytic" (eq. 14-16, its fallback)
     speed: SpeedParams = field(default_factory=SpeedParams)
     avoidance: AvoidanceParams = field(default_factory=AvoidanceParams)
     guidance: GuidanceParams = field(default_factory=GuidanceParams)

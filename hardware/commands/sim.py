@@ -18,7 +18,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from hardware.sim.scenarios import SCENARIOS
 
     p.add_argument("scenario", help=f"mission: {', '.join(SCENARIOS)}")
-    p.add_argument("--law", default=None, help="speed law (default: the configuration's, 'analytic')")
+    p.add_argument(
+        "--law", default=None, help="speed law: mpc or analytic (default: the configuration's, 'mpc')"
+    )
     p.add_argument("--out", type=Path, default=None, help="output directory (default: runs/SCENARIO-LAW)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
     p.add_argument("--config", type=Path, default=None, help="controller configuration (TOML)")

@@ -151,7 +151,7 @@ def test_four_areas_show_the_telemetry_and_screenshots(browser, tmp_path: Path) 
             assert (float(shown["yaw-ref"]) - ref + 180) % 360 - 180 == pytest.approx(0.0, abs=1e-6)
             assert float(shown["clearance"]) == pytest.approx(msg["clearance"], abs=1e-9)
             assert shown["status"] == msg["status"]
-            assert shown["law"] == msg["law"] == "analytic"
+            assert shown["law"] == msg["law"] in ("analytic", "mpc")  # the law that decided the step
             assert shown["link"] == "ok"
             # the text a person reads agrees with the value (2 decimals)
             assert text["v-filtered"] == f"{msg['speed_filtered']:.2f}"

@@ -125,7 +125,7 @@ def test_roslibpy_receives_telemetry_at_the_configured_rate_with_the_documented_
     m = msgs[-1]
     assert (
         len(m["position"]) == 3
-        and m["law"] == "analytic"
+        and m["law"] in ("analytic", "mpc")
         and m["status"]
         in (
             "free",

@@ -22,7 +22,23 @@ from mpc_teleop.params import ControllerConfig
 
 def test_replay_of_a_sim_log_reproduces_it_with_the_same_law(tmp_path: Path, capsys) -> None:
     out = tmp_path / "run"
-    assert main(["sim", "wall", "--out", str(out), "--no-plots", "--quiet", "--duration", "8"]) == 0
+    assert (
+        main(
+            [
+                "sim",
+                "wall",
+                "--law",
+                "analytic",
+                "--out",
+                str(out),
+                "--no-plots",
+                "--quiet",
+                "--duration",
+                "8",
+            ]
+        )
+        == 0
+    )
     log = out / "mission.mcap"
     assert log.is_file()
     laws = ["analytic"] + (["mpc"] if "mpc" in available_laws() else [])

@@ -2,6 +2,7 @@
 reversals. The MAV never comes closer than d_safe and every command is finite and within limits."""
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -59,11 +60,12 @@ def random_mission(seed: int) -> Scenario:
     return Scenario(f"random-{seed}", "", world, tr, ScriptedOperator(segments), duration=15.0)
 
 
-@settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
-@given(st.integers(0, 10_000))
-def test_random_missions_stay_outside_d_safe(seed):
+@pytest.mark.parametrize("law", ["analytic", "mpc"])
+@settings(max_examples=8, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000))
+def test_random_missions_stay_outside_d_safe(law, seed):
     scenario = random_mission(seed)
-    result = Simulation(scenario, CFG).run()
+    result = Simulation(scenario, CFG.replace(law=law)).run()
     s = result.series
     assert result.summary["safety_breaches"] == 0, (
         f"seed {seed}: min {result.summary['min_obstacle_distance_m']:.3f} m"
