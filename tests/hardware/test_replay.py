@@ -61,7 +61,7 @@ def test_replay_of_a_sim_log_reproduces_it_with_the_same_law(tmp_path: Path, cap
 
 def test_replay_flies_the_recorded_inputs_not_the_script(tmp_path: Path) -> None:
     sc = dataclasses.replace(scenarios.get("wall"), duration=4.0)
-    cfg = ControllerConfig()
+    cfg = ControllerConfig(law="analytic")
     fld = TruthField(sc.world, field_region(sc.trajectory, sc.world), resolution=0.3)
     log = MissionLog(
         tmp_path / "m.mcap",

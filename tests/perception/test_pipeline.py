@@ -71,8 +71,9 @@ def test_a_map_that_stops_updating_brings_the_mav_to_rest() -> None:
     res = Simulation(sc, ControllerConfig(), SimOptions(seed=0), field_provider=prov).run()
     s = res.series
     t = s["t"]
-    moving = (t > 2.5) & (t < 4.0)
-    assert np.all(s["speed"][moving] > 0.5)  # speeding up to the operator's 1 m/s while the map is fresh
+    moving = (t > 3.2) & (t < 4.0)
+    # speeding up to the operator's 1 m/s while the map is fresh (the MPC's jerk-limited ramp is the slower one)
+    assert np.all(s["speed"][moving] > 0.5)
     assert prov.stats()["dropped"] == 60 and "expected a grey" in prov.dropped[0][1]
     late = t > 6.5  # map older than max_map_age (1 s) since t = 4: braked at 1 m/s^2 to rest
     assert np.all(s["speed"][late] < 0.05)
