@@ -24,7 +24,9 @@ def test_every_parameter_is_documented_with_its_default(group):
     for f in dataclasses.fields(GROUPS[group]):
         row = re.search(rf"^\| `{f.name}` \| `([^`]*)` \|", section, re.M)
         assert row, f"{group}.{f.name} missing from the README"
-        assert row.group(1) == str(f.default), f"{group}.{f.name}: README says {row.group(1)}, code {f.default}"
+        assert row.group(1) == str(f.default), (
+            f"{group}.{f.name}: README says {row.group(1)}, code {f.default}"
+        )
 
 
 def test_top_level_defaults():
