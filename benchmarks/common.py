@@ -59,7 +59,9 @@ def percentiles(samples: Sequence[float] | np.ndarray, scale: float = 1.0) -> di
     }
 
 
-def markdown_table(rows: Iterable[dict[str, Any]], columns: Sequence[str] | None = None, digits: int = 3) -> str:
+def markdown_table(
+    rows: Iterable[dict[str, Any]], columns: Sequence[str] | None = None, digits: int = 3
+) -> str:
     """A Markdown table of dict rows (floats rounded to ``digits`` significant places)."""
     rows = list(rows)
     if not rows:

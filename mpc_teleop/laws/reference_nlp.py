@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -84,7 +85,9 @@ def solve_reference(law: MpcLaw, inp: LawInput, *, tol: float = 1e-9) -> Referen
     v = opti.variable(n)
     p = opti.variable(n)
     cost = 0
-    v_prev, p_prev, u_prev = v0, 0.0, a_prev
+    v_prev: Any = v0  # a float, then the CasADi variable of the previous node
+    p_prev: Any = 0.0
+    u_prev: Any = a_prev
     for k in range(n):
         opti.subject_to(v[k] == v_prev + dt[k] * u[k])
         opti.subject_to(p[k] == p_prev + dt[k] * v_prev + 0.5 * dt[k] ** 2 * u[k])
