@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 from mpc_teleop.state import VehicleState, rotation
 
 from .kalman import EstimationError, InertialInput, KalmanFilter, KalmanParams, PoseMeasurement
+from .sensors import StereoSource
 from .vo import StereoOdometry, VoParams, VoResult, invert
 
 FloatArray = NDArray[np.float64]
@@ -50,18 +51,6 @@ class InertialSensor(Protocol):
     """The autopilot's inertial stream (``hardware.sim.imu.Imu`` in the simulator)."""
 
     def measure(self, plant: Any) -> Any: ...
-
-
-class StereoSensor(Protocol):
-    """A stereo camera (``hardware.sim.camera.StereoCamera`` in the simulator)."""
-
-    def render(
-        self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0, time: float = 0.0
-    ) -> Any: ...
-
-    def poses(
-        self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0
-    ) -> tuple[FloatArray, FloatArray]: ...
 
 
 @dataclass(frozen=True)
@@ -108,7 +97,7 @@ class EstimatedStateProvider:
     def __init__(
         self,
         imu: InertialSensor,
-        camera: StereoSensor,
+        camera: StereoSource,
         K: FloatArray,
         baseline: float,
         params: EstimatorParams | None = None,

@@ -18,7 +18,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -28,23 +28,12 @@ from mpc_teleop.field import DistanceField
 from .errors import FrameError, PerceptionError
 from .mapping import MapDistanceField, MapDistanceTransform, MappingParams
 from .occupancy import OccupancyMap, OccupancyParams
+from .sensors import StereoSource
 from .stereo import StereoCalibration, StereoParams, StereoProcessor
 
 FloatArray = NDArray[np.float64]
 
 NO_MAP_STAMP = -1e9  # stamp of the field before the first image: far in the past, so the MAV holds
-
-
-class Camera(Protocol):
-    """What the provider needs of a camera (``hardware.sim.camera.StereoCamera`` is one)."""
-
-    def render(
-        self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0, time: float = 0.0
-    ) -> Any: ...
-
-    def poses(
-        self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0
-    ) -> tuple[FloatArray, FloatArray]: ...
 
 
 @dataclass(frozen=True)
@@ -130,7 +119,7 @@ class PerceivedMapProvider:
 
     def __init__(
         self,
-        camera: Camera,
+        camera: StereoSource,
         calibration: StereoCalibration,
         region: tuple[ArrayLike, ArrayLike],
         params: PerceptionParams | None = None,
