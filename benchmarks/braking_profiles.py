@@ -482,6 +482,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         speeds = [float(x) for x in np.arange(0.25, v_max + 1e-9, 0.25)]
         activations = list(args.activation)
     variants = law_variants(base, every_solver=not args.quick, literal_eq16=True, laws=args.laws)
+    if args.solvers is not None:
+        variants = [
+            (label, c) for label, c in variants if not label.startswith("mpc/") or label[4:] in args.solvers
+        ]
     max_jerk = args.max_jerk if args.max_jerk is not None else default_max_jerk()
     jobs = [(d, v, lab, cfg) for d in activations for v in speeds for lab, cfg in variants]
     results: list[dict[str, Any]] = []
@@ -545,6 +549,12 @@ def main(argv: list[str] | None = None) -> int:
         help="activation distances d_act to fly, m (default 2 3 4)",
     )
     p.add_argument("--laws", nargs="+", default=None, help="restrict to these speed laws (default: all)")
+    p.add_argument(
+        "--solvers",
+        nargs="+",
+        default=None,
+        help="restrict the MPC rows to these QP solvers (default: all installed)",
+    )
     p.add_argument("--hold", type=float, default=2.0, help="rest in front of the wall before release, s")
     p.add_argument(
         "--max-jerk",
