@@ -455,17 +455,14 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def default_max_jerk() -> float:
-    """Jerk bound of the physical limit: the MPC's jerk bound when it declares one, else the
-    reference trajectory's (``mpc_teleop.trajectory.from_path`` default, 1 m/s^3)."""
+    """Jerk bound of the physical limit: the MPC's default ``MpcParams.max_jerk`` when the MPC law
+    exists (the laws are compared against the limit of the bound they fly with), else the reference
+    trajectory's (``mpc_teleop.trajectory.from_path`` default, 1 m/s^3)."""
     try:
-        from mpc_teleop.laws import mpc  # type: ignore[attr-defined]
-
-        for attr in ("DEFAULT_MAX_JERK", "MAX_JERK"):
-            if hasattr(mpc, attr):
-                return float(getattr(mpc, attr))
+        from mpc_teleop.laws.mpc import MpcParams
     except ImportError:
-        pass
-    return 1.0
+        return 1.0
+    return float(MpcParams().max_jerk)
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
