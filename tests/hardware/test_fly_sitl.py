@@ -90,7 +90,8 @@ def test_wall_mission_over_mavlink(tmp_path):
     assert np.any(s["avoidance_active"] > 0)
 
 
-def test_runner_refuses_to_start_outside_offboard(tmp_path):
+def fly_against_sitl(*fly_args: str) -> subprocess.CompletedProcess:
+    """Start a simulated autopilot (wall world, no ground station), run `fly` against it, stop it."""
     port = free_port()
     sitl = subprocess.Popen(
         cli("sitl", "--world", "wall", "--onboard", f"udpin:127.0.0.1:{port}", "--gcs", "none"),
@@ -98,14 +99,17 @@ def test_runner_refuses_to_start_outside_offboard(tmp_path):
     )  # fmt: skip
     try:
         time.sleep(0.5)
-        fly = subprocess.run(
-            cli("fly", "--connect", f"udpout:127.0.0.1:{port}", "--trajectory", "scenario:wall",
-                "--operator", "manual", "--mode-timeout", "1.5", "--out", str(tmp_path)),
+        return subprocess.run(
+            cli("fly", "--connect", f"udpout:127.0.0.1:{port}", "--trajectory", "scenario:wall", *fly_args),
             capture_output=True, text=True, timeout=90,
         )  # fmt: skip
     finally:
         sitl.terminate()
         sitl.wait(timeout=10)
+
+
+def test_runner_refuses_to_start_outside_offboard(tmp_path):
+    fly = fly_against_sitl("--operator", "manual", "--mode-timeout", "1.5", "--out", str(tmp_path))
     assert fly.returncode == 2
     assert "refused to start" in fly.stderr
     assert "disarmed in mode POSCTL" in fly.stderr and "OFFBOARD" in fly.stderr
@@ -114,21 +118,7 @@ def test_runner_refuses_to_start_outside_offboard(tmp_path):
     assert summary["final_state"] == "aborted" and summary["counts"]["setpoints"] > 0
 
 
-def test_runner_refuses_the_wrong_autopilot(tmp_path):
-    port = free_port()
-    sitl = subprocess.Popen(
-        cli("sitl", "--world", "wall", "--onboard", f"udpin:127.0.0.1:{port}", "--gcs", "none"),
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    try:
-        time.sleep(0.5)
-        fly = subprocess.run(
-            cli("fly", "--connect", f"udpout:127.0.0.1:{port}", "--autopilot", "ardupilot",
-                "--trajectory", "scenario:wall", "--mode-timeout", "1"),
-            capture_output=True, text=True, timeout=90,
-        )  # fmt: skip
-    finally:
-        sitl.terminate()
-        sitl.wait(timeout=10)
+def test_runner_refuses_the_wrong_autopilot():
+    fly = fly_against_sitl("--autopilot", "ardupilot", "--mode-timeout", "1")
     assert fly.returncode == 2
     assert "reports PX4, but --autopilot ardupilot" in fly.stderr
