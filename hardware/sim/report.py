@@ -107,13 +107,13 @@ def plot(result: SimResult, out: Path) -> list[Path]:
     hi = np.maximum(tr.position.max(axis=0), np.c_[s["x"], s["y"], s["z"]].max(axis=0)) + 4
     _draw_world(ax[0], result, (0, 1), lo, hi)
     _draw_world(ax[1], result, (0, 2), lo, hi)
-    for a, (i, j), lab in ((ax[0], (0, 1), ("x [m]", "y [m]")), (ax[1], (0, 2), ("x [m]", "z [m]"))):
+    for a, (i, j), names in ((ax[0], (0, 1), ("x [m]", "y [m]")), (ax[1], (0, 2), ("x [m]", "z [m]"))):
         a.plot(tr.position[:, i], tr.position[:, j], "g-", lw=1.5, label="reference")
         a.plot(s["x" if i == 0 else "y"], s["xyz"[j]], "r-", lw=1, label="flown")
         a.plot(lf[i], lf[j], "o", color="limegreen", ms=12, mec="k", label="last feasible point")
         a.plot(tr.position[0, i], tr.position[0, j], "k^", label="start")
-        a.set_xlabel(lab[0])
-        a.set_ylabel(lab[1])
+        a.set_xlabel(names[0])
+        a.set_ylabel(names[1])
         a.set_aspect("equal")
         a.set_xlim(lo[i], hi[i])
         a.set_ylim(lo[j] if j != 2 else 0, hi[j])

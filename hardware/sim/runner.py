@@ -90,7 +90,7 @@ class SimResult:
     series: dict[str, FloatArray]
     summary: dict[str, Any]
     last_feasible_point: FloatArray
-    field: DistanceField
+    distance_field: DistanceField  # the field the controller read at the last step
     extras: dict[str, Any] = field(default_factory=dict)
 
 
