@@ -24,7 +24,11 @@ from typing import Any
 from .errors import ConfigError
 
 
-def _check(obj: object, name: str, lo: float, hi: float, *, lo_open: bool = False) -> None:
+def check_range(
+    obj: object, name: str, lo: float, hi: float, *, lo_open: bool = False, convert: bool = True
+) -> None:
+    """Raise :class:`ConfigError` unless ``obj.name`` is a finite number in [lo, hi] (or (lo, hi]),
+    naming the class, the field, the value and the range; with ``convert``, store it as a float."""
     value = getattr(obj, name)
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(f"{type(obj).__name__}.{name} = {value!r}: expected a number")
@@ -32,7 +36,8 @@ def _check(obj: object, name: str, lo: float, hi: float, *, lo_open: bool = Fals
     if not ok:
         left = "(" if lo_open else "["
         raise ConfigError(f"{type(obj).__name__}.{name} = {value!r}: allowed range is {left}{lo}, {hi}]")
-    object.__setattr__(obj, name, float(value))
+    if convert:
+        object.__setattr__(obj, name, float(value))
 
 
 @dataclass(frozen=True)
@@ -46,11 +51,11 @@ class SpeedParams:
     stabilize_below: float = 0.05  # |v_f| under which a_r = v_r = 0 (pure stabilisation), m/s
 
     def __post_init__(self) -> None:
-        _check(self, "max_speed", 0.0, 10.0, lo_open=True)
-        _check(self, "reference_speed", 0.0, 10.0, lo_open=True)
-        _check(self, "filter_alpha", 0.0, 1.0)
-        _check(self, "max_yaw_rate", 0.0, 10.0, lo_open=True)
-        _check(self, "stabilize_below", 0.0, 1.0)
+        check_range(self, "max_speed", 0.0, 10.0, lo_open=True)
+        check_range(self, "reference_speed", 0.0, 10.0, lo_open=True)
+        check_range(self, "filter_alpha", 0.0, 1.0)
+        check_range(self, "max_yaw_rate", 0.0, 10.0, lo_open=True)
+        check_range(self, "stabilize_below", 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -68,14 +73,14 @@ class AvoidanceParams:
     literal_eq16: bool = False  # True: eq. (16) exactly as printed (see mpc_teleop.laws.analytic)
 
     def __post_init__(self) -> None:
-        _check(self, "activation_distance", 0.0, 50.0, lo_open=True)
-        _check(self, "desired_distance", 0.0, 50.0, lo_open=True)
-        _check(self, "safety_distance", 0.0, 50.0, lo_open=True)
-        _check(self, "braking_acceleration", 0.0, 20.0, lo_open=True)
-        _check(self, "vertical_ratio", 0.0, 1.0, lo_open=True)
-        _check(self, "lookahead_margin", 0.0, 20.0)
-        _check(self, "scan_spacing", 0.005, 1.0)
-        _check(self, "max_map_age", 0.0, 1e6, lo_open=True)
+        check_range(self, "activation_distance", 0.0, 50.0, lo_open=True)
+        check_range(self, "desired_distance", 0.0, 50.0, lo_open=True)
+        check_range(self, "safety_distance", 0.0, 50.0, lo_open=True)
+        check_range(self, "braking_acceleration", 0.0, 20.0, lo_open=True)
+        check_range(self, "vertical_ratio", 0.0, 1.0, lo_open=True)
+        check_range(self, "lookahead_margin", 0.0, 20.0)
+        check_range(self, "scan_spacing", 0.005, 1.0)
+        check_range(self, "max_map_age", 0.0, 1e6, lo_open=True)
         if not self.safety_distance < self.desired_distance < self.activation_distance:
             raise ConfigError(
                 "avoidance distances must satisfy safety_distance < desired_distance < activation_distance, "
@@ -97,10 +102,10 @@ class GuidanceParams:
 
     def __post_init__(self) -> None:
         for name in ("kp_xy", "kp_z", "kd_xy", "kd_z"):
-            _check(self, name, 0.0, 1000.0, lo_open=True)
-        _check(self, "max_horizontal_acceleration", 0.0, 30.0, lo_open=True)
-        _check(self, "max_vertical_acceleration", 0.0, 9.0, lo_open=True)
-        _check(self, "max_tilt", 0.0, 1.2, lo_open=True)
+            check_range(self, name, 0.0, 1000.0, lo_open=True)
+        check_range(self, "max_horizontal_acceleration", 0.0, 30.0, lo_open=True)
+        check_range(self, "max_vertical_acceleration", 0.0, 9.0, lo_open=True)
+        check_range(self, "max_tilt", 0.0, 1.2, lo_open=True)
 
     @property
     def kp(self) -> tuple[float, float, float]:
@@ -124,11 +129,11 @@ class YawParams:
     release_after: float = 2.0  # below turnaround_speed this long, the reference follows the user again, s
 
     def __post_init__(self) -> None:
-        _check(self, "gain", 0.0, 100.0, lo_open=True)
-        _check(self, "max_rate", 0.0, 10.0, lo_open=True)
-        _check(self, "heading_horizon", 0.0, 10.0, lo_open=True)
-        _check(self, "turnaround_speed", 0.0, 5.0)
-        _check(self, "release_after", 0.0, 60.0)
+        check_range(self, "gain", 0.0, 100.0, lo_open=True)
+        check_range(self, "max_rate", 0.0, 10.0, lo_open=True)
+        check_range(self, "heading_horizon", 0.0, 10.0, lo_open=True)
+        check_range(self, "turnaround_speed", 0.0, 5.0)
+        check_range(self, "release_after", 0.0, 60.0)
 
 
 @dataclass(frozen=True)
@@ -140,9 +145,9 @@ class VehicleParams:
     max_thrust: float = 30.0  # bound on the thrust command T, N
 
     def __post_init__(self) -> None:
-        _check(self, "mass", 0.0, 100.0, lo_open=True)
-        _check(self, "gravity", 0.0, 30.0, lo_open=True)
-        _check(self, "max_thrust", 0.0, 2000.0, lo_open=True)
+        check_range(self, "mass", 0.0, 100.0, lo_open=True)
+        check_range(self, "gravity", 0.0, 30.0, lo_open=True)
+        check_range(self, "max_thrust", 0.0, 2000.0, lo_open=True)
         if self.max_thrust <= self.mass * self.gravity:
             raise ConfigError(
                 f"VehicleParams.max_thrust = {self.max_thrust}: must exceed the weight m*g = "
@@ -164,7 +169,7 @@ class ControllerConfig:
     mpc: dict[str, Any] = field(default_factory=dict)  # options of the MPC law, see mpc_teleop.laws.mpc
 
     def __post_init__(self) -> None:
-        _check(self, "timestep", 1e-4, 1.0)
+        check_range(self, "timestep", 1e-4, 1.0)
         if not isinstance(self.law, str):
             raise ConfigError(f"ControllerConfig.law = {self.law!r}: expected a string")
 

@@ -36,7 +36,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..obstacles import ellipsoid_norm_sq
-from ..params import ControllerConfig
+from ..params import ControllerConfig, check_range
 from ..stopping import stop_distance, stop_time
 from ..trajectory import Trajectory
 from .analytic import AnalyticLaw, stopping_distance
@@ -55,17 +55,6 @@ from .qp import (
 from .solvers import OsqpSettings, QpSolver, make_solver
 
 log = logging.getLogger(__name__)
-
-
-def _number(obj: object, name: str, lo: float, hi: float, *, lo_open: bool = False) -> None:
-    value = getattr(obj, name)
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"MpcParams.{name} = {value!r}: expected a number")
-    ok = math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
-    if not ok:
-        raise ConfigError(
-            f"MpcParams.{name} = {value!r}: allowed range is {'(' if lo_open else '['}{lo}, {hi}]"
-        )
 
 
 @dataclass(frozen=True)
@@ -126,19 +115,19 @@ class MpcParams:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not 2 <= value <= 500:
                 raise ConfigError(f"MpcParams.{name} = {value!r}: expected an integer in [2, 500]")
-        _number(self, "interval", 0.0, 2.0, lo_open=True)
+        check_range(self, "interval", 0.0, 2.0, lo_open=True, convert=False)
         if self.max_acceleration is not None:
-            _number(self, "max_acceleration", 0.0, 50.0, lo_open=True)
-        _number(self, "max_jerk", 0.0, 1000.0, lo_open=True)
+            check_range(self, "max_acceleration", 0.0, 50.0, lo_open=True, convert=False)
+        check_range(self, "max_jerk", 0.0, 1000.0, lo_open=True, convert=False)
         for name in ("speed_weight", "acceleration_weight", "jerk_weight", "discount_time", "slack_price"):
-            _number(self, name, 0.0, 1e6, lo_open=True)
-        _number(self, "horizon_margin", 1.0, 10.0)
-        _number(self, "terminal_margin", 1.0, 10.0)
-        _number(self, "position_tolerance", 0.0, 1.0)
-        _number(self, "speed_tolerance", 0.0, 1.0)
-        _number(self, "time_budget", 0.0, 1.0, lo_open=True)
-        _number(self, "eps_abs", 1e-10, 1.0)
-        _number(self, "eps_rel", 0.0, 1.0)
+            check_range(self, name, 0.0, 1e6, lo_open=True, convert=False)
+        check_range(self, "horizon_margin", 1.0, 10.0, convert=False)
+        check_range(self, "terminal_margin", 1.0, 10.0, convert=False)
+        check_range(self, "position_tolerance", 0.0, 1.0, convert=False)
+        check_range(self, "speed_tolerance", 0.0, 1.0, convert=False)
+        check_range(self, "time_budget", 0.0, 1.0, lo_open=True, convert=False)
+        check_range(self, "eps_abs", 1e-10, 1.0, convert=False)
+        check_range(self, "eps_rel", 0.0, 1.0, convert=False)
         for name in ("polish", "lag_compensation"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"MpcParams.{name} = {getattr(self, name)!r}: expected true or false")
