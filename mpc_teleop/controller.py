@@ -242,7 +242,7 @@ class Controller:
             speed = mu = 0.0
         else:
             self._hold = None
-            ref = reference(self.trajectory, index, mu, dmu, stabilizing=stabilizing)
+            ref = reference(self.trajectory, index, mu, dmu, stabilizing=stabilizing, sample=ref_now)
             ref_pos = ref.position
 
         # eq. (9) and the attitude it needs

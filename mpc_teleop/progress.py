@@ -37,15 +37,24 @@ class Reference:
     stabilizing: bool  # |v_f| under the threshold: v_r = a_r = 0
 
 
-def reference(trajectory: Trajectory, index: float, mu: float, dmu: float, *, stabilizing: bool) -> Reference:
+def reference(
+    trajectory: Trajectory,
+    index: float,
+    mu: float,
+    dmu: float,
+    *,
+    stabilizing: bool,
+    sample: tuple[FloatArray, FloatArray, FloatArray] | None = None,
+) -> Reference:
     """Eqs. (4)-(6) at a fractional index.
 
     v_r = mu v_i (eq. 5). For the acceleration the exact time-scaling derivative
     a_r = mu^2 a_i + dmu v_i is used: it equals eq. (6), a_r = mu a_i + dmu v_i, at |mu| = 1, and
     keeps the centripetal part pointing inward when travelling backwards (mu < 0) or slowly on a
     curve, which eq. (6) does not (the paper notes (6) assumes a locally straight path).
+    ``sample`` is ``trajectory.sample(index)`` when the caller already has it.
     """
-    p, v, a = trajectory.sample(index)
+    p, v, a = sample if sample is not None else trajectory.sample(index)
     if stabilizing:
         return Reference(p, np.zeros(3), np.zeros(3), True)
     return Reference(p, mu * v, mu * mu * a + dmu * v, False)
