@@ -2,8 +2,8 @@
 
 Stereo pairs are rendered first along the wall mission's first leg at 15 Hz (the rendering is not
 timed), then the odometry processes them in order, timed per frame on 2 CPUs. The filter is timed on
-a 100 Hz IMU sequence: one prediction, one on-time pose correction, and one correction arriving
-60 ms late (applied at its stamp, 6 steps propagated again).
+a 100 Hz IMU sequence: one prediction, one on-time pose correction, one correction arriving 60 ms
+late (applied at its stamp, 6 steps propagated again) and a telemeter height correction.
 
     python -m benchmarks.estimation --out runs/benchmarks [--quick]
 """
@@ -77,11 +77,11 @@ def bench_vo(scale: float, n: int) -> tuple[dict[str, Any], list[float]]:
 def bench_filter(n: int) -> list[dict[str, Any]]:
     import numpy as np
 
-    from perception.kalman import InertialInput, KalmanFilter, PoseMeasurement
+    from perception.kalman import HeightMeasurement, InertialInput, KalmanFilter, PoseMeasurement
 
     rng = np.random.default_rng(0)
     kf = KalmanFilter()
-    predict, on_time, late = [], [], []
+    predict, on_time, late, height = [], [], [], []
     for k in range(1, n + 1):
         u = InertialInput(k * 0.01, np.array([0.0, 0.0, 9.81]) + rng.normal(0, 0.05, 3), 0.01, -0.01, 0.3)
         t0 = time.perf_counter()
@@ -97,11 +97,17 @@ def bench_filter(n: int) -> list[dict[str, Any]]:
             t0 = time.perf_counter()
             kf.correct(z)
             late.append(time.perf_counter() - t0)
+        elif k % 5 == 1:
+            h = HeightMeasurement(u.time, float(kf.position[2] + rng.normal(0, 0.02)))
+            t0 = time.perf_counter()
+            kf.correct(h)
+            height.append(time.perf_counter() - t0)
     rows = []
     for name, samples in (
         ("filter predict (IMU sample)", predict),
         ("filter correct, on time", on_time),
         ("filter correct, 60 ms late (6 steps replayed)", late),
+        ("filter height correction (telemeter)", height),
     ):
         p = percentiles(samples, 1e6)
         rows.append({"case": name, "n": p["n"], "p50_us": p["p50"], "p99_us": p["p99"]})

@@ -65,10 +65,14 @@ def plot(provider: EstimatedStateProvider, out: Path, title: str = "") -> list[P
         _shade(a, t, unhealthy, "mistyrose", "estimate unhealthy (controller stops)")
     for key, colour in (("x", "C0"), ("y", "C1"), ("z", "C2")):
         ax[0].plot(t, s["est_" + key] - s[key], colour, lw=1, label=f"{key} error")
-    err = np.sqrt(sum((s["est_" + k] - s[k]) ** 2 for k in ("x", "y", "z")))
-    ax[0].plot(t, err, "k", lw=1.2, label="|error|")
-    ax[0].plot(t, 3 * np.sqrt(s["covariance_trace"]), "k:", lw=1, label="3 sqrt(trace P_pos)")
-    ax[0].set_ylabel("position [m]")
+        ax[0].fill_between(t, -3 * s["std_" + key], 3 * s["std_" + key], color=colour, alpha=0.12, lw=0)
+    ax[0].plot([], [], color="grey", alpha=0.4, lw=6, label="+-3 std of the filter (per axis)")
+    ax[0].set_title(
+        f"{m['within_3sigma_percent']:.1f} % of errors inside +-3 std, mean NEES {m['nees_mean']:.2f} "
+        "(consistent: 99.7 %, 3)",
+        fontsize=9,
+    )
+    ax[0].set_ylabel("position error [m]")
     ax[0].legend(loc="upper left", fontsize=8, ncol=3)
     verr = np.sqrt(sum((s["est_v" + k] - s["v" + k]) ** 2 for k in ("x", "y", "z")))
     ax[1].plot(t, verr, "C3", lw=1, label="|velocity error| [m/s]")
@@ -77,10 +81,14 @@ def plot(provider: EstimatedStateProvider, out: Path, title: str = "") -> list[P
     ax[1].legend(loc="upper left", fontsize=8)
     ax[1].grid(alpha=0.3)
     lost = s["vo_status"] == VO_STATUS_CODES["lost"]
-    ax[2].semilogy(t, np.maximum(s["covariance_trace"], 1e-9), "k", lw=1, label="trace P_pos [m^2]")
-    ax[2].axhline(provider.params.max_position_variance, color="r", ls="--", lw=1, label="unhealthy above")
+    ax[2].semilogy(t, np.maximum(s["covariance_trace"], 1e-9), "k", lw=1, label="trace P_pos, absolute [m^2]")
+    local = np.maximum(s["local_covariance_trace"], 1e-9)
+    ax[2].semilogy(t, local, "C1", lw=1, label="trace, in the odometry's frame [m^2]")
+    ax[2].axhline(
+        provider.params.max_position_variance, color="r", ls="--", lw=1, label="unhealthy above (local)"
+    )
     if np.any(lost):
-        ax[2].plot(t[lost], s["covariance_trace"][lost], "rx", label="VO lost")
+        ax[2].plot(t[lost], local[lost], "rx", label="VO lost")
     d2 = s["mahalanobis2"]
     ok = np.isfinite(d2)
     ax2 = ax[2].twinx()

@@ -6,13 +6,22 @@ At every 100 Hz control step :meth:`EstimatedStateProvider.update`:
    :class:`~perception.kalman.KalmanFilter` with it;
 2. when an image is due (``camera_rate_hz``), renders the stereo pair, runs the
    :class:`~perception.vo.StereoOdometry` on it and queues the body pose it gives, to be delivered
-   ``vo_latency`` seconds later (the image's processing and transport time);
+   ``vo_latency`` seconds later (the image's processing and transport time); when the odometry
+   starts a keyframe at the fused estimate (first image, after a loss), the filter is told where
+   the odometry's frame was anchored;
 3. delivers the queued poses whose time has come: the filter applies each at its image's stamp and
    propagates again (the delay is compensated, not ignored), rejecting outliers by their
-   Mahalanobis distance;
-4. returns the estimate as a :class:`~mpc_teleop.state.VehicleState` with the position covariance
-   trace, and ``healthy = False`` when no pose was accepted for ``vo_timeout`` seconds or the
-   trace passed ``max_position_variance``: the controller then brakes the MAV to a stop.
+   Mahalanobis distance; the odometry's poses are relative (its frame drifts at each keyframe
+   switch, and the filter carries that drift), so the absolute uncertainty grows with the
+   distance flown;
+4. reads the downward telemeter, when there is one, as a height above the floor (its range
+   tilt-compensated with the autopilot's attitude), gated like the poses: a crate or shelf under
+   the MAV gives an outlier, not a wrong height;
+5. returns the estimate as a :class:`~mpc_teleop.state.VehicleState` with the absolute position
+   covariance trace, and ``healthy = False`` when no pose was accepted for ``vo_timeout`` seconds
+   or the local position uncertainty (the covariance of the position in the odometry's frame,
+   which is the frame the on-board map is built in) passed ``max_position_variance``: the
+   controller then brakes the MAV to a stop.
 
 The frame of the estimate is the world frame of the mission: the filter starts at the known first
 pose of the MAV (the paper's inertial frame is the IMU frame at the initial position; here the
@@ -38,7 +47,16 @@ from numpy.typing import NDArray
 
 from mpc_teleop.state import VehicleState, rotation
 
-from .kalman import EstimationError, InertialInput, KalmanFilter, KalmanParams, PoseMeasurement
+from .kalman import (
+    EstimationError,
+    HeightMeasurement,
+    InertialInput,
+    KalmanFilter,
+    KalmanParams,
+    KeyframeSwitch,
+    PoseMeasurement,
+    VoAnchor,
+)
 from .sensors import StereoSource
 from .vo import StereoOdometry, VoParams, VoResult, invert
 
@@ -53,6 +71,13 @@ class InertialSensor(Protocol):
     def measure(self, plant: Any) -> Any: ...
 
 
+class RangeSensor(Protocol):
+    """The downward telemeter (``hardware.sim.rangefinder.Rangefinder`` in the simulator): a reading
+    with ``time`` and ``range`` (m, along the body's -z axis), or None."""
+
+    def measure(self, plant: Any) -> Any: ...
+
+
 @dataclass(frozen=True)
 class EstimatorParams:
     """How the estimator runs and when it declares itself lost."""
@@ -60,12 +85,19 @@ class EstimatorParams:
     camera_rate_hz: float = 15.0  # stereo image rate, Hz
     vo_latency: float = 0.06  # from image to pose available to the filter, s
     vo_timeout: float = 0.5  # no accepted pose for this long and the estimate is unhealthy, s
-    max_position_variance: float = 0.09  # trace of the position covariance above which it is unhealthy, m^2
+    max_position_variance: float = (
+        0.09  # trace of the local position covariance above which it is unhealthy, m^2
+    )
+    floor_height: float = 0.0  # z of the floor the telemeter ranges to, m
     vo_outages: tuple[tuple[float, float], ...] = ()  # camera blackouts [start, end), s (tests, what-ifs)
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            if f.name == "vo_outages":
+            if f.name in ("vo_outages", "floor_height"):
+                if f.name == "floor_height" and not math.isfinite(self.floor_height):
+                    raise EstimationError(
+                        f"EstimatorParams.floor_height = {self.floor_height!r}: expected a finite number"
+                    )
                 continue
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
@@ -92,6 +124,7 @@ class EstimatedStateProvider:
         params: rates, latency and health thresholds.
         kalman: the filter's noise model.
         vo: the odometry's tuning.
+        rangefinder: the downward telemeter (None: no height reference).
     """
 
     def __init__(
@@ -103,8 +136,10 @@ class EstimatedStateProvider:
         params: EstimatorParams | None = None,
         kalman: KalmanParams | None = None,
         vo: VoParams | None = None,
+        rangefinder: RangeSensor | None = None,
     ) -> None:
         self.imu = imu
+        self.rangefinder = rangefinder
         self.camera = camera
         self.params = params or EstimatorParams()
         self.kalman_params = kalman or KalmanParams()
@@ -116,7 +151,8 @@ class EstimatedStateProvider:
         self.vo = StereoOdometry(K, baseline, vo)
         self.body_to_camera = np.asarray(camera.poses(np.zeros(3), 0.0, 0.0, 0.0)[0], dtype=float)
         self.filter: KalmanFilter | None = None
-        self._pending: deque[tuple[float, PoseMeasurement]] = deque()
+        self._pending: deque[tuple[float, PoseMeasurement | KeyframeSwitch]] = deque()
+        self._keyframe_position: FloatArray | None = None  # the odometry's keyframe, its frame
         self._next_frame = 0.0
         self._last_accept = 0.0
         self._attitude = (0.0, 0.0, 0.0)  # the autopilot's last roll, pitch, yaw
@@ -125,6 +161,8 @@ class EstimatedStateProvider:
         self.last_state: VehicleState | None = None
         self.vo_results: list[VoResult] = []
         self.corrections: list[Any] = []
+        self.height_corrections: list[Any] = []
+        self._plant: Any = None
 
     @classmethod
     def simulated(
@@ -136,17 +174,21 @@ class EstimatedStateProvider:
         kalman: KalmanParams | None = None,
         vo: VoParams | None = None,
         imu_params: Any = None,
+        rangefinder: bool = True,
     ) -> EstimatedStateProvider:
         """The simulator's sensors over ``world``: its IMU and its stereo rig, with images
         ``image_scale`` times smaller per side than the 640x480 rig (same field of view). The
         default 2 (320x240) is for flying whole missions: the ray-cast renderer, not the odometry,
-        dominates the cost of a simulated frame at full size."""
+        dominates the cost of a simulated frame at full size. ``rangefinder`` adds the downward
+        telemeter."""
         from hardware.sim.camera import StereoCamera, StereoRig
         from hardware.sim.imu import Imu
+        from hardware.sim.rangefinder import Rangefinder
 
         rig = StereoRig() if image_scale == 1.0 else StereoRig().scaled(image_scale)
         camera = StereoCamera(world, rig, seed=seed)
-        return cls(Imu(imu_params, seed=seed + 1), camera, rig.K, rig.baseline, params, kalman, vo)
+        ranger = Rangefinder(world, seed=seed + 2) if rangefinder else None
+        return cls(Imu(imu_params, seed=seed + 1), camera, rig.K, rig.baseline, params, kalman, vo, ranger)
 
     # -- the loop ------------------------------------------------------------------------------------
     def _start(self, t: float, plant: Any, autopilot_yaw: float) -> KalmanFilter:
@@ -158,20 +200,21 @@ class EstimatedStateProvider:
         self._next_frame = t
         return kf
 
-    def _camera_prior(self, kf: KalmanFilter, first: bool, plant: Any) -> FloatArray:
-        """T_world_cam where a keyframe starts: the known start pose, later the fused estimate."""
+    def _camera_prior(self, kf: KalmanFilter, first: bool, plant: Any) -> tuple[FloatArray, VoAnchor]:
+        """T_world_cam where a keyframe starts (the known start pose, later the fused estimate),
+        and the body pose it stands for, for the filter."""
         if first:
             truth = plant.true_state()
-            r = rotation(truth.roll, truth.pitch, truth.yaw)
-            p = truth.position
+            roll, pitch, yaw, p = truth.roll, truth.pitch, truth.yaw, truth.position
         else:
-            roll, pitch, yaw = self._attitude
-            r = rotation(roll, pitch, kf.yaw(yaw))
-            p = kf.position
+            roll, pitch, autopilot_yaw = self._attitude
+            yaw, p = kf.yaw(autopilot_yaw), kf.position
         t_wb = np.eye(4)
-        t_wb[:3, :3] = r
+        t_wb[:3, :3] = rotation(roll, pitch, yaw)
         t_wb[:3, 3] = p
-        return t_wb @ self.body_to_camera
+        return t_wb @ self.body_to_camera, VoAnchor(
+            kf.time, np.array(p, dtype=float), float(yaw), self._attitude[2]
+        )
 
     def _outage(self, t: float) -> bool:
         return any(a <= t < b for a, b in self.params.vo_outages)
@@ -187,18 +230,27 @@ class EstimatedStateProvider:
             return "outage"
         self._in_outage = False
         first = self.vo.frames == 0
-        prior = self._camera_prior(kf, first, plant) if not self.vo.has_keyframe else None
+        prior, anchor = self._camera_prior(kf, first, plant) if not self.vo.has_keyframe else (None, None)
         frame = self.camera.render(plant.position, plant.yaw, plant.pitch, plant.roll, t)
         res = self.vo.process(frame.left, frame.right, t, prior)
         self.vo_results.append(res)
+        if anchor is not None and res.status == "keyframe" and self.vo.has_keyframe:
+            kf.anchor(anchor)
+            self._keyframe_position = anchor.position
         if res.pose is not None:
             t_wb = res.pose @ invert(self.body_to_camera)
             z = PoseMeasurement(t, t_wb[:3, 3].copy(), _yaw_of(t_wb[:3, :3]), self._attitude[2])
-            self._pending.append((t + self.params.vo_latency, z))
+            due = t + self.params.vo_latency
+            self._pending.append((due, z))
+            if res.status == "new keyframe":
+                previous = z.position if self._keyframe_position is None else self._keyframe_position
+                self._pending.append((due, KeyframeSwitch(t, float(np.linalg.norm(z.position - previous)))))
+                self._keyframe_position = z.position
         return res.status
 
     def update(self, t: float, plant: Any) -> VehicleState:
         """The estimate at ``t`` (s): never raises on sensor trouble, reports it as ``healthy``."""
+        self._plant = plant
         sample = self.imu.measure(plant)
         if sample is not None:
             self._attitude = (sample.roll, sample.pitch, sample.yaw)
@@ -207,20 +259,31 @@ class EstimatedStateProvider:
             if sample.time > kf.time:
                 kf.predict(InertialInput(sample.time, sample.specific_force, *self._attitude))
         status = self._camera_step(t, kf, plant)
+        self._height_step(kf)
         d2 = math.nan
         while self._pending and self._pending[0][0] <= t + 1e-9:
             _, z = self._pending.popleft()
+            if isinstance(z, KeyframeSwitch):
+                kf.keyframe(z)
+                continue
             c = kf.correct(z)
             self.corrections.append(c)
             d2 = c.mahalanobis2
             if c.accepted:
                 self._last_accept = max(self._last_accept, z.time)
         trace = kf.position_covariance_trace
+        local = kf.local_position_covariance_trace
         lost = t - self._last_accept > self.params.vo_timeout
-        healthy = not lost and trace <= self.params.max_position_variance
+        healthy = not lost and local <= self.params.max_position_variance
         roll, pitch, yaw = self._attitude
         state = VehicleState(t, kf.position, kf.velocity, kf.yaw(yaw), roll, pitch, healthy, trace)
         truth = plant.true_state()
+        cov = kf.position_covariance
+        err = state.position - truth.position
+        try:
+            nees = float(err @ np.linalg.solve(cov, err))
+        except np.linalg.LinAlgError:
+            nees = math.nan
         row = (
             t,
             *state.position,
@@ -230,6 +293,9 @@ class EstimatedStateProvider:
             state.yaw,
             truth.yaw,
             trace,
+            local,
+            *np.sqrt(np.maximum(np.diag(cov), 0.0)),
+            nees,
             float(healthy),
             float(VO_STATUS_CODES.get(status, 0)),
             d2,
@@ -239,6 +305,16 @@ class EstimatedStateProvider:
         self.last_state = state
         return state
 
+    def _height_step(self, kf: KalmanFilter) -> None:
+        if self.rangefinder is None:
+            return
+        sample = self.rangefinder.measure(self._plant)
+        if sample is None:
+            return
+        roll, pitch, _ = self._attitude
+        height = self.params.floor_height + float(sample.range) * math.cos(roll) * math.cos(pitch)
+        self.height_corrections.append(kf.correct(HeightMeasurement(float(sample.time), height)))
+
     def pose_at(self, t: float) -> VehicleState | None:
         """The latest estimate (at or before ``t``): a pose source for the online mapping, which
         places its clouds with the estimated pose as on the vehicle."""
@@ -246,9 +322,10 @@ class EstimatedStateProvider:
 
     # -- scoring -------------------------------------------------------------------------------------
     def series(self) -> dict[str, FloatArray]:
-        """Per-step log: estimate and truth (position, velocity, yaw), covariance trace, health,
-        VO status code (:data:`VO_STATUS_CODES`) and the squared Mahalanobis distance of the pose
-        delivered at that step (nan: none)."""
+        """Per-step log: estimate and truth (position, velocity, yaw), absolute and local position
+        covariance traces, the position std per axis, the NEES (e^T P_pos^-1 e of the true error),
+        health, VO status code (:data:`VO_STATUS_CODES`) and the squared Mahalanobis distance of the
+        pose delivered at that step (nan: none)."""
         return {k: np.asarray(v) for k, v in self._log.items()}
 
     def metrics(self) -> dict[str, Any]:
@@ -257,7 +334,10 @@ class EstimatedStateProvider:
         ``ate_rmse_m``: RMS of the position error over the flight (no alignment: the estimate is
         in the mission's frame). ``drift_percent``: final position error over the distance flown,
         in %. Also the largest and final errors, the distance flown, the yaw error, the VO's
-        counts and frame times, the outliers rejected and the time spent unhealthy.
+        counts and frame times, the outliers rejected and the time spent unhealthy, and how honest
+        the filter's covariance is: ``within_3sigma_percent`` (share of per-axis errors inside +-3
+        std, 99.7 for a consistent filter) and ``nees_mean`` (3 for a consistent filter; much
+        larger is overconfident).
         """
         s = self.series()
         if len(s["t"]) == 0:
@@ -270,6 +350,9 @@ class EstimatedStateProvider:
         dt = float(np.median(np.diff(s["t"]))) if len(s["t"]) > 1 else 0.0
         times = np.array([r.frame_time for r in self.vo_results if r.status != "keyframe" or r.ok]) * 1e3
         rejected = sum(1 for c in self.corrections if not c.accepted)
+        axes_err = np.abs(est - true)
+        std = np.column_stack([s["std_x"], s["std_y"], s["std_z"]])
+        heights = self.height_corrections
         return {
             "ate_rmse_m": float(np.sqrt(np.mean(err**2))),
             "drift_percent": float(100.0 * err[-1] / flown) if flown > 1e-6 else 0.0,
@@ -285,6 +368,12 @@ class EstimatedStateProvider:
             "vo_rejected": rejected,
             "estimate_unhealthy_s": float(np.sum(s["healthy"] < 0.5) * dt),
             "position_covariance_trace_max_m2": float(np.max(s["covariance_trace"])),
+            "position_std_final_m": float(np.sqrt(s["covariance_trace"][-1])),
+            "local_covariance_trace_max_m2": float(np.max(s["local_covariance_trace"])),
+            "within_3sigma_percent": float(100.0 * np.mean(axes_err <= 3.0 * std)),
+            "nees_mean": float(np.nanmean(s["nees"])),
+            "height_readings": len(heights),
+            "height_rejected": sum(1 for c in heights if not c.accepted),
         }
 
 
@@ -305,6 +394,11 @@ _LOG_KEYS = (
     "est_yaw",
     "yaw",
     "covariance_trace",
+    "local_covariance_trace",
+    "std_x",
+    "std_y",
+    "std_z",
+    "nees",
     "healthy",
     "vo_status",
     "mahalanobis2",

@@ -1,9 +1,11 @@
 """Linear Kalman filter of section IV-B: IMU prediction, delayed visual-odometry pose correction.
 
-State (10): position p and velocity v (world ENU), the accelerometer bias b (body FLU) and the
-offset dpsi between the true yaw and the autopilot's yaw estimate::
+State (14): position p and velocity v (world ENU), the accelerometer bias b (body FLU), the
+offset dpsi between the true yaw and the autopilot's yaw estimate, and the drift of the visual
+odometry's frame: its position offset d and yaw offset dchi (the odometry reports p + d and
+yaw + dchi; both take a random step each time it switches keyframes)::
 
-    x = [p (3), v (3), b (3), dpsi]
+    x = [p (3), v (3), b (3), dpsi, d (3), dchi]
 
 Prediction, one IMU sample (specific force f, the autopilot's roll, pitch and yaw) over dt, with
 R = R(roll, pitch, yaw + dpsi) taken from the attitude measurement (an input, as in the paper)::
@@ -13,9 +15,24 @@ R = R(roll, pitch, yaw + dpsi) taken from the attitude measurement (an input, as
     v' = v + a dt
     F  = [[I, dt I, -dt^2/2 R, 0], [0, I, -dt R, 0], [0, 0, I, 0], [0, 0, 0, 1]]
     Q  = white acceleration noise q_a per axis ([[dt^3/3, dt^2/2], [dt^2/2, dt]] q_a),
-         bias random walk q_b dt, yaw-offset random walk q_psi dt
+         bias random walk q_b dt, yaw-offset random walk q_psi dt, a small odometry drift
+         at rest q_dt dt per axis
 
-Correction, a visual-odometry pose z = [p_vo, psi_vo - psi_autopilot] with H = [[I 0 0 0], [0 0 0 1]].
+Corrections:
+
+- a visual-odometry pose z = [p_vo, psi_vo - psi_autopilot], H = [[I 0 0 0 I 0], [0 0 0 1 0 1]]:
+  the odometry measures the position in its own frame, so it constrains velocity and the position
+  relative to where it started, not the absolute position; the absolute uncertainty grows with
+  the distance flown, as the odometry's true error does (fusing its poses as absolute positions
+  would make the filter grow confident of a position that in fact drifts);
+- a height z = p_z from the downward telemeter (the floor is the reference), H = e_z: bounds the
+  vertical drift;
+- a keyframe switch after the odometry moved a distance s from its previous keyframe: its drift
+  takes a step, P_dd += q_d s I and P_chichi += q_chi s (a keyframe-based odometry drifts only at
+  its switches; within a keyframe its poses are trusted as the true motion);
+- an odometry anchor (the odometry started a keyframe at the fused estimate, after a loss): the
+  frame offset becomes d = a - p (a the anchor), so its error is minus the position's, e_d = -e_p;
+  the covariance is mapped through that reset exactly (d is fully anti-correlated with p).
 A pose arrives late (the image's processing time): the filter keeps a short history of its
 posteriors and inputs; a measurement stamped in the past is applied at the step of its stamp and
 the later inputs are propagated again, which gives exactly the estimate an on-time measurement
@@ -41,8 +58,8 @@ from .errors import PerceptionError
 
 FloatArray = NDArray[np.float64]
 
-STATE_SIZE = 10
-P, V, B, PSI = slice(0, 3), slice(3, 6), slice(6, 9), 9
+STATE_SIZE = 14
+P, V, B, PSI, D, CHI = slice(0, 3), slice(3, 6), slice(6, 9), 9, slice(10, 13), 13
 
 
 class EstimationError(PerceptionError, ValueError):
@@ -58,13 +75,21 @@ class KalmanParams:
     accel_noise_density: float = 0.03  # sqrt(q_a), white acceleration noise, m/s^2/sqrt(Hz)
     bias_walk: float = 3e-3  # sqrt(q_b), accelerometer bias random walk, m/s^2/sqrt(s)
     yaw_offset_walk: float = 5e-3  # sqrt(q_psi), yaw-offset random walk, rad/sqrt(s)
+    drift_walk: float = (
+        0.04  # sqrt(q_d), odometry drift per axis per keyframe switch, m/sqrt(m between keyframes)
+    )
+    drift_time_walk: float = 1e-3  # sqrt(q_dt), odometry drift within a keyframe, m/sqrt(s)
+    yaw_drift_walk: float = 0.01  # sqrt(q_chi), odometry yaw drift per switch, rad/sqrt(m between keyframes)
     position_noise: float = 0.03  # std of a visual-odometry position, m
     yaw_noise: float = 0.02  # std of a visual-odometry yaw, rad
+    height_noise: float = 0.03  # std of a telemeter height, m
     initial_position_std: float = 0.02  # m
     initial_velocity_std: float = 0.05  # m/s
     initial_bias_std: float = 0.1  # m/s^2
     initial_yaw_offset_std: float = 0.05  # rad
-    gate: float = 18.47  # squared Mahalanobis gate, chi-square(4 dof) at 99.9 %
+    initial_drift_std: float = 0.0  # the odometry starts at the known first pose, m and rad
+    gate: float = 18.47  # squared Mahalanobis gate of a pose, chi-square(4 dof) at 99.9 %
+    height_gate: float = 10.83  # squared Mahalanobis gate of a height, chi-square(1 dof) at 99.9 %
     history: float = 1.0  # how far back a late measurement is still applied, s
     time_tolerance: float = 6e-3  # a stamp this close to a filter step is applied at that step, s
 
@@ -73,7 +98,16 @@ class KalmanParams:
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
                 raise EstimationError(f"KalmanParams.{f.name} = {value!r}: expected a finite number")
-            strict = f.name in ("gravity", "position_noise", "yaw_noise", "gate", "history", "time_tolerance")
+            strict = f.name in (
+                "gravity",
+                "position_noise",
+                "yaw_noise",
+                "height_noise",
+                "gate",
+                "height_gate",
+                "history",
+                "time_tolerance",
+            )
             if value < 0 or (strict and value <= 0):
                 bound = "(0, inf)" if strict else "[0, inf)"
                 raise EstimationError(f"KalmanParams.{f.name} = {value!r}: allowed range is {bound}")
@@ -105,7 +139,7 @@ class PoseMeasurement:
 
     Attributes:
         time: when the image was taken, s.
-        position: body position, world ENU, m.
+        position: body position in the odometry's frame (world ENU axes, offset by its drift), m.
         yaw: body yaw, rad.
         autopilot_yaw: the autopilot's yaw at ``time``, rad (the yaw offset is measured against it).
         position_std: std of the position, m (None: the filter's default).
@@ -118,6 +152,57 @@ class PoseMeasurement:
     autopilot_yaw: float
     position_std: float | None = None
     yaw_std: float | None = None
+
+
+@dataclass(frozen=True)
+class HeightMeasurement:
+    """Height of the body above the floor plane z = 0, from the downward telemeter (its range
+    already tilt-compensated and the floor height added).
+
+    Attributes:
+        time: s.
+        height: body z, world ENU, m.
+        std: its std, m (None: the filter's default).
+    """
+
+    time: float
+    height: float
+    std: float | None = None
+
+
+@dataclass(frozen=True)
+class VoAnchor:
+    """The odometry (re)started its frame at a pose given by the filter: from here on its poses are
+    relative to that anchor.
+
+    Attributes:
+        time: the image's time, s (a filter step).
+        position: body position the odometry started at, m.
+        yaw: body yaw it started at, rad.
+        autopilot_yaw: the autopilot's yaw at ``time``, rad.
+    """
+
+    time: float
+    position: FloatArray
+    yaw: float
+    autopilot_yaw: float
+
+
+@dataclass(frozen=True)
+class KeyframeSwitch:
+    """The odometry took a new keyframe ``distance`` metres from its previous one, at the image
+    stamped ``time``: its later poses carry a new drift step.
+
+    Attributes:
+        time: the image's time, s (its pose is applied before the switch).
+        distance: from the previous keyframe, m.
+    """
+
+    time: float
+    distance: float
+
+
+Measurement = PoseMeasurement | HeightMeasurement | VoAnchor | KeyframeSwitch
 
 
 @dataclass(frozen=True)
@@ -148,15 +233,34 @@ class _Step:
     u: InertialInput | None
     x: FloatArray
     P: FloatArray
-    measurements: list[PoseMeasurement] = field(default_factory=list)
+    measurements: list[Measurement] = field(default_factory=list)
 
 
 def measurement_matrix() -> FloatArray:
-    """H, (4, 10): position and yaw offset."""
+    """H of a pose, (4, 14): position in the odometry's frame and its yaw offset."""
     h = np.zeros((4, STATE_SIZE))
     h[0:3, P] = np.eye(3)
+    h[0:3, D] = np.eye(3)
     h[3, PSI] = 1.0
+    h[3, CHI] = 1.0
     return h
+
+
+def height_matrix() -> FloatArray:
+    """H of a height, (1, 14)."""
+    h = np.zeros((1, STATE_SIZE))
+    h[0, 2] = 1.0
+    return h
+
+
+def anchor_matrix() -> FloatArray:
+    """J of an odometry anchor, e <- J e: e_d = -e_p, e_chi = -e_dpsi, the rest unchanged."""
+    j = np.eye(STATE_SIZE)
+    j[D, D] = 0.0
+    j[D, P] = -np.eye(3)
+    j[CHI, CHI] = 0.0
+    j[CHI, PSI] = -1.0
+    return j
 
 
 class KalmanFilter:
@@ -193,8 +297,11 @@ class KalmanFilter:
             [p.initial_velocity_std] * 3,
             [p.initial_bias_std] * 3,
             p.initial_yaw_offset_std,
+            [p.initial_drift_std] * 4,
         ]
         self._h = measurement_matrix()
+        self._h_height = height_matrix()
+        self._j_anchor = anchor_matrix()
         self._history: deque[_Step] = deque([_Step(float(time), None, x, np.diag(std**2))])
         self.skipped_inputs = 0
         self.accepted = 0
@@ -233,9 +340,27 @@ class KalmanFilter:
         return float(self._history[-1].x[PSI])
 
     @property
+    def odometry_drift(self) -> FloatArray:
+        """d, the offset of the odometry's frame, m (a copy)."""
+        return self._history[-1].x[D].copy()
+
+    @property
+    def position_covariance(self) -> FloatArray:
+        """The position block of P, (3, 3), m^2 (a copy)."""
+        return self._history[-1].P[P, P].copy()
+
+    @property
     def position_covariance_trace(self) -> float:
-        """trace of the position block of P, m^2."""
+        """trace of the position block of P, m^2: how well the absolute position is known."""
         return float(np.trace(self._history[-1].P[P, P]))
+
+    @property
+    def local_position_covariance_trace(self) -> float:
+        """trace of the covariance of p + d, m^2: how well the position is known relative to what the
+        odometry (and a map built along with it) saw recently; it stays small while the odometry
+        tracks, grows fast when only the IMU is left."""
+        pm = self._history[-1].P
+        return float(np.trace(pm[P, P] + pm[D, D] + pm[P, D] + pm[D, P]))
 
     def yaw(self, autopilot_yaw: float) -> float:
         """The fused yaw: the autopilot's yaw plus the estimated offset, rad."""
@@ -263,6 +388,7 @@ class KalmanFilter:
         q[V, V] = qa * dt * np.eye(3)
         q[B, B] = p.bias_walk**2 * dt * np.eye(3)
         q[PSI, PSI] = p.yaw_offset_walk**2 * dt
+        q[D, D] = p.drift_time_walk**2 * dt * np.eye(3)
         return xn, f, q
 
     def predict(self, u: InertialInput) -> bool:
@@ -288,66 +414,136 @@ class KalmanFilter:
         return xn, f @ pm @ f.T + q
 
     # -- correction ---------------------------------------------------------------------------------
-    def innovation(self, x: FloatArray, pm: FloatArray, z: PoseMeasurement) -> tuple[FloatArray, FloatArray]:
-        """Innovation y and its covariance S of ``z`` against the state (x, P)."""
+    def _model(
+        self, x: FloatArray, z: PoseMeasurement | HeightMeasurement
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Innovation y, H and R of a measurement against the state x."""
         p = self.params
+        if isinstance(z, HeightMeasurement):
+            std = p.height_noise if z.std is None else z.std
+            return np.array([float(z.height) - x[2]]), self._h_height, np.array([[std * std]])
         pos_std = p.position_noise if z.position_std is None else z.position_std
         yaw_std = p.yaw_noise if z.yaw_std is None else z.yaw_std
         rm = np.diag([pos_std**2] * 3 + [yaw_std**2])
         offset = float(wrap_angle(z.yaw - z.autopilot_yaw))
-        y = np.r_[np.asarray(z.position, dtype=float) - x[P], float(wrap_angle(offset - x[PSI]))]
-        s = self._h @ pm @ self._h.T + rm
-        return y, s
+        y = np.r_[
+            np.asarray(z.position, dtype=float) - x[P] - x[D], float(wrap_angle(offset - x[PSI] - x[CHI]))
+        ]
+        return y, self._h, rm
+
+    def innovation(
+        self, x: FloatArray, pm: FloatArray, z: PoseMeasurement | HeightMeasurement
+    ) -> tuple[FloatArray, FloatArray]:
+        """Innovation y and its covariance S of ``z`` against the state (x, P)."""
+        y, h, rm = self._model(x, z)
+        return y, h @ pm @ h.T + rm
 
     def _update(
-        self, x: FloatArray, pm: FloatArray, y: FloatArray, s: FloatArray
+        self, x: FloatArray, pm: FloatArray, y: FloatArray, h: FloatArray, rm: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
-        h = self._h
+        s = h @ pm @ h.T + rm
         k = np.linalg.solve(s, h @ pm).T  # K = P H^T S^-1 (S symmetric)
         xn = x + k @ y
         xn[PSI] = float(wrap_angle(xn[PSI]))
+        xn[CHI] = float(wrap_angle(xn[CHI]))
         ikh = np.eye(STATE_SIZE) - k @ h
-        # Joseph form: stays symmetric positive definite under rounding
-        rm = s - h @ pm @ h.T
+        # Joseph form: stays symmetric positive semi-definite under rounding
         pn = ikh @ pm @ ikh.T + k @ rm @ k.T
         return xn, 0.5 * (pn + pn.T)
 
-    def correct(self, z: PoseMeasurement) -> Correction:
-        """Apply a pose measurement stamped ``z.time`` (now or in the recent past)."""
+    def _reset(self, x: FloatArray, pm: FloatArray, a: VoAnchor) -> tuple[FloatArray, FloatArray]:
+        xn = x.copy()
+        xn[D] = np.asarray(a.position, dtype=float) - x[P]
+        xn[CHI] = float(wrap_angle(a.yaw - a.autopilot_yaw - x[PSI]))
+        j = self._j_anchor
+        pn = j @ pm @ j.T
+        return xn, 0.5 * (pn + pn.T)
+
+    def _switch(self, pm: FloatArray, k: KeyframeSwitch) -> FloatArray:
+        p = self.params
+        pn = pm.copy()
+        s = max(float(k.distance), 0.0)
+        pn[D, D] += p.drift_walk**2 * s * np.eye(3)
+        pn[CHI, CHI] += p.yaw_drift_walk**2 * s
+        return pn
+
+    def _apply(self, x: FloatArray, pm: FloatArray, z: Measurement) -> tuple[FloatArray, FloatArray]:
+        if isinstance(z, VoAnchor):
+            return self._reset(x, pm, z)
+        if isinstance(z, KeyframeSwitch):
+            return x, self._switch(pm, z)
+        return self._update(x, pm, *self._model(x, z))
+
+    def _find(self, z: Measurement) -> tuple[int, Correction | None]:
+        """The history step of ``z``'s stamp, or why there is none."""
         hist = self._history
         now = hist[-1].time
         delay = now - float(z.time)
         tol = self.params.time_tolerance
-        finite = np.all(np.isfinite(z.position)) and math.isfinite(z.yaw + z.autopilot_yaw + z.time)
-        if not finite:
-            self.rejected += 1
-            return Correction(False, "non-finite", delay=delay)
+        if isinstance(z, HeightMeasurement):
+            values = [z.height, z.time]
+        elif isinstance(z, KeyframeSwitch):
+            values = [z.distance, z.time]
+        else:
+            values = [*np.asarray(z.position, dtype=float).reshape(-1), z.yaw, z.autopilot_yaw, z.time]
+        if not np.all(np.isfinite(values)):
+            return -1, Correction(False, "non-finite", delay=delay)
         if z.time > now + tol:
-            self.rejected += 1
-            return Correction(False, "in the future", delay=delay)
+            return -1, Correction(False, "in the future", delay=delay)
         if z.time < hist[0].time - tol:
-            self.rejected += 1
-            return Correction(False, "too old", delay=delay)
+            return -1, Correction(False, "too old", delay=delay)
         times = np.fromiter((s.time for s in hist), float, len(hist))
         j = int(np.argmin(np.abs(times - z.time)))
         if abs(times[j] - z.time) > tol:
+            return -1, Correction(False, "no filter step at its time", delay=delay)
+        return j, None
+
+    def correct(self, z: PoseMeasurement | HeightMeasurement) -> Correction:
+        """Apply a pose or height measurement stamped ``z.time`` (now or in the recent past)."""
+        j, refused = self._find(z)
+        if refused is not None:
             self.rejected += 1
-            return Correction(False, "no filter step at its time", delay=delay)
-        step = hist[j]
-        y, s = self.innovation(step.x, step.P, z)
+            return refused
+        step = self._history[j]
+        delay = self._history[-1].time - float(z.time)
+        y, h, rm = self._model(step.x, z)
+        s = h @ step.P @ h.T + rm
         try:
             d2 = float(y @ np.linalg.solve(s, y))
         except np.linalg.LinAlgError:
             self.rejected += 1
             return Correction(False, "non-finite", delay=delay)
-        if not d2 <= self.params.gate:
+        gate = self.params.height_gate if isinstance(z, HeightMeasurement) else self.params.gate
+        if not d2 <= gate:
             self.rejected += 1
             return Correction(False, "outlier", d2, delay)
-        step.x, step.P = self._update(step.x, step.P, y, s)
+        step.x, step.P = self._update(step.x, step.P, y, h, rm)
         step.measurements.append(z)
         replayed = self._replay(j)
         self.accepted += 1
         return Correction(True, "ok", d2, delay, replayed)
+
+    def anchor(self, a: VoAnchor) -> Correction:
+        """The odometry started its frame at ``a`` (a pose the filter gave it): reset d and dchi."""
+        j, refused = self._find(a)
+        if refused is not None:
+            return refused
+        step = self._history[j]
+        step.x, step.P = self._reset(step.x, step.P, a)
+        step.measurements.append(a)
+        replayed = self._replay(j)
+        return Correction(True, "ok", delay=self._history[-1].time - float(a.time), replayed=replayed)
+
+    def keyframe(self, k: KeyframeSwitch) -> Correction:
+        """The odometry switched keyframes: its drift takes a step (applied at ``k.time``)."""
+        j, refused = self._find(k)
+        if refused is not None:
+            return refused
+        step = self._history[j]
+        step.P = self._switch(step.P, k)
+        step.measurements.append(k)
+        replayed = self._replay(j)
+        return Correction(True, "ok", delay=self._history[-1].time - float(k.time), replayed=replayed)
 
     def _replay(self, j: int) -> int:
         """Propagate again every step after ``j`` (and re-apply what was applied there)."""
@@ -358,8 +554,7 @@ class KalmanFilter:
                 continue
             x, pm = self._propagate(prev.x, prev.P, step.u, step.time - prev.time)
             for z in step.measurements:
-                y, s = self.innovation(x, pm, z)
-                x, pm = self._update(x, pm, y, s)
+                x, pm = self._apply(x, pm, z)
             step.x, step.P = x, pm
         return len(hist) - 1 - j
 

@@ -141,7 +141,7 @@ def _rotate(rays: FloatArray, R: FloatArray) -> FloatArray:
     return out
 
 
-def _ray_box(origin: FloatArray, inv: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+def ray_box(origin: FloatArray, inv: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
     """Slab test for rays given by their inverse directions: entry ray parameter (inf: miss)."""
     t_near = np.full(len(inv), -np.inf, dtype=inv.dtype)
     t_far = np.full(len(inv), np.inf, dtype=inv.dtype)
@@ -158,7 +158,7 @@ def _ray_box(origin: FloatArray, inv: FloatArray, lo: FloatArray, hi: FloatArray
     return np.where(hit, np.maximum(t_near, 0.0), np.inf)
 
 
-def _ray_cylinder(origin: FloatArray, dirs: FloatArray, c: Cylinder) -> FloatArray:
+def ray_cylinder(origin: FloatArray, dirs: FloatArray, c: Cylinder) -> FloatArray:
     """First hit of the rays with a vertical capped cylinder: ray parameter (inf: miss)."""
     ox, oy = origin[0] - c.x, origin[1] - c.y
     dx, dy, dz = dirs[:, 0], dirs[:, 1], dirs[:, 2]
@@ -332,9 +332,9 @@ class StereoCamera:
             if pix is None:
                 continue
             if isinstance(o, Box):
-                t = _ray_box(origin, inv[pix], np.asarray(o.lo), np.asarray(o.hi))
+                t = ray_box(origin, inv[pix], np.asarray(o.lo), np.asarray(o.hi))
             else:
-                t = _ray_cylinder(origin, dirs[pix], o)
+                t = ray_cylinder(origin, dirs[pix], o)
             closer = t < best[pix]
             sel = pix[closer]
             best[sel] = t[closer]

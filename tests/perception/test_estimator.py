@@ -61,6 +61,19 @@ def test_vo_loss_brings_the_mav_to_a_stop(flight) -> None:
     assert result.summary["collisions"] == 0
 
 
+def test_reported_uncertainty_covers_the_error(flight) -> None:
+    # through VO tracking and then dead reckoning, the true error stays inside the filter's own
+    # +-3 std per axis: the controller's uncertainty check reads an honest covariance
+    provider, _ = flight
+    m = provider.metrics()
+    assert m["within_3sigma_percent"] > 97.0
+    assert m["nees_mean"] < 6.0
+    # the telemeter holds the height while the cameras are dark
+    s = provider.series()
+    assert m["height_readings"] > 100 and m["height_rejected"] == 0
+    assert np.max(np.abs(s["est_z"] - s["z"])[s["t"] > OUTAGE]) < 0.03  # 0.04 m without it
+
+
 def test_bad_params() -> None:
     with pytest.raises(EstimationError, match="camera_rate_hz"):
         EstimatorParams(camera_rate_hz=0.0)

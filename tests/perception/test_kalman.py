@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -11,10 +12,13 @@ from hypothesis import strategies as st
 
 from perception.kalman import (
     EstimationError,
+    HeightMeasurement,
     InertialInput,
     KalmanFilter,
     KalmanParams,
+    KeyframeSwitch,
     PoseMeasurement,
+    VoAnchor,
 )
 
 G = 9.81
@@ -177,5 +181,103 @@ def test_covariance_stays_symmetric_positive(seed: int, period: int) -> None:
             kf.correct(PoseMeasurement(u.time, kf.position + rng.normal(0, 0.03, 3), 0.0, 0.0))
     p = kf.P
     np.testing.assert_allclose(p, p.T, atol=1e-12)
-    assert np.min(np.linalg.eigvalsh(p)) > 0
+    assert np.min(np.linalg.eigvalsh(p[:10, :10])) > 0  # the navigation states
+    assert np.min(np.linalg.eigvalsh(p)) > -1e-12  # the odometry drift, unexcited here, may be singular
     assert np.all(np.isfinite(kf.x))
+
+
+# -- the odometry's drifting frame and the telemeter ------------------------------------------------
+
+
+def test_anchor_resets_the_odometry_frame_worked_values() -> None:
+    kf = KalmanFilter(UNIT, position=np.array([1.0, 2.0, 3.0]), yaw_offset=0.1)
+    c = kf.anchor(VoAnchor(0.0, np.array([1.5, 2.0, 3.0]), yaw=0.6, autopilot_yaw=0.3))
+    assert c.accepted
+    # d = a - p, dchi = yaw - autopilot_yaw - dpsi
+    np.testing.assert_allclose(kf.odometry_drift, [0.5, 0.0, 0.0])
+    assert kf.x[13] == pytest.approx(0.2)
+    P = kf.P
+    # e_d = -e_p: the drift's covariance is the position's, fully anti-correlated with it
+    np.testing.assert_allclose(P[10:13, 10:13], P[0:3, 0:3])
+    np.testing.assert_allclose(P[0:3, 10:13], -P[0:3, 0:3])
+    assert P[13, 13] == pytest.approx(P[9, 9]) and P[9, 13] == pytest.approx(-P[9, 9])
+    # so the position in the odometry's frame, p + d, is known exactly at the anchor
+    assert kf.local_position_covariance_trace == pytest.approx(0.0, abs=1e-12)
+    assert kf.position_covariance_trace == pytest.approx(3.0)
+
+
+def test_drift_steps_at_keyframe_switches() -> None:
+    params = KalmanParams(drift_walk=0.1, yaw_drift_walk=0.02, drift_time_walk=0.0, accel_noise_density=0.0)
+    kf = KalmanFilter(params, velocity=np.array([2.0, 0.0, 0.0]))
+    for k in range(1, 101):
+        kf.predict(level(k * 0.01))
+    # flying within one keyframe: no drift
+    np.testing.assert_allclose(np.diag(kf.P)[10:14], 0.0, atol=1e-15)
+    assert kf.keyframe(KeyframeSwitch(0.5, 1.5)).accepted
+    # q_d s per axis, q_chi s, s = 1.5 m since the previous keyframe
+    np.testing.assert_allclose(np.diag(kf.P)[10:13], 0.015, rtol=1e-9)
+    assert kf.P[13, 13] == pytest.approx(0.0006)
+    assert kf.keyframe(KeyframeSwitch(2.0, 1.0)).reason == "in the future"
+
+
+def test_relative_poses_do_not_make_the_absolute_position_certain() -> None:
+    # after an anchor, the odometry tells where the MAV is relative to it: a thousand poses later
+    # the absolute position is no better known than at the anchor (it only drifts further)
+    params = KalmanParams(initial_position_std=0.5)
+    kf = KalmanFilter(params)
+    rng = np.random.default_rng(4)
+    kf.anchor(VoAnchor(0.0, kf.position, 0.0, 0.0))
+    at_anchor = kf.position_covariance_trace
+    for k, u in enumerate(_inputs(300, seed=4)):
+        kf.predict(u)
+        if k % 50 == 49:
+            kf.keyframe(KeyframeSwitch(u.time, 0.5))
+        if k % 5 == 0:
+            kf.correct(
+                PoseMeasurement(u.time, kf.position + kf.odometry_drift + rng.normal(0, 0.03, 3), 0.0, 0.0)
+            )
+    assert kf.position_covariance_trace >= at_anchor
+    assert kf.local_position_covariance_trace < 0.01  # while the local position stays well known
+    # whereas the same poses fused with an unanchored frame (absolute) shrink it
+    absolute = KalmanFilter(params)
+    for k, u in enumerate(_inputs(300, seed=4)):
+        absolute.predict(u)
+        if k % 5 == 0:
+            absolute.correct(PoseMeasurement(u.time, absolute.position + rng.normal(0, 0.03, 3), 0.0, 0.0))
+    assert absolute.position_covariance_trace < 0.01 * at_anchor
+
+
+def test_height_update_worked_values_and_outlier() -> None:
+    kf = KalmanFilter(dataclasses.replace(UNIT, height_noise=1.0), position=np.array([0.0, 0.0, 2.0]))
+    c = kf.correct(HeightMeasurement(0.0, 3.0))
+    assert c.accepted and c.mahalanobis2 == pytest.approx(0.5)
+    assert kf.position[2] == pytest.approx(2.5) and kf.P[2, 2] == pytest.approx(0.5)
+    assert kf.position[0] == 0.0 and kf.P[0, 0] == pytest.approx(1.0)
+    # a crate 1.5 m tall under a MAV whose height is known to 2 cm: rejected
+    tight = KalmanFilter(position=np.array([0.0, 0.0, 2.0]))
+    crate = tight.correct(HeightMeasurement(0.0, 0.5))
+    assert not crate.accepted and crate.reason == "outlier"
+    assert tight.position[2] == 2.0
+    assert tight.correct(HeightMeasurement(0.0, math.nan)).reason == "non-finite"
+
+
+def test_delayed_pose_after_an_anchor_equals_on_time() -> None:
+    inputs = _inputs(60, seed=5)
+    anchor = VoAnchor(inputs[9].time, np.array([0.01, 0.0, 0.0]), 0.2, 0.15)
+    z = PoseMeasurement(inputs[29].time, np.array([0.05, -0.03, 0.02]), yaw=0.3, autopilot_yaw=0.25)
+    h = HeightMeasurement(inputs[4].time, 0.01)
+    on_time, late = KalmanFilter(), KalmanFilter()
+    for k, u in enumerate(inputs):
+        on_time.predict(u)
+        late.predict(u)
+        if k == 4:
+            assert on_time.correct(h).accepted
+        if k == 9:
+            assert on_time.anchor(anchor).accepted
+            assert late.anchor(anchor).accepted
+        if k == 29:
+            assert on_time.correct(z).accepted
+    assert late.correct(z).accepted
+    assert late.correct(h).accepted  # older than the anchor: replayed through it
+    np.testing.assert_allclose(late.x, on_time.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(late.P, on_time.P, rtol=0, atol=1e-12)
