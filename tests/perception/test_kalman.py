@@ -281,3 +281,42 @@ def test_delayed_pose_after_an_anchor_equals_on_time() -> None:
     assert late.correct(h).accepted  # older than the anchor: replayed through it
     np.testing.assert_allclose(late.x, on_time.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(late.P, on_time.P, rtol=0, atol=1e-12)
+
+
+def _drifting_flight(seed: int, params: KalmanParams, switches: bool) -> float:
+    """Mean position NEES of a 20 s flight at 1 m/s with an odometry that drifts as the filter's
+    model says (a random step of q_d * 1.5 m per axis every 1.5 m), a telemeter and a noisy IMU."""
+    rng = np.random.default_rng(seed)
+    kp = KalmanParams()
+    dt, v = 0.01, np.array([1.0, 0.0, 0.0])
+    p = np.array([0.0, 0.0, 1.5])
+    kf = KalmanFilter(params, 0.0, p + rng.normal(0, kp.initial_position_std, 3), v)
+    kf.anchor(VoAnchor(0.0, kf.position, 0.0, 0.0))
+    drift = kf.position - p  # the odometry starts where the filter thinks the MAV is
+    last_keyframe, nees = 0.0, []
+    for k in range(1, 2001):
+        t = k * dt
+        p = p + v * dt
+        f = np.array([0.0, 0.0, G]) + rng.normal(0, kp.accel_noise_density / math.sqrt(dt), 3)
+        kf.predict(InertialInput(t, f, 0.0, 0.0, 0.0))
+        if k % 7 == 0:
+            kf.correct(PoseMeasurement(t, p + drift + rng.normal(0, kp.position_noise, 3), 0.0, 0.0))
+            if p[0] - last_keyframe >= 1.5:
+                drift = drift + rng.normal(0, kp.drift_walk * math.sqrt(1.5), 3)
+                last_keyframe = p[0]
+                if switches:
+                    kf.keyframe(KeyframeSwitch(t, 1.5))
+        if k % 5 == 0:
+            kf.correct(HeightMeasurement(t, p[2] + rng.normal(0, kp.height_noise)))
+        e = kf.position - p
+        nees.append(float(e @ np.linalg.solve(kf.position_covariance, e)))
+    return float(np.mean(nees))
+
+
+def test_covariance_is_consistent_with_a_drifting_odometry() -> None:
+    # data drawn from the filter's own model: the mean NEES over flights is near its dimension, 3
+    nees = [_drifting_flight(seed, KalmanParams(), switches=True) for seed in range(12)]
+    assert 1.5 < float(np.mean(nees)) < 5.0
+    # the same poses taken as absolute (no drift model): the covariance lies, NEES far above 3
+    naive = [_drifting_flight(seed, KalmanParams(), switches=False) for seed in range(12)]
+    assert float(np.mean(naive)) > 20.0
