@@ -79,3 +79,24 @@ def test_bad_params() -> None:
         EstimatorParams(camera_rate_hz=0.0)
     with pytest.raises(EstimationError, match="vo_outages"):
         EstimatorParams(vo_outages=((2.0, 1.0),))
+
+
+def test_odometry_restarts_at_the_estimate_after_a_blackout() -> None:
+    sc = dataclasses.replace(scenarios.get("wall"), duration=8.0)
+    params = EstimatorParams(vo_outages=((3.0, 4.0),))
+    provider = EstimatedStateProvider.simulated(sc.world, seed=1, image_scale=2.0, params=params)
+    Simulation(sc, ControllerConfig(), SimOptions(seed=1), state_provider=provider).run()
+    s = provider.series()
+    # unhealthy during the blackout, healthy again once the odometry restarted at the estimate
+    assert np.any(s["healthy"][(s["t"] > 3.5) & (s["t"] < 4.0)] == 0.0)
+    assert np.all(s["healthy"][s["t"] > 4.5] == 1.0)
+    statuses = s["vo_status"][s["t"] >= 4.0 - 1e-6]
+    assert VO_STATUS_CODES["keyframe"] in statuses and VO_STATUS_CODES["tracking"] in statuses
+    # the dead-reckoning error is kept (the odometry cannot undo it), and the covariance says so
+    err = np.abs(np.column_stack([s["est_x"] - s["x"], s["est_y"] - s["y"], s["est_z"] - s["z"]]))
+    std = np.column_stack([s["std_x"], s["std_y"], s["std_z"]])
+    after = s["t"] > 4.5
+    assert np.all(err[after] <= 3 * std[after])
+    assert np.min(s["covariance_trace"][after]) > s["covariance_trace"][s["t"] < 3.0][-1]
+    # while the local uncertainty is back to what the odometry gives
+    assert np.max(s["local_covariance_trace"][s["t"] > 5.0]) < 0.01
