@@ -65,8 +65,9 @@ def plot(provider: EstimatedStateProvider, out: Path, title: str = "") -> list[P
         _shade(a, t, unhealthy, "mistyrose", "estimate unhealthy (controller stops)")
     for key, colour in (("x", "C0"), ("y", "C1"), ("z", "C2")):
         ax[0].plot(t, s["est_" + key] - s[key], colour, lw=1, label=f"{key} error")
-        ax[0].fill_between(t, -3 * s["std_" + key], 3 * s["std_" + key], color=colour, alpha=0.12, lw=0)
-    ax[0].plot([], [], color="grey", alpha=0.4, lw=6, label="+-3 std of the filter (per axis)")
+        for sign in (-3, 3):
+            ax[0].plot(t, sign * s["std_" + key], colour, ls="--", lw=0.8, alpha=0.7)
+    ax[0].plot([], [], color="grey", ls="--", lw=0.8, label="+-3 std of the filter (per axis, same colour)")
     ax[0].set_title(
         f"{m['within_3sigma_percent']:.1f} % of errors inside +-3 std, mean NEES {m['nees_mean']:.2f} "
         "(consistent: 99.7 %, 3)",
@@ -92,12 +93,13 @@ def plot(provider: EstimatedStateProvider, out: Path, title: str = "") -> list[P
     d2 = s["mahalanobis2"]
     ok = np.isfinite(d2)
     ax2 = ax[2].twinx()
-    ax2.plot(t[ok], d2[ok], "C0.", ms=2, alpha=0.5)
+    ax2.semilogy(t[ok], np.maximum(d2[ok], 1e-4), "C0.", ms=2, alpha=0.5)
     ax2.axhline(provider.kalman_params.gate, color="C0", ls=":", lw=1)
+    ax2.set_ylim(1e-4, 1e3)
     ax2.set_ylabel("innovation y'S^-1 y (dots), gate (dotted)", fontsize=8)
     ax[2].set_ylabel("covariance")
     ax[2].set_xlabel("t [s]")
-    ax[2].legend(loc="upper left", fontsize=8)
+    ax[2].legend(loc="lower left", fontsize=8)
     for a in ax:
         a.grid(alpha=0.3)
     fig.suptitle(f"{head}estimation error over time")
