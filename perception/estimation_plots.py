@@ -15,7 +15,7 @@ def _shade(ax: Any, t: np.ndarray, mask: np.ndarray, color: str, label: str) -> 
     m = np.concatenate([[False], mask, [False]]).astype(int)
     edges = np.diff(m)
     first = True
-    for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
+    for a, b in zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(), strict=True):
         ax.axvspan(t[a], t[min(b, len(t) - 1)], color=color, lw=0, label=label if first else None)
         first = False
 
