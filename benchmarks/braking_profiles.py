@@ -31,14 +31,18 @@ import argparse
 import dataclasses
 import math
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .common import base_parser, law_variants, markdown_table, write_json, write_markdown
+
+if TYPE_CHECKING:
+    from mpc_teleop.stopping import StopProfile
 
 FloatArray = NDArray[np.float64]
 
@@ -100,6 +104,7 @@ def time_optimal_stop(
         timestep: sampling of the returned profile, s.
     """
     t_max = None
+    stop_within: Callable[..., StopProfile] | None
     try:
         from mpc_teleop.stopping import stop_within
     except ImportError:

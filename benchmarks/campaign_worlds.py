@@ -162,8 +162,8 @@ def make_case(seed: int, desired: float = 1.2, activation: float = 3.0, safety: 
         if what == "on_path":
             obstacles.append(_post(rng, c[:2], "on_path", float(c[2] + rng.uniform(0.5, 2.0))))
         elif what == "beside":
-            t = tangent_at(s)
-            n = np.array([-t[1], t[0]]) * float(rng.choice([-1.0, 1.0]))
+            tangent = tangent_at(s)
+            n = np.array([-tangent[1], tangent[0]]) * float(rng.choice([-1.0, 1.0]))
             gap = float(rng.uniform(0.4, 2.5))
             r = float(rng.uniform(0.2, 0.6))
             axis = c[:2] + n * (gap + r)
@@ -179,16 +179,16 @@ def make_case(seed: int, desired: float = 1.2, activation: float = 3.0, safety: 
     if rng.random() < 0.3:
         # its surface ahead on the path, between d_des and d_act from the start
         d = float(rng.uniform(desired + 0.1, activation - 0.05))
-        t = tangent_at(0.0)
+        tangent = tangent_at(0.0)
         half = rng.uniform(0.2, 0.6, 2)
-        c = start[:2] + t[:2] * (d + half.max())
+        c = start[:2] + tangent[:2] * (d + half.max())
         spec = _box_around(c, half, 0.0, float(start[2] + 1.0), "inside_act")
         # push it out along the path until the surface is d away (boxes are axis-aligned)
         for _ in range(20):
             err = d - _surface_distance(spec, start)
             if abs(err) < 0.01:
                 break
-            c = c + t[:2] * err
+            c = c + tangent[:2] * err
             spec = _box_around(c, half, 0.0, float(start[2] + 1.0), "inside_act")
         obstacles.append(spec)
     if rng.random() < 0.15:
@@ -221,7 +221,7 @@ def make_case(seed: int, desired: float = 1.2, activation: float = 3.0, safety: 
     nominal = bool(rng.random() < NOMINAL_SHARE)
     knobs: dict[str, Any] = {}
     draws = rng.random(5)
-    values = {
+    values: dict[str, Any] = {
         "noise": (float(rng.uniform(0.0, 0.03)), float(rng.uniform(0.0, 0.05))),
         "wind": (
             float(rng.uniform(0.0, 1.5)),
@@ -363,7 +363,7 @@ def build(spec: CaseSpec) -> tuple[Any, Any, Any]:
     hi = tr.position.max(axis=0) + MARGIN
     lo[2], hi[2] = 0.0, max(float(hi[2]), 4.5)
     lo = np.floor(lo / RESOLUTION) * RESOLUTION
-    world = World(prims, bounds=(tuple(lo - 1.0), tuple(hi + 1.0)), name=f"campaign-{spec.seed}")  # type: ignore[arg-type]
+    world = World(prims, bounds=(tuple(lo - 1.0), tuple(hi + 1.0)), name=f"campaign-{spec.seed}")
     segments = [Segment(t, v, w) for t, v, w in spec.operator_segments]
     scenario = Scenario(
         f"campaign-{spec.seed}",

@@ -58,7 +58,7 @@ class GridDistanceField(DistanceField):
 
     @property
     def shape(self) -> tuple[int, int, int]:
-        return self.occupied.shape  # type: ignore[return-value]
+        return self.occupied.shape
 
     def voxel_of(self, points: FloatArray) -> NDArray[np.intp]:
         """Voxel indices containing ``points`` (clamped to the grid)."""

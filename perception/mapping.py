@@ -196,4 +196,4 @@ class MapDistanceTransform:
         else:
             dist = np.full(occ.shape, np.inf, dtype=np.float32)
         field = MapDistanceField(dist, origin, res, stamp)
-        return field, RefreshStats(occ.shape, time.perf_counter() - t0)  # type: ignore[arg-type]
+        return field, RefreshStats(occ.shape, time.perf_counter() - t0)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -129,8 +130,8 @@ class OccupancyMap:
     def hi(self) -> FloatArray:
         return self.origin + np.asarray(self.shape) * self.resolution
 
-    def _flat(self, pts: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
-        """Flat voxel index of each point and whether it lies inside the grid."""
+    def _flat(self, pts: NDArray[np.floating[Any]]) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+        """Flat voxel index of each point (float64 or float32) and whether it lies inside the grid."""
         flat = np.zeros(len(pts), dtype=np.int64)
         inside = np.ones(len(pts), dtype=bool)
         inv = 1.0 / self.resolution

@@ -102,13 +102,13 @@ class StereoCalibration:
         if not fs.isOpened():
             raise CalibrationError(f"{path}: not an OpenCV FileStorage file")
         try:
-            mats = {}
+            mats: dict[str, FloatArray] = {}
             for name in ("K1", "D1", "K2", "D2", "R", "T"):
                 node = fs.getNode(name)
                 m = None if node.empty() else node.mat()
                 if m is None:
                     raise CalibrationError(f"{path}: calibration node '{name}' is missing")
-                mats[name] = m
+                mats[name] = np.asarray(m, dtype=np.float64)  # as __post_init__ would make it
             size = []
             for name in ("image_width", "image_height"):
                 node = fs.getNode(name)

@@ -20,14 +20,25 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, fields
+from typing import TypedDict
 
 import cv2
 import numpy as np
+from cv2.typing import MatLike
 from numpy.typing import NDArray
 
 from .errors import CalibrationError, FrameError
 
 FloatArray = NDArray[np.float64]
+Float32Array = NDArray[np.float32]
+
+
+class _LkArgs(TypedDict):
+    """Keyword arguments of ``cv2.calcOpticalFlowPyrLK`` shared by every call."""
+
+    winSize: tuple[int, int]
+    maxLevel: int
+    criteria: tuple[int, int, float]
 
 
 @dataclass(frozen=True)
@@ -105,7 +116,7 @@ def invert(t: FloatArray) -> FloatArray:
     return out
 
 
-def _rt_to_matrix(rvec: FloatArray, tvec: FloatArray) -> FloatArray:
+def _rt_to_matrix(rvec: MatLike, tvec: MatLike) -> FloatArray:
     t = np.eye(4)
     t[:3, :3] = cv2.Rodrigues(rvec)[0]
     t[:3, 3] = np.asarray(tvec, dtype=float).reshape(3)
@@ -136,7 +147,7 @@ class StereoOdometry:
         self.baseline = float(baseline)
         self.params = params or VoParams()
         p = self.params
-        self._lk = {
+        self._lk: _LkArgs = {
             "winSize": (p.lk_window, p.lk_window),
             "maxLevel": p.lk_levels,
             "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01),
@@ -150,10 +161,10 @@ class StereoOdometry:
     def reset(self) -> None:
         """Forget the keyframe: the next image starts a new one at the pose it is given."""
         self._kf_pose: FloatArray | None = None
-        self._kf_points = np.zeros((0, 3), np.float32)
+        self._kf_points: Float32Array = np.zeros((0, 3), np.float32)
         self._kf_count = 0
         self._prev: NDArray[np.uint8] | None = None
-        self._prev_pts = np.zeros((0, 1, 2), np.float32)
+        self._prev_pts: Float32Array = np.zeros((0, 1, 2), np.float32)
         self._rel: FloatArray = np.eye(4)  # T_cam_kf of the last image
         self.pose: FloatArray | None = None  # T_world_cam of the last image
 
@@ -174,7 +185,7 @@ class StereoOdometry:
 
     def stereo_points(
         self, left: NDArray[np.uint8], right: NDArray[np.uint8]
-    ) -> tuple[FloatArray, FloatArray]:
+    ) -> tuple[Float32Array, Float32Array]:
         """Corners of ``left`` with their 3-D points (keyframe camera frame): (N,1,2) px, (N,3) m."""
         p = self.params
         h, w = left.shape
@@ -250,13 +261,15 @@ class StereoOdometry:
                 return VoResult(stamp, "lost", None, n, 0, "too few stereo points", time.perf_counter() - t0)
             return VoResult(stamp, "keyframe", None, n, n, "", time.perf_counter() - t0)
         kf_pose = self._kf_pose
+        prev_img = self._prev
+        assert prev_img is not None  # set with every keyframe, cleared with it
 
         # track the keyframe's corners from the previous image, forward-backward checked
         prev_pts = self._prev_pts
         if len(prev_pts) < p.min_inliers:
             return self._lose(stamp, len(prev_pts), 0, "too few tracks", t0)
-        nxt, st, _ = cv2.calcOpticalFlowPyrLK(self._prev, left, prev_pts, None, **self._lk)
-        back, st2, _ = cv2.calcOpticalFlowPyrLK(left, self._prev, nxt, None, **self._lk)
+        nxt, st, _ = cv2.calcOpticalFlowPyrLK(prev_img, left, prev_pts, None, **self._lk)
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(left, prev_img, nxt, None, **self._lk)
         fb = np.linalg.norm((back - prev_pts).reshape(-1, 2), axis=1)
         h, w = left.shape
         inside = (nxt[:, 0, 0] >= 0) & (nxt[:, 0, 0] < w) & (nxt[:, 0, 1] >= 0) & (nxt[:, 0, 1] < h)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 NAME = "joystick"
@@ -22,6 +23,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--target", type=int, default=1, help="the vehicle's system id (default 1)")
     p.add_argument("--signing-key", type=Path, default=None, help="MAVLink 2 signing key file")
     p.add_argument("--duration", type=float, default=None, help="stop after this long, s")
+
+
+def _encoded(msg: object) -> Callable[[object], object]:
+    """A ``Link.send`` builder of a message already encoded."""
+    return lambda _mav: msg
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
             s = device.read()
             f = to_manual_control(s.speed, s.yaw, s.relative, s.gui, cmap)
             msg = link.mav.manual_control_encode(args.target, f["x"], f["y"], f["z"], f["r"], f["buttons"])
-            link.send(lambda _mav, msg=msg: msg)
+            link.send(_encoded(msg))
             for reply in link.poll(0.0):
                 if reply.get_type() == "STATUSTEXT":
                     print(f"vehicle: {reply.text}", file=sys.stderr)

@@ -12,6 +12,7 @@ formula, and a world vector as v_enu = T v_ned and back. :func:`convert` does bo
 from __future__ import annotations
 
 import math
+from typing import overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -22,6 +23,18 @@ FloatArray = NDArray[np.float64]
 T_WORLD = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 #: FRD <-> FLU for body vectors (an involution)
 F_BODY = np.diag([1.0, -1.0, -1.0])
+
+
+@overload
+def convert(vector: ArrayLike, rotation: None = None) -> tuple[FloatArray, None]: ...
+@overload
+def convert(vector: None = None, *, rotation: ArrayLike) -> tuple[None, FloatArray]: ...
+@overload
+def convert(vector: ArrayLike, rotation: ArrayLike) -> tuple[FloatArray, FloatArray]: ...
+@overload
+def convert(
+    vector: ArrayLike | None = None, rotation: ArrayLike | None = None
+) -> tuple[FloatArray | None, FloatArray | None]: ...
 
 
 def convert(

@@ -162,7 +162,7 @@ def attitude_target(
     if ardupilot_rates:
         q = controller_quaternion(cmd.roll, cmd.pitch, yaw)
         rates = body_rates_for_yaw_rate(cmd.yaw_rate, q)
-        return AttitudeTarget(0, tuple(q), tuple(float(r) for r in rates), thr)
+        return AttitudeTarget(0, tuple(q), (float(rates[0]), float(rates[1]), float(rates[2])), thr)
     q = controller_quaternion(cmd.roll, cmd.pitch, yaw if yaw_setpoint is None else yaw_setpoint)
     return AttitudeTarget(
         IGNORE_ROLL_RATE | IGNORE_PITCH_RATE | IGNORE_YAW_RATE, tuple(q), (0.0, 0.0, 0.0), thr

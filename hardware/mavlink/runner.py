@@ -231,7 +231,7 @@ class OnboardRunner:
         text = ev.text()
         print(f"[{ev.time:8.2f}] {text}", file=sys.stderr, flush=True)
         for link in (self.link, *self.operator_links):
-            link.send(lambda mav, t=text: mav.statustext_encode(6 if ev.accepted else 4, t[:50].encode()))
+            link.send(lambda mav: mav.statustext_encode(6 if ev.accepted else 4, text[:50].encode()))
 
     def _failsafe(self, what: str) -> None:
         self.failsafe_events.append({"t": round(self._now, 3), "failsafe": what})

@@ -151,7 +151,7 @@ class SimulatedAutopilot:
     def _statustext(self, text: str, severity: int = 6) -> None:
         for link in (self.onboard, self.gcs):
             if link is not None and not self.output_off:
-                link.send(lambda mav, t=text: mav.statustext_encode(severity, t[:50].encode()))
+                link.send(lambda mav: mav.statustext_encode(severity, text[:50].encode()))
 
     def _set_mode(self, custom: int, why: str) -> None:
         if custom != self.mode:
@@ -255,7 +255,7 @@ class SimulatedAutopilot:
         elif kind in ("MANUAL_CONTROL", "STATUSTEXT"):
             other = self.onboard if link is self.gcs else self.gcs
             if other is not None:
-                other.send(lambda mav, msg=msg: msg)
+                other.send(lambda _mav: msg)
         elif kind == "ODOMETRY":
             self.counts["odometry_in"] += 1
         elif kind == "VISION_POSITION_ESTIMATE":
