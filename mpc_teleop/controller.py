@@ -6,8 +6,9 @@ One step, in order:
 2. filter the speed, eq. (2), and take the direction s = sign(v_f);
 3. scan the path ahead in direction s for the closest obstacle, eq. (14);
 4. the speed law (analytic eqs. 15-16, or the MPC) filters v_f; on top of it the supervisor
-   applies the emergency stop under d_safe, and a braking stop when the map is stale or the state
-   estimate unhealthy;
+   applies the emergency stop under d_safe, a hard stop when an obstacle is found so late that the
+   MAV cannot brake at a_stop before d_des (it appeared in the map late, e.g. outside the cameras'
+   view), and a braking stop when the map is stale or the state estimate unhealthy;
 5. time multiplier and reference, eqs. (3)-(6), stabilisation below the speed threshold;
 6. PD + feedforward, eq. (9), turned into thrust, roll and pitch;
 7. yaw, eqs. (10)-(13);
@@ -26,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .field import DistanceField
-from .guidance import acceleration_to_attitude, pd_feedforward
+from .guidance import acceleration_to_attitude, pd_feedforward, saturate_acceleration
 from .laws import SpeedLaw, make_law
 from .laws.base import LawInput, SpeedDecision
 from .obstacles import PathScan, PathScanner
@@ -116,6 +117,7 @@ class Controller:
         self.direction = 1
         self._mu = 0.0
         self._hold: FloatArray | None = None
+        self._late_stop = False
         self.law.reset()
         self.yaw.reset(state.yaw if state is not None else 0.0, YawMode.ABSOLUTE)
 
@@ -131,6 +133,20 @@ class Controller:
         path around the current index), e.g. after a hold away from the reference; returns it."""
         self.index = self._project(np.asarray(position, dtype=float), self.index)
         return self.index
+
+    def _late_stopping(self, scan: PathScan, path_speed: float, mav_speed: float) -> bool:
+        """Whether this step is (still) a hard stop: it starts when an obstacle is found ahead while
+        the MAV moves towards it faster than ``late_stop_speed`` and could not stop at a_stop before
+        d_des (v^2 > 2 a_stop (d_mav_obs - d_des)); it lasts until the MAV is nearly at rest."""
+        av = self.config.avoidance
+        if self._late_stop:
+            self._late_stop = mav_speed > _LATE_STOP_REST
+            return self._late_stop
+        if not scan.found or path_speed <= av.late_stop_speed:
+            return False
+        room = max(scan.mav_distance - av.desired_distance, 0.0)
+        self._late_stop = path_speed**2 > 2.0 * av.braking_acceleration * room
+        return self._late_stop
 
     def _project(self, position: FloatArray, around: float) -> float:
         """Fractional index of the trajectory point closest to ``position`` within +-2 m of path."""
@@ -192,7 +208,21 @@ class Controller:
 
         map_age = float(now - field.stamp) if math.isfinite(field.stamp) else 0.0
         emergency = bool(scan.found and scan.mav_distance < av.safety_distance)
-        if emergency:
+        late = not emergency and self._late_stopping(scan, path_speed, vc)
+        if late:
+            decision = SpeedDecision(
+                0.0,
+                None,
+                True,
+                decision.stopping_distance,
+                "emergency",
+                f"obstacle found {scan.mav_distance:.2f} m ahead at {path_speed:.2f} m/s, inside the braking "
+                f"distance: hard stop at {av.hard_braking_acceleration} m/s^2",
+                decision.law,
+                decision.fallback,
+                decision.solve_time,
+            )
+        elif emergency:
             decision = SpeedDecision(
                 0.0,
                 None,
@@ -240,13 +270,29 @@ class Controller:
             ref = reference(self.trajectory, index, 0.0, 0.0, stabilizing=True)
             ref_pos = self._hold
             speed = mu = 0.0
+        elif late:
+            # decelerate along the velocity at the hard-braking rate, the index following the MAV
+            self._hold = None
+            self.index = index = self._project(position, index)
+            ref = reference(self.trajectory, index, 0.0, 0.0, stabilizing=True)
+            ref_pos = np.array([position[0], position[1], ref.position[2]])
+            speed = mu = 0.0
         else:
             self._hold = None
             ref = reference(self.trajectory, index, mu, dmu, stabilizing=stabilizing, sample=ref_now)
             ref_pos = ref.position
 
         # eq. (9) and the attitude it needs
-        u = pd_feedforward(ref_pos, ref.velocity, ref.acceleration, position, velocity, cfg.guidance)
+        if late:
+            horizontal = np.array([velocity[0], velocity[1], 0.0])
+            brake = -av.hard_braking_acceleration * horizontal / max(float(np.linalg.norm(horizontal)), 1e-9)
+            gains = cfg.guidance
+            u = brake + np.array(
+                [0.0, 0.0, gains.kp_z * (ref_pos[2] - position[2]) - gains.kd_z * velocity[2]]
+            )
+            u = saturate_acceleration(u, gains)
+        else:
+            u = pd_feedforward(ref_pos, ref.velocity, ref.acceleration, position, velocity, cfg.guidance)
         thrust, roll, pitch = acceleration_to_attitude(u, state.yaw, cfg.vehicle, cfg.guidance)
 
         # eqs. (10)-(13)
@@ -270,7 +316,7 @@ class Controller:
             mu=mu,
             direction=s,
             avoidance_active=decision.avoidance_active,
-            emergency=emergency,
+            emergency=emergency or late,
             status=decision.status,
             reason=decision.reason,
             law=decision.law,
@@ -293,6 +339,9 @@ class Controller:
             step_time=time.perf_counter() - t0,
         )
         return ControlOutput(command, diag)
+
+
+_LATE_STOP_REST = 0.1  # m/s: a hard stop ends when the MAV is this slow
 
 
 def _brake_to_rest(previous: float, braking_acceleration: float, timestep: float, why: str) -> SpeedDecision:

@@ -129,3 +129,54 @@ def test_timestep_mismatch_is_refused(straight_trajectory):
 
     with pytest.raises(ConfigError, match="timestep"):
         Controller(straight_trajectory, ControllerConfig(timestep=0.02))
+
+
+def test_obstacle_found_too_late_for_a_stop_brakes_hard(straight_trajectory):
+    # the wall appears in the map 1 m ahead of a MAV flying at 1 m/s: at a_stop = 1 m/s^2 it could
+    # not stop before d_des (1.2 m), so the supervisor brakes at hard_braking_acceleration until
+    # nearly at rest, with the index following the MAV
+    tr = straight_trajectory
+    cfg = ControllerConfig()
+    c = Controller(tr, cfg)
+    i = float(tr.index_at_arc_length(11.0))
+    c.reset(index=i)
+    c.speed = 1.0
+    for k in range(5):  # flying free before the wall is seen
+        c.step(state_at(tr, c.index, 1.0, t=k * 0.01), OperatorInput(1.0), EmptyField())
+    state = state_at(tr, i, 1.0, t=0.05)
+    out = c.step(state, OperatorInput(1.0), field_of(wall_world(12.0)))
+    d = out.diagnostics
+    assert d.emergency and d.status == "emergency" and "hard stop" in d.reason
+    assert d.speed == 0.0 and d.mav_distance > cfg.avoidance.safety_distance
+    np.testing.assert_allclose(
+        out.command.acceleration[:2], [-cfg.avoidance.hard_braking_acceleration, 0.0], atol=1e-9
+    )
+    assert abs(c.index - i) < 1.0  # the reference is where the MAV is, not ahead of it
+    # still braking while it moves, released once nearly at rest
+    out = c.step(state_at(tr, i + 10, 0.5, t=0.06), OperatorInput(1.0), field_of(wall_world(12.0)))
+    assert "hard stop" in out.diagnostics.reason
+    out = c.step(state_at(tr, i + 20, 0.05, t=0.07), OperatorInput(1.0), field_of(wall_world(12.0)))
+    assert not out.diagnostics.emergency and out.diagnostics.speed <= 0.06
+
+
+@pytest.mark.parametrize("law", ["analytic", "mpc"])
+def test_an_obstacle_known_in_time_never_needs_the_hard_stop(straight_trajectory, law):
+    # flying at 1 m/s at a wall that is in the map from the start: the law's braking alone stops
+    # the MAV (a double integrator following the commanded acceleration) near d_des
+    tr = straight_trajectory
+    cfg = ControllerConfig(law=law)
+    c = Controller(tr, cfg)
+    i = float(tr.index_at_arc_length(5.0))
+    c.reset(index=i)
+    c.speed = 1.0
+    p, v, _ = tr.sample(i)
+    p, v = p.copy(), v / np.linalg.norm(v)
+    field = field_of(wall_world(12.0))
+    reasons = []
+    for k in range(1200):
+        out = c.step(VehicleState(k * 0.01, p, v, 0.0), OperatorInput(1.0), field)
+        reasons.append(out.diagnostics.reason)
+        v = v + out.command.acceleration * 0.01
+        p = p + v * 0.01
+    assert not any("hard stop" in r for r in reasons)
+    assert np.linalg.norm(v) < 0.05 and 12.0 - p[0] > cfg.avoidance.safety_distance
