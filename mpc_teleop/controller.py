@@ -118,6 +118,7 @@ class Controller:
         self._mu = 0.0
         self._hold: FloatArray | None = None
         self._late_stop = False
+        self._late_stop_until = -math.inf
         self.law.reset()
         self.yaw.reset(state.yaw if state is not None else 0.0, YawMode.ABSOLUTE)
 
@@ -134,18 +135,20 @@ class Controller:
         self.index = self._project(np.asarray(position, dtype=float), self.index)
         return self.index
 
-    def _late_stopping(self, scan: PathScan, path_speed: float, mav_speed: float) -> bool:
+    def _late_stopping(self, scan: PathScan, path_speed: float, mav_speed: float, now: float) -> bool:
         """Whether this step is (still) a hard stop: it starts when an obstacle is found ahead while
         the MAV moves towards it faster than ``late_stop_speed`` and could not stop at a_stop before
-        d_des (v^2 > 2 a_stop (d_mav_obs - d_des)); it lasts until the MAV is nearly at rest."""
+        d_des (v^2 > 2 a_stop (d_mav_obs - d_des)); it lasts until the MAV is nearly at rest, and no
+        longer than the stop should take (v / a_hard + 0.3 s: in gusts the speed may not settle)."""
         av = self.config.avoidance
         if self._late_stop:
-            self._late_stop = mav_speed > _LATE_STOP_REST
+            self._late_stop = mav_speed > _LATE_STOP_REST and now <= self._late_stop_until
             return self._late_stop
         if not scan.found or path_speed <= av.late_stop_speed:
             return False
         room = max(scan.mav_distance - av.desired_distance, 0.0)
         self._late_stop = path_speed**2 > 2.0 * av.braking_acceleration * room
+        self._late_stop_until = now + path_speed / av.hard_braking_acceleration + _LATE_STOP_SLACK
         return self._late_stop
 
     def _project(self, position: FloatArray, around: float) -> float:
@@ -208,7 +211,7 @@ class Controller:
 
         map_age = float(now - field.stamp) if math.isfinite(field.stamp) else 0.0
         emergency = bool(scan.found and scan.mav_distance < av.safety_distance)
-        late = not emergency and self._late_stopping(scan, path_speed, vc)
+        late = not emergency and self._late_stopping(scan, path_speed, vc, now)
         if late:
             decision = SpeedDecision(
                 0.0,
@@ -342,6 +345,7 @@ class Controller:
 
 
 _LATE_STOP_REST = 0.1  # m/s: a hard stop ends when the MAV is this slow
+_LATE_STOP_SLACK = 0.3  # s: or this long after it should have come to rest
 
 
 def _brake_to_rest(previous: float, braking_acceleration: float, timestep: float, why: str) -> SpeedDecision:

@@ -158,6 +158,20 @@ def test_obstacle_found_too_late_for_a_stop_brakes_hard(straight_trajectory):
     out = c.step(state_at(tr, i + 20, 0.05, t=0.07), OperatorInput(1.0), field_of(wall_world(12.0)))
     assert not out.diagnostics.emergency and out.diagnostics.speed <= 0.06
 
+    # in gusts the speed may never settle under 0.1 m/s: the hard stop ends when it should be over
+    c.reset(index=i)
+    c.speed = 1.0
+    assert "hard stop" in c.step(state, OperatorInput(1.0), field_of(wall_world(12.0))).diagnostics.reason
+    late = [
+        "hard stop"
+        in c.step(
+            state_at(tr, i, 0.3, t=0.05 + k * 0.01), OperatorInput(1.0), field_of(wall_world(12.0))
+        ).diagnostics.reason
+        for k in range(1, 80)
+    ]
+    # 1 m/s at 4 m/s^2 is 0.25 s, plus 0.3 s of slack
+    assert all(late[:54]) and not any(late[56:])
+
 
 @pytest.mark.parametrize("law", ["analytic", "mpc"])
 def test_an_obstacle_known_in_time_never_needs_the_hard_stop(straight_trajectory, law):
