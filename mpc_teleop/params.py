@@ -72,7 +72,7 @@ class AvoidanceParams:
     max_map_age: float = 1.0  # a distance field older than this stops the MAV, s
     literal_eq16: bool = False  # True: eq. (16) exactly as printed (see mpc_teleop.laws.analytic)
     late_stop_speed: float = 0.3  # moving faster than this at an obstacle found inside its a_stop braking distance to d_des: hard stop, m/s
-    hard_braking_acceleration: float = 4.0  # deceleration of that hard stop (at most the guidance bound), m/s^2
+    hard_braking_acceleration: float = 4.0  # deceleration of that hard stop, m/s^2
 
     def __post_init__(self) -> None:
         check_range(self, "late_stop_speed", 0.0, 100.0, lo_open=True)
