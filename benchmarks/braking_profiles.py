@@ -4,7 +4,9 @@ Each case flies a straight trajectory at 1.5 m height that runs through a wall: 
 at a constant speed ``v0`` (0.25 m/s up to v_max) until the MAV has rested ``--hold`` seconds in
 front of the wall, then reverses at ``v0`` (the release). Cases vary ``v0`` and the activation
 distance d_act; every speed law flies every case (the analytic law of eqs. (15)-(16), the same law
-with eq. (16) as printed, and the MPC with each installed QP solver once it exists).
+with eq. (16) as printed, and the MPC with each installed QP solver once it exists). The wall is
+in the map from the start, and the supervisor's hard stop for obstacles found late is switched off,
+so the profiles are the laws' own (the printed eq. (16) arrives at d_des fast enough to set it off).
 
 Per case and law:
 
@@ -47,6 +49,7 @@ if TYPE_CHECKING:
 FloatArray = NDArray[np.float64]
 
 NAME = "braking_profiles"
+NO_LATE_STOP = 100.0  # m/s: a late_stop_speed no flight reaches
 #: speed under which the MAV counts as at rest (the stabilisation threshold of section II-B), m/s
 REST_SPEED = 0.05
 #: straight run before the activation zone, long enough to reach the cruise speed, m
@@ -500,7 +503,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             case = WallCase(v0, d_act, wall_x, duration)
             per_case = []
             for label, cfg in variants:
-                cfg = cfg.replace(avoidance=dataclasses.replace(cfg.avoidance, activation_distance=d_act))
+                # each law's own braking is measured: the supervisor's hard stop for obstacles
+                # found late (which the printed eq. (16) would set off) is switched off
+                cfg = cfg.replace(
+                    avoidance=dataclasses.replace(
+                        cfg.avoidance, activation_distance=d_act, late_stop_speed=NO_LATE_STOP
+                    )
+                )
                 bar.set_postfix_str(f"{label} v0={v0:.2f} d_act={d_act:.1f}")
                 per_case.append(fly(case, label, cfg, setup, args.hold))
                 bar.update(1)
