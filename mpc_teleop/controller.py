@@ -212,27 +212,20 @@ class Controller:
         map_age = float(now - field.stamp) if math.isfinite(field.stamp) else 0.0
         emergency = bool(scan.found and scan.mav_distance < av.safety_distance)
         late = not emergency and self._late_stopping(scan, path_speed, vc, now)
-        if late:
-            decision = SpeedDecision(
-                0.0,
-                None,
-                True,
-                decision.stopping_distance,
-                "emergency",
+        if late or emergency:
+            why = (
                 f"obstacle found {scan.mav_distance:.2f} m ahead at {path_speed:.2f} m/s, inside the braking "
-                f"distance: hard stop at {av.hard_braking_acceleration} m/s^2",
-                decision.law,
-                decision.fallback,
-                decision.solve_time,
+                f"distance: hard stop at {av.hard_braking_acceleration} m/s^2"
+                if late
+                else f"obstacle {scan.mav_distance:.2f} m ahead, under d_safe {av.safety_distance} m"
             )
-        elif emergency:
             decision = SpeedDecision(
                 0.0,
                 None,
                 True,
                 decision.stopping_distance,
                 "emergency",
-                f"obstacle {scan.mav_distance:.2f} m ahead, under d_safe {av.safety_distance} m",
+                why,
                 decision.law,
                 decision.fallback,
                 decision.solve_time,
