@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .field import DistanceField
-from .guidance import acceleration_to_attitude, pd_feedforward, saturate_acceleration
+from .guidance import acceleration_to_attitude, pd_feedforward
 from .laws import SpeedLaw, make_law
 from .laws.base import LawInput, SpeedDecision
 from .obstacles import PathScan, PathScanner
@@ -147,9 +147,11 @@ class Controller:
         if not scan.found or path_speed <= av.late_stop_speed:
             return False
         room = max(scan.mav_distance - av.desired_distance, 0.0)
-        self._late_stop = path_speed**2 > 2.0 * av.braking_acceleration * room
+        if path_speed**2 <= 2.0 * av.braking_acceleration * room:
+            return False
+        self._late_stop = True
         self._late_stop_until = now + path_speed / av.hard_braking_acceleration + _LATE_STOP_SLACK
-        return self._late_stop
+        return True
 
     def _project(self, position: FloatArray, around: float) -> float:
         """Fractional index of the trajectory point closest to ``position`` within +-2 m of path."""
@@ -264,31 +266,26 @@ class Controller:
                 self.index = index = self._project(position, index)
                 self._hold = position.copy()
             ref = reference(self.trajectory, index, 0.0, 0.0, stabilizing=True)
-            ref_pos = self._hold
+            ref_pos, ref_vel, ref_acc = self._hold, ref.velocity, ref.acceleration
             speed = mu = 0.0
         elif late:
-            # decelerate along the velocity at the hard-braking rate, the index following the MAV
+            # decelerate along the horizontal velocity at the hard-braking rate (the reference is
+            # the MAV's own horizontal state, so only the feedforward acts there; height is held),
+            # the index following the MAV
             self._hold = None
             self.index = index = self._project(position, index)
             ref = reference(self.trajectory, index, 0.0, 0.0, stabilizing=True)
             ref_pos = np.array([position[0], position[1], ref.position[2]])
+            ref_vel = np.array([velocity[0], velocity[1], 0.0])
+            ref_acc = -av.hard_braking_acceleration * ref_vel / max(float(np.linalg.norm(ref_vel)), 1e-9)
             speed = mu = 0.0
         else:
             self._hold = None
             ref = reference(self.trajectory, index, mu, dmu, stabilizing=stabilizing, sample=ref_now)
-            ref_pos = ref.position
+            ref_pos, ref_vel, ref_acc = ref.position, ref.velocity, ref.acceleration
 
         # eq. (9) and the attitude it needs
-        if late:
-            horizontal = np.array([velocity[0], velocity[1], 0.0])
-            brake = -av.hard_braking_acceleration * horizontal / max(float(np.linalg.norm(horizontal)), 1e-9)
-            gains = cfg.guidance
-            u = brake + np.array(
-                [0.0, 0.0, gains.kp_z * (ref_pos[2] - position[2]) - gains.kd_z * velocity[2]]
-            )
-            u = saturate_acceleration(u, gains)
-        else:
-            u = pd_feedforward(ref_pos, ref.velocity, ref.acceleration, position, velocity, cfg.guidance)
+        u = pd_feedforward(ref_pos, ref_vel, ref_acc, position, velocity, cfg.guidance)
         thrust, roll, pitch = acceleration_to_attitude(u, state.yaw, cfg.vehicle, cfg.guidance)
 
         # eqs. (10)-(13)

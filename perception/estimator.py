@@ -85,23 +85,19 @@ class EstimatorParams:
     camera_rate_hz: float = 15.0  # stereo image rate, Hz
     vo_latency: float = 0.06  # from image to pose available to the filter, s
     vo_timeout: float = 0.5  # no accepted pose for this long and the estimate is unhealthy, s
-    max_position_variance: float = (
-        0.09  # trace of the local position covariance above which it is unhealthy, m^2
-    )
+    max_position_variance: float = 0.09  # local position covariance trace above which unhealthy, m^2
     floor_height: float = 0.0  # z of the floor the telemeter ranges to, m
     vo_outages: tuple[tuple[float, float], ...] = ()  # camera blackouts [start, end), s (tests, what-ifs)
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            if f.name in ("vo_outages", "floor_height"):
-                if f.name == "floor_height" and not math.isfinite(self.floor_height):
-                    raise EstimationError(
-                        f"EstimatorParams.floor_height = {self.floor_height!r}: expected a finite number"
-                    )
+            if f.name == "vo_outages":
                 continue
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
                 raise EstimationError(f"EstimatorParams.{f.name} = {value!r}: expected a finite number")
+            if f.name == "floor_height":  # any height
+                continue
             if value < 0 or (value == 0 and f.name != "vo_latency"):
                 raise EstimationError(f"EstimatorParams.{f.name} = {value!r}: must be positive")
         for window in self.vo_outages:
@@ -162,7 +158,6 @@ class EstimatedStateProvider:
         self.vo_results: list[VoResult] = []
         self.corrections: list[Any] = []
         self.height_corrections: list[Any] = []
-        self._plant: Any = None
 
     @classmethod
     def simulated(
@@ -250,7 +245,6 @@ class EstimatedStateProvider:
 
     def update(self, t: float, plant: Any) -> VehicleState:
         """The estimate at ``t`` (s): never raises on sensor trouble, reports it as ``healthy``."""
-        self._plant = plant
         sample = self.imu.measure(plant)
         if sample is not None:
             self._attitude = (sample.roll, sample.pitch, sample.yaw)
@@ -259,7 +253,7 @@ class EstimatedStateProvider:
             if sample.time > kf.time:
                 kf.predict(InertialInput(sample.time, sample.specific_force, *self._attitude))
         status = self._camera_step(t, kf, plant)
-        self._height_step(kf)
+        self._height_step(kf, plant)
         d2 = math.nan
         while self._pending and self._pending[0][0] <= t + 1e-9:
             _, z = self._pending.popleft()
@@ -305,10 +299,10 @@ class EstimatedStateProvider:
         self.last_state = state
         return state
 
-    def _height_step(self, kf: KalmanFilter) -> None:
+    def _height_step(self, kf: KalmanFilter, plant: Any) -> None:
         if self.rangefinder is None:
             return
-        sample = self.rangefinder.measure(self._plant)
+        sample = self.rangefinder.measure(plant)
         if sample is None:
             return
         roll, pitch, _ = self._attitude

@@ -525,25 +525,22 @@ class KalmanFilter:
 
     def anchor(self, a: VoAnchor) -> Correction:
         """The odometry started its frame at ``a`` (a pose the filter gave it): reset d and dchi."""
-        j, refused = self._find(a)
-        if refused is not None:
-            return refused
-        step = self._history[j]
-        step.x, step.P = self._reset(step.x, step.P, a)
-        step.measurements.append(a)
-        replayed = self._replay(j)
-        return Correction(True, "ok", delay=self._history[-1].time - float(a.time), replayed=replayed)
+        return self._event(a)
 
     def keyframe(self, k: KeyframeSwitch) -> Correction:
         """The odometry switched keyframes: its drift takes a step (applied at ``k.time``)."""
-        j, refused = self._find(k)
+        return self._event(k)
+
+    def _event(self, z: VoAnchor | KeyframeSwitch) -> Correction:
+        """Apply an odometry event at its stamp (never gated) and propagate the later steps again."""
+        j, refused = self._find(z)
         if refused is not None:
             return refused
         step = self._history[j]
-        step.P = self._switch(step.P, k)
-        step.measurements.append(k)
+        step.x, step.P = self._apply(step.x, step.P, z)
+        step.measurements.append(z)
         replayed = self._replay(j)
-        return Correction(True, "ok", delay=self._history[-1].time - float(k.time), replayed=replayed)
+        return Correction(True, "ok", delay=self._history[-1].time - float(z.time), replayed=replayed)
 
     def _replay(self, j: int) -> int:
         """Propagate again every step after ``j`` (and re-apply what was applied there)."""

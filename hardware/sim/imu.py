@@ -94,6 +94,24 @@ class ImuSample:
     yaw: float
 
 
+class SampleClock:
+    """When a sensor running at its own rate has a sample due: every ``period`` seconds from the
+    first call; a call between two sample times has none (the sensor's rate does not follow the
+    caller's), and after a gap the clock resumes from the call."""
+
+    def __init__(self, period: float) -> None:
+        self.period = period
+        self._next_time: float | None = None
+
+    def due(self, t: float) -> bool:
+        if self._next_time is not None and t < self._next_time - 1e-9:
+            return False
+        self._next_time = (t if self._next_time is None else self._next_time) + self.period
+        if self._next_time <= t:  # the caller skipped samples: resume from now
+            self._next_time = t + self.period
+        return True
+
+
 def body_rates(roll: float, pitch: float, roll_rate: float, pitch_rate: float, yaw_rate: float) -> FloatArray:
     """Body angular rate from Z-Y-X Euler angle rates, rad/s.
 
@@ -127,7 +145,7 @@ class Imu:
         self.gyro_bias = p.gyro_bias * self.rng.standard_normal(3)
         self.attitude_error = p.attitude_error * self.rng.standard_normal(2)
         self.yaw_error = p.yaw_error * float(self.rng.standard_normal())
-        self._next_time: float | None = None
+        self._clock = SampleClock(p.period)
         self._last_time: float | None = None
 
     def _advance_errors(self, dt: float) -> None:
@@ -168,14 +186,6 @@ class Imu:
     def measure(self, plant: QuadrotorPlant) -> ImuSample | None:
         """The reading due at the plant's time, or None between two samples of the stream.
 
-        Samples are due every ``1 / rate_hz`` seconds from the first call; a call that falls between
-        two sample times returns None (the stream's rate does not follow the caller's).
+        Samples are due every ``1 / rate_hz`` seconds from the first call (:class:`SampleClock`).
         """
-        t = float(plant.time)
-        period = self.params.period
-        if self._next_time is not None and t < self._next_time - 1e-9:
-            return None
-        self._next_time = (t if self._next_time is None else self._next_time) + period
-        if self._next_time <= t:  # the caller skipped samples: resume from now
-            self._next_time = t + period
-        return self.read(plant)
+        return self.read(plant) if self._clock.due(float(plant.time)) else None

@@ -18,7 +18,7 @@ import numpy as np
 from mpc_teleop.state import rotation
 
 from .camera import ray_box, ray_cylinder
-from .imu import SensorConfigError
+from .imu import SampleClock, SensorConfigError
 from .world import Box, World
 
 
@@ -85,7 +85,7 @@ class Rangefinder:
         self.world = world
         self.params = params or RangefinderParams()
         self.rng = np.random.default_rng(seed)
-        self._next_time: float | None = None
+        self._clock = SampleClock(1.0 / self.params.rate_hz)
 
     def read(self, plant: Any) -> RangeSample | None:
         """The reading of the plant's current pose (None: out of range)."""
@@ -101,11 +101,4 @@ class Rangefinder:
 
     def measure(self, plant: Any) -> RangeSample | None:
         """The reading due at the plant's time, or None (between samples, or out of range)."""
-        t = float(plant.time)
-        if self._next_time is not None and t < self._next_time - 1e-9:
-            return None
-        period = 1.0 / self.params.rate_hz
-        self._next_time = (t if self._next_time is None else self._next_time) + period
-        if self._next_time <= t:
-            self._next_time = t + period
-        return self.read(plant)
+        return self.read(plant) if self._clock.due(float(plant.time)) else None
