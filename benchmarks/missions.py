@@ -2,7 +2,7 @@
 
 Each mission (``wall``, ``pillar``, ``aisles`` of :mod:`hardware.sim.scenarios`) is flown by every
 available speed law with the same seed; the table holds the ``summary.json`` fields of
-``mpc-teleop sim`` (documented in the README), one row per mission and law. Writes
+``mpc-teleop sim`` (documented in docs/missions.md), one row per mission and law. Writes
 ``OUT/missions.json``, ``OUT/missions.md``, one overlay figure per mission (speed and distance to
 the closest obstacle against time, laws overlaid) and, per flight, the figures of ``mpc-teleop sim``
 under ``OUT/missions/MISSION-LAW/``.

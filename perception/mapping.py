@@ -18,7 +18,7 @@ Unknown space (never observed) is a policy, ``MappingParams.unknown``:
   (``treatUnknownAsOccupied=False``) and what lets a MAV fly where its camera does not look: in the
   wall and pillar missions the camera faces the inspected structure, not the path, so the corridor
   ahead is never observed before the MAV is in it. Safety then relies on the camera seeing the
-  path ahead in time; see the README for what that means for the wall mission's crates.
+  path ahead in time; see docs/perception.md for what that means for the wall mission's crates.
 * ``"occupied"``: unknown voxels count as obstacles (the cautious choice for a camera looking
   along the path: the MAV only advances into space it has seen free).
 """

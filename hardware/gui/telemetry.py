@@ -33,7 +33,7 @@ MISSION_SERVICE = "/mpc_teleop/get_mission"
 TRACK_SERVICE = "/mpc_teleop/get_track"
 STATUS_SERVICE = "/mpc_teleop/get_status"
 
-#: The fields of every telemetry message, in order, with their unit (README table).
+#: The fields of every telemetry message, in order, with their unit (docs/ground-station.md).
 TELEMETRY_FIELDS: dict[str, str] = {
     "seq": "message counter",
     "t": "mission time, s",

@@ -318,7 +318,7 @@ def stop_distances(series: dict[str, FloatArray], ts: float, min_rest: float = 0
 def summarize(
     scenario: Scenario, cfg: ControllerConfig, s: dict[str, FloatArray], opts: SimOptions
 ) -> dict[str, Any]:
-    """The fields of ``summary.json`` (documented in the README)."""
+    """The fields of ``summary.json`` (documented in docs/missions.md)."""
     av = cfg.avoidance
     ts = cfg.timestep
     clear = s["clearance_true"]

@@ -51,7 +51,7 @@ class QpResult:
 @dataclass(frozen=True)
 class OsqpSettings:
     """OSQP options used by the MPC (OSQP's own names; defaults chosen by measuring the first-input
-    error against an exact solver, see the README).
+    error against an exact solver, see docs/speed-laws.md).
 
     Attributes:
         eps_abs: absolute tolerance.
