@@ -4,8 +4,10 @@
   becomes zero and the yaw rate zero, so the controller brakes and holds on the trajectory;
 - autopilot heartbeat lost for ``heartbeat_timeout``: stop streaming setpoints and report (the
   autopilot's own offboard-loss failsafe, PX4 COM_OF_LOSS_T / ArduPilot GUID_TIMEOUT, takes over);
-- pose lost (no position telemetry for ``pose_timeout``): hold a level hover attitude; after
-  ``pose_hold_time`` more without pose, land through the autopilot (MAV_CMD_NAV_LAND).
+- pose lost (no position telemetry for ``pose_timeout``): hold on the position predicted from the
+  autopilot's attitude and the commanded thrust (:mod:`hardware.mavlink.dead_reckoning`), braking
+  along the path in tele-operation; after ``pose_hold_time`` more without pose, land through the
+  autopilot (MAV_CMD_NAV_LAND). When the pose is back, tele-operation resumes from where the MAV is.
 """
 
 from __future__ import annotations

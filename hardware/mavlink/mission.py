@@ -18,7 +18,7 @@ class State(StrEnum):
     WAITING = "waiting"  # for arming and the control mode
     TAKEOFF = "takeoff"  # to the trajectory start
     TELEOP = "teleop"
-    POSE_HOLD = "pose_hold"  # pose lost: level hover
+    POSE_HOLD = "pose_hold"  # pose lost: hold on the predicted position
     LANDING = "landing"  # our own controlled descent
     FAILSAFE_LAND = "failsafe_land"  # the autopilot lands (MAV_CMD_NAV_LAND)
     LANDED = "landed"

@@ -36,8 +36,10 @@ from mpc_teleop.state import AttitudeCommand, VehicleState, wrap_angle
 from mpc_teleop.trajectory import Trajectory
 
 from ..operator_input import ChannelMap, OperatorSample, from_manual_control, from_rc_channels
+from ..sim.runner import STATUS_CODES
 from . import messages as m
 from .connection import Link
+from .dead_reckoning import DeadReckoning
 from .errors import ConnectError, ModeError, ParamError
 from .failsafe import FailsafeMonitor, FailsafeParams
 from .frames import controller_quaternion, convert, euler_zyx, quaternion_to_matrix
@@ -127,6 +129,9 @@ class RunnerParams:
         connect_timeout: wait this long for the autopilot's heartbeat, s.
         takeoff_speed: climb speed to the trajectory start, m/s.
         takeoff_tolerance: distance to the start at which tele-operation may begin, m.
+        rejoin_tolerance: after a position-telemetry gap, tele-operation resumes once the MAV is
+            this close to the path (re-anchored at its closest point), m.
+        retry_period: a refused resume is asked again after this long (one event each time), s.
         land_speed: descent speed of the landing, m/s.
         duration: tele-operation time before landing, s (None: the operator script's end, or until
             interrupted).
@@ -143,6 +148,8 @@ class RunnerParams:
     connect_timeout: float = 10.0
     takeoff_speed: float = 0.5
     takeoff_tolerance: float = 0.15
+    rejoin_tolerance: float = 0.3
+    retry_period: float = 0.5
     land_speed: float = 0.4
     duration: float | None = None
     lockstep: bool = False
@@ -155,7 +162,10 @@ class RunnerParams:
         object.__setattr__(self, "autopilot", m.Autopilot(self.autopilot))
         if not 0.0 < self.hover_thrust < 1.0:
             raise ParamError(f"RunnerParams.hover_thrust = {self.hover_thrust}: allowed range is (0, 1)")
-        for name in ("mode_timeout", "connect_timeout", "takeoff_speed", "takeoff_tolerance", "land_speed"):
+        for name in (
+            "mode_timeout", "connect_timeout", "takeoff_speed", "takeoff_tolerance", "rejoin_tolerance",
+            "retry_period", "land_speed",
+        ):  # fmt: skip
             if not getattr(self, name) > 0:
                 raise ParamError(f"RunnerParams.{name} = {getattr(self, name)}: must be positive")
         if self.vision_output not in ("none", "odometry", "vision_position_estimate"):
@@ -211,7 +221,10 @@ class OnboardRunner:
         self.autopilot_type = -1
         self.landed_state = 0
         self.rows: dict[str, list[float]] = {k: [] for k in SERIES}
-        self.counts = {"setpoints": 0, "operator_inputs": 0, "operator_stale_steps": 0, "vision_sent": 0}
+        self.counts = {
+            "setpoints": 0, "operator_inputs": 0, "operator_stale_steps": 0, "vision_sent": 0,
+            "mode_from_ack": 0, "resume_refused": 0,
+        }  # fmt: skip
         self.failsafe_events: list[dict[str, Any]] = []
         self._t0_wall = time.monotonic()
         self._last_hb_sent = -math.inf
@@ -222,9 +235,18 @@ class OnboardRunner:
         self._land: tuple[float, np.ndarray] | None = None
         self._landed_since: float | None = None
         self._resume = State.TELEOP
+        self._hold_ref: np.ndarray | None = None  # where a take-off or landing holds without pose
+        self._resume_tried = -math.inf
+        self._pose_back: float | None = None  # pose back (in pose-hold) since, s
         self._ground_z = math.nan
         self._stale = False
         self._last_op = OperatorInput()
+        vehicle = config.vehicle
+        self._dr = DeadReckoning(vehicle.mass, vehicle.gravity)
+        self._dr_pose_time = -math.inf  # the pose sample the prediction last started from
+        self._thrust = vehicle.mass * vehicle.gravity  # last commanded thrust, N
+        self._mode_request: int | None = None  # custom mode asked for, until its COMMAND_ACK
+        self._arm_request: bool | None = None
 
     # -- the operator's display -----------------------------------------------------------------
     def _announce(self, ev: Event) -> None:
@@ -257,6 +279,12 @@ class OnboardRunner:
     def _guard_teleop(self) -> tuple[bool, str]:
         if self.pose is None:
             return False, "no position"
+        if self.mission.state is State.POSE_HOLD:  # resuming: from where the MAV is on the path
+            ref = self.trajectory.sample(self.controller.index)[0]
+            d = float(np.linalg.norm(self.pose.position - ref))
+            if d > self.p.rejoin_tolerance:
+                return False, f"{d:.2f} m from the path"
+            return True, ""
         d = float(np.linalg.norm(self.pose.position - self.trajectory.position[0]))
         if d > 2 * self.p.takeoff_tolerance:
             return False, f"{d:.2f} m from the trajectory start"
@@ -319,11 +347,27 @@ class OnboardRunner:
             return True
         elif kind == "EXTENDED_SYS_STATE":
             self.landed_state = int(msg.landed_state)
-        elif kind in ("COMMAND_ACK", "STATUSTEXT", "SYS_STATUS", "TIMESYNC", "PARAM_VALUE"):
+        elif kind == "COMMAND_ACK":
+            self._command_ack(int(msg.command), int(msg.result))
+        elif kind in ("STATUSTEXT", "SYS_STATUS", "TIMESYNC", "PARAM_VALUE"):
             pass
         else:
             link.counters.unexpected += 1
         return False
+
+    def _command_ack(self, command: int, result: int) -> None:
+        """A mode or arming request answered: accepted, the runner acts on it at once (the next
+        heartbeat, up to a second later, confirms or overrides it)."""
+        accepted = result == m.MAV_RESULT_ACCEPTED
+        if command == m.CMD_DO_SET_MODE and self._mode_request is not None:
+            if accepted:
+                self.mode = self._mode_request
+                self.counts["mode_from_ack"] += 1
+            self._mode_request = None
+        elif command == m.CMD_ARM_DISARM and self._arm_request is not None:
+            if accepted:
+                self.armed = self._arm_request
+            self._arm_request = None
 
     def _pump(self, timeout: float) -> bool:
         """Read both the autopilot and the operator links; True if a new attitude sample arrived."""
@@ -371,6 +415,7 @@ class OnboardRunner:
             )
         )
         self.counts["setpoints"] += 1
+        self._thrust = tgt.thrust / self.p.hover_thrust * v.mass * v.gravity  # what the autopilot got
         return tgt.thrust
 
     def _send_vision(self, state: VehicleState) -> None:
@@ -417,8 +462,29 @@ class OnboardRunner:
             State.WAITING, self._now, f"{self.p.autopilot.value} heartbeat, mode {self._mode_text()}"
         )
 
+    def _standby_setpoint(self) -> None:
+        """What streams before the control mode (PX4 needs a stream before OFFBOARD): the attitude
+        the autopilot reports, at hover thrust, no yaw rate. A pilot may switch to the control mode
+        in the air; until the runner learns of it (COMMAND_ACK, or the next heartbeat up to a second
+        later) the vehicle keeps its attitude and height instead of falling."""
+        v = self.config.vehicle
+        a = self.attitude
+        roll, pitch, yaw = (a.roll, a.pitch, a.yaw) if a is not None else (0.0, 0.0, 0.0)
+        self._send_setpoint(AttitudeCommand(v.mass * v.gravity, roll, pitch, 0.0), yaw)
+
+    def _request_mode(self) -> None:
+        if self.p.autopilot is m.Autopilot.PX4:
+            self._mode_request = m.px4_custom_mode("OFFBOARD")
+        else:
+            self._mode_request = int(m.control_mode_request(self.p.autopilot)[1])
+        self._command_long(m.CMD_DO_SET_MODE, *m.control_mode_request(self.p.autopilot))
+
+    def _request_arming(self, arm: bool) -> None:
+        self._arm_request = arm
+        self._command_long(m.CMD_ARM_DISARM, 1.0 if arm else 0.0)
+
     def wait_ready(self) -> None:
-        """Stream neutral setpoints until the autopilot is armed in its control mode, else refuse."""
+        """Stream standby setpoints until the autopilot is armed in its control mode, else refuse."""
         deadline = self.wall() + self.p.mode_timeout
         requested = -math.inf
         stream_start = self.wall()
@@ -427,15 +493,13 @@ class OnboardRunner:
             self._heartbeat()
             self._pump(self.config.timestep)
             self._now = self.attitude.time if (self.p.lockstep and self.attitude) else self.wall()
-            yaw = self.attitude.yaw if self.attitude else 0.0
-            # neutral: level, no yaw rate, idle thrust on the ground (PX4 needs the stream before OFFBOARD)
-            self._send_setpoint(AttitudeCommand(0.0, 0.0, 0.0, 0.0), yaw)
+            self._standby_setpoint()
             if self.p.request_mode and self.wall() - requested > 1.0 and self.wall() - stream_start > 0.6:
                 requested = self.wall()
                 if not self._in_control_mode():
-                    self._command_long(m.CMD_DO_SET_MODE, *m.control_mode_request(self.p.autopilot))
+                    self._request_mode()
                 elif not self.armed:
-                    self._command_long(m.CMD_ARM_DISARM, 1.0)
+                    self._request_arming(True)
             if self.armed and self._in_control_mode() and self.pose is not None:
                 break
             if self.wall() > deadline:
@@ -451,7 +515,11 @@ class OnboardRunner:
                 )
                 self.mission.request(State.ABORTED, self._now, why)
                 raise ModeError(why + hint)
-        self._ground_z = float(self.pose.position[2]) if self.pose else 0.0
+        if self.pose is None:  # the loop above leaves only with a pose
+            raise ModeError("no position telemetry")
+        self._ground_z = (
+            float(self.pose.position[2]) if self.landed_state != m.MAV_LANDED_STATE_IN_AIR else math.nan
+        )
 
     # -- the loop ------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
@@ -500,19 +568,25 @@ class OnboardRunner:
             return est
         if self.pose is None or self.attitude is None:
             return None
-        age = min(max(self._now - self.pose_stamp, 0.0), self.p.failsafe.pose_timeout)
         a = self.attitude
+        if self.pose.time != self._dr_pose_time:  # a new position sample: predict from it
+            self._dr_pose_time = self.pose.time
+            age = min(max(self._now - self.pose_stamp, 0.0), self.p.failsafe.pose_timeout)
+            pred = self._dr.reset(
+                self._now, self.pose.position + age * self.pose.velocity, self.pose.velocity
+            )
+        else:  # none since the last step: the attitude and the commanded thrust carry it on
+            pred = self._dr.predict(self._now, self._thrust, a.roll, a.pitch, a.yaw) or self._dr.reset(
+                self._now, self.pose.position, self.pose.velocity
+            )
+        fresh = self._now - self.pose_stamp <= self.p.failsafe.pose_timeout
         return VehicleState(
-            self._now,
-            self.pose.position + age * self.pose.velocity,
-            self.pose.velocity,
-            a.yaw,
-            a.roll,
-            a.pitch,
+            self._now, pred.position.copy(), pred.velocity.copy(), a.yaw, a.roll, a.pitch, healthy=fresh
         )
 
     def _begin_takeoff(self) -> None:
-        assert self.pose is not None  # guarded by _guard_takeoff
+        if self.pose is None:  # _guard_takeoff lets no take-off start without one
+            raise ModeError("take-off without position telemetry")
         yaw = self.attitude.yaw if self.attitude else 0.0
         self._takeoff = (self._now, self.pose.position.copy(), yaw)
 
@@ -541,14 +615,16 @@ class OnboardRunner:
             self.mission.request(State.ABORTED, now, f"pilot took over ({why})")
             return
         fs = self.monitor.status(now, self.wall())
+        state = self._state()
         if st in (State.TAKEOFF, State.TELEOP, State.LANDING) and fs.pose_lost:
             self._resume = st
-            self._failsafe(f"pose lost for {fs.pose_age:.2f} s: level hover")
+            self._hold_ref = state.position.copy() if state is not None else None
+            self._pose_back = None
+            self._failsafe(f"pose lost for {fs.pose_age:.2f} s: holding on the predicted position")
             self.mission.request(State.POSE_HOLD, now, "position telemetry lost")
         elif st is State.POSE_HOLD and not fs.pose_lost:
-            self.mission.request(self._resume, now, "position telemetry back")
-            if self._resume is State.TELEOP and self.pose is not None:
-                self.controller.reanchor(self.pose.position)
+            self._pose_back = now if self._pose_back is None else self._pose_back
+            self._try_resume(now)
         elif st is State.POSE_HOLD and fs.land:
             self._failsafe("pose lost too long: autopilot landing")
             self.mission.request(State.FAILSAFE_LAND, now, "no pose: land")
@@ -563,11 +639,13 @@ class OnboardRunner:
             self._begin_landing("stop requested")
             st = self.mission.state
         yaw = self.attitude.yaw if self.attitude else 0.0
-        state = self._state()
         cmd: AttitudeCommand
         diag = None
-        if st is State.POSE_HOLD or state is None:
-            cmd = AttitudeCommand(self.config.vehicle.mass * self.config.vehicle.gravity, 0.0, 0.0, 0.0)
+        if state is None:  # no attitude or position yet: keep the attitude at hover thrust
+            self._standby_setpoint()
+            return
+        if st is State.POSE_HOLD:
+            cmd, diag = self._hold_step(state)
         elif st is State.TAKEOFF:
             cmd = self._takeoff_step(state)
         elif st is State.TELEOP:
@@ -578,11 +656,51 @@ class OnboardRunner:
             return
         if self._streaming and not self.mission.done:
             thr = self._send_setpoint(cmd, yaw)
-            if diag is not None and state is not None:
+            if diag is not None:
                 self._record(state, diag, thr, fs.operator_stale)
 
+    def _try_resume(self, now: float) -> None:
+        """Position telemetry is back: resume what the gap interrupted, from where the MAV is.
+
+        Tele-operation re-anchors the progress on the path at the MAV's closest point and resumes
+        once the MAV is within ``rejoin_tolerance`` of it (meanwhile the controller holds it on the
+        path); take-off and landing restart their ramps here. A refused resume is asked again every
+        ``retry_period``; still refused after ``pose_hold_time``, the runner lands.
+        """
+        if now - self._resume_tried < self.p.retry_period:
+            return
+        self._resume_tried = now
+        if self.pose is None:
+            return
+        if self._resume is State.TELEOP:
+            self.controller.reanchor(self.pose.position)
+        if not self.mission.request(self._resume, now, "position telemetry back"):
+            self.counts["resume_refused"] += 1
+            if self._pose_back is not None and now - self._pose_back > self.p.failsafe.pose_hold_time:
+                self._begin_landing("could not rejoin the path after the position gap")
+            return
+        if self._resume is State.TAKEOFF:
+            self._begin_takeoff()
+        elif self._resume is State.LANDING:
+            self._land = (now, self.pose.position.copy())
+
+    def _hold_step(self, state: VehicleState) -> tuple[AttitudeCommand, Any]:
+        """Position control through a position gap (on the predicted state). In tele-operation the
+        controller brakes along the path (the state is flagged unhealthy while the gap lasts, and
+        the operator's input is ignored); in take-off and landing the MAV holds where the gap began."""
+        if self._resume is State.TELEOP:
+            op = OperatorInput(0.0, 0.0, self._last_op.yaw_mode)
+            out = self.controller.step(state, op, self.field_source.update(self._now), now=self._now)
+            for sink in self.sinks:
+                sink(self._now, state, out.diagnostics, out.command)
+            return out.command, out.diagnostics
+        ref = self._hold_ref if self._hold_ref is not None else state.position
+        yaw0 = self._takeoff[2] if self._takeoff is not None else state.yaw
+        return self._track(ref, np.zeros(3), state, yaw0), None
+
     def _takeoff_step(self, state: VehicleState) -> AttitudeCommand:
-        assert self._takeoff is not None
+        if self._takeoff is None:  # entered without _begin_takeoff: ramp from here
+            self._takeoff = (self._now, state.position.copy(), state.yaw)
         t0, p0, yaw0 = self._takeoff
         goal = self.trajectory.position[0]
         d = goal - p0
@@ -635,7 +753,8 @@ class OnboardRunner:
             self._land = (self._now, self.pose.position.copy())
 
     def _landing_step(self, state: VehicleState) -> AttitudeCommand:
-        assert self._land is not None
+        if self._land is None:  # entered without _begin_landing: descend from here
+            self._land = (self._now, state.position.copy())
         t0, p0 = self._land
         ground = self._ground_z if math.isfinite(self._ground_z) else p0[2] - 10.0
         z = max(p0[2] - self.p.land_speed * (self._now - t0), ground - 0.3)
@@ -650,15 +769,13 @@ class OnboardRunner:
         if self._landed_since is not None:
             if self._now - self._landed_since > 0.5:
                 if self.p.request_mode:
-                    self._command_long(m.CMD_ARM_DISARM, 0.0)
+                    self._request_arming(False)
                 self.mission.request(State.LANDED, self._now, "touchdown")
             return AttitudeCommand(0.0, 0.0, 0.0, 0.0)
         return self._track(ref, vref, state, yaw)
 
     # -- records -------------------------------------------------------------------------------
     def _record(self, state: VehicleState, d: Any, thrust: float, stale: bool) -> None:
-        from ..sim.runner import STATUS_CODES
-
         p, v = state.position, state.velocity
         values = (
             self._now - self._teleop_t0, p[0], p[1], p[2], v[0], v[1], v[2], float(np.linalg.norm(v)),

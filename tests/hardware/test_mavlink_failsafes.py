@@ -10,6 +10,7 @@ import threading
 import numpy as np
 import pytest
 
+from hardware.mavlink import messages as m
 from hardware.mavlink.connection import Link
 from hardware.mavlink.errors import ParamError
 from hardware.mavlink.failsafe import FailsafeMonitor, FailsafeParams
@@ -78,26 +79,43 @@ class Field:
 
 
 class Flight:
-    """Autopilot (spawned in the air at the wall trajectory's start) in a thread, runner in the test."""
+    """Autopilot (spawned in the air at the wall trajectory's start, or ``start``) in a thread, runner
+    in the test; ``gcs`` adds a ground-station link to the autopilot (``self.gcs_tx``)."""
 
-    def __init__(self, failsafe: FailsafeParams, sitl: SitlParams | None = None, duration: float = 6.0):
+    def __init__(
+        self,
+        failsafe: FailsafeParams,
+        sitl: SitlParams | None = None,
+        duration: float = 6.0,
+        *,
+        start: np.ndarray | None = None,
+        request_mode: bool = True,
+        gcs: bool = False,
+    ):
         sc = wall()
+        self.trajectory = sc.trajectory
         self.port, op_port = free_port(), free_port()
         self.ap_link = Link(f"udpin:127.0.0.1:{self.port}", 1, 1)
-        self.ap = SimulatedAutopilot(
-            warehouse(), sc.trajectory.position[0], sc.start_yaw, self.ap_link, params=sitl
-        )
+        self.gcs_rx = self.gcs_tx = None
+        if gcs:
+            gcs_port = free_port()
+            self.gcs_rx = Link(f"udpin:127.0.0.1:{gcs_port}", 1, 1)
+            self.gcs_tx = Link(f"udpout:127.0.0.1:{gcs_port}", 255, 190)
+        spawn = sc.trajectory.position[0] if start is None else start
+        self.ap = SimulatedAutopilot(warehouse(), spawn, sc.start_yaw, self.ap_link, self.gcs_rx, params=sitl)
         self.link = Link(f"udpout:127.0.0.1:{self.port}", 1, 191)
         self.op_rx = Link(f"udpin:127.0.0.1:{op_port}", 1, 191)
         self.op_tx = Link(f"udpout:127.0.0.1:{op_port}", 255, 190)
         cfg = ControllerConfig()
         operator = MavlinkOperator("manual", ChannelMap(), cfg.speed.max_speed, cfg.speed.max_yaw_rate)
         params = RunnerParams(
-            request_mode=True, mode_timeout=5.0, duration=duration, land_speed=1.0, failsafe=failsafe
+            request_mode=request_mode, mode_timeout=5.0, duration=duration, land_speed=1.0, failsafe=failsafe
         )
+        self.truth: list[tuple[float, np.ndarray, str]] = []  # (runner time, true position, state) per step
         self.runner = OnboardRunner(
-            self.link, sc.trajectory, cfg, Field(), operator, params, operator_links=(self.op_rx,)
-        )
+            self.link, sc.trajectory, cfg, Field(), operator, params, operator_links=(self.op_rx,),
+            sinks=(lambda t, *_: self.truth.append((t, self.ap.plant.position.copy(), self.runner.mission.state)),),
+        )  # fmt: skip
         self.thread = threading.Thread(target=self.ap.run, daemon=True)
 
     def __enter__(self) -> Flight:
@@ -107,12 +125,17 @@ class Flight:
     def __exit__(self, *exc) -> None:
         self.ap.stop = True
         self.thread.join(timeout=5)
-        for link in (self.ap_link, self.link, self.op_rx, self.op_tx):
-            link.close()
+        for link in (self.ap_link, self.link, self.op_rx, self.op_tx, self.gcs_rx, self.gcs_tx):
+            if link is not None:
+                link.close()
 
     def on_teleop(self, delay: float, action) -> None:
+        """Run ``action`` ``delay`` s after the first entry into tele-operation."""
+        fired = []
+
         def listener(ev):
-            if ev.accepted and ev.target is State.TELEOP:
+            if ev.accepted and ev.target is State.TELEOP and not fired:
+                fired.append(ev)
                 threading.Timer(delay, action).start()
 
         self.runner.mission.listeners.append(listener)
@@ -168,3 +191,90 @@ def test_pose_loss_holds_then_lands():
     assert states[-3:] == ["pose_hold", "failsafe_land", "landed"]
     assert f.ap.landed and not f.ap.armed
     assert any("autopilot landing" in e["failsafe"] for e in summary["failsafes"])
+
+
+def path_distance(trajectory, points: np.ndarray) -> np.ndarray:
+    """Distance of each point to the reference path (its samples are ~1 cm apart), m."""
+    ref = trajectory.position
+    return np.array([float(np.min(np.linalg.norm(ref - p, axis=1))) for p in points])
+
+
+def test_position_gap_in_teleop_resumes_on_the_path():
+    """0.6 s without position telemetry 3 s into tele-operation at full stick: the runner keeps
+    position control on the predicted state (braking on the path), and resumes tele-operation from
+    where the MAV is as soon as the telemetry is back."""
+    with Flight(FailsafeParams(pose_timeout=0.3, pose_hold_time=2.0), duration=7.0) as f:
+        f.on_teleop(0.0, lambda: f.stick(7.0))
+        gap: dict[str, float] = {}
+
+        def cut(off: bool) -> None:
+            gap["off" if off else "on"] = f.runner.wall()
+            f.ap.position_off = off
+
+        f.on_teleop(3.0, lambda: cut(True))
+        f.on_teleop(3.6, lambda: cut(False))
+        summary = f.runner.run()
+    assert summary["final_state"] == "landed"
+    moves = [(e["t"], e["to"]) for e in summary["events"] if e["accepted"]]
+    states = [to for _, to in moves]
+    assert states == ["waiting", "takeoff", "teleop", "pose_hold", "teleop", "landing", "landed"]
+    resumed = next(t for t, to in moves[3:] if to == "teleop")
+    assert resumed - gap["off"] < 1.0 and resumed >= gap["on"]
+    refused = [e for e in summary["events"] if not e["accepted"]]
+    assert len(refused) <= 2 and summary["counts"]["resume_refused"] <= 2  # no flood of refusals
+    flown = np.array([p for _, p, st in f.truth if st in (State.TELEOP, State.POSE_HOLD)])
+    assert len(flown) > 400
+    assert float(np.max(path_distance(f.trajectory, flown))) < 0.3
+    s = f.runner.series()
+    after = s["t"] > resumed - f.runner._teleop_t0 + 0.5
+    assert np.max(s["operator_speed"][after]) > 0.3 and np.max(s["speed"][after]) > 0.3  # flying on again
+
+
+def test_offboard_switch_from_hover_holds_height():
+    """A pilot hovering at 1.6 m in POSCTL switches to OFFBOARD from the ground station (the runner
+    learns it from the next heartbeat, up to 1 s later): the standby stream holds the attitude at
+    hover thrust, and the take-off starts from there."""
+    sc = wall()
+    start = sc.trajectory.position[0].copy()
+    start[2] = 1.6
+    with Flight(FailsafeParams(), duration=1.0, start=start, request_mode=False, gcs=True) as f:
+        f.ap.armed = True  # armed and hovering under the pilot's position control
+
+        def switch() -> None:
+            f.gcs_tx.send(lambda mav: mav.heartbeat_encode(6, 8, 0, 0, 4))
+            f.gcs_tx.send(
+                lambda mav: mav.command_long_encode(1, 1, m.CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+            )
+
+        threading.Timer(1.5, switch).start()
+        summary = f.runner.run()
+    assert summary["final_state"] == "landed"
+    switched = next(e["t"] for e in f.ap.events if "-> OFFBOARD" in e["event"])
+    rows = np.array(f.ap.rows)
+    window = (rows[:, 0] >= switched) & (rows[:, 0] <= switched + 2.0)
+    assert window.sum() > 150
+    assert float(np.min(rows[window, 3])) > 1.6 - 0.2
+
+
+def test_mode_request_acknowledged_starts_control_at_once():
+    """With --request-mode in the air, the COMMAND_ACK of the mode change starts the take-off,
+    without waiting for the next heartbeat."""
+    sc = wall()
+    start = sc.trajectory.position[0].copy()
+    start[2] = 1.6
+    with Flight(FailsafeParams(), duration=0.5, start=start) as f:
+        f.ap.armed = True
+        at_takeoff: dict[str, float] = {}
+
+        def listener(ev):
+            if ev.accepted and ev.target is State.TAKEOFF:
+                at_takeoff["t"] = f.ap.time
+
+        f.runner.mission.listeners.append(listener)
+        summary = f.runner.run()
+    assert summary["counts"]["mode_from_ack"] == 1
+    switched = next(e["t"] for e in f.ap.events if "-> OFFBOARD" in e["event"])
+    assert at_takeoff["t"] - switched < 0.3
+    rows = np.array(f.ap.rows)
+    window = (rows[:, 0] >= switched) & (rows[:, 0] <= switched + 2.0)
+    assert float(np.min(rows[window, 3])) > 1.6 - 0.2
