@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 from mpc_teleop.controller import Diagnostics
 from mpc_teleop.errors import MpcTeleopError
 from mpc_teleop.operator import OperatorInput, YawMode
-from mpc_teleop.state import AttitudeCommand, VehicleState
+from mpc_teleop.state import AttitudeCommand, VehicleState, quaternion
 from mpc_teleop.trajectory import Trajectory
 
 FloatArray = NDArray[np.float64]
@@ -105,19 +105,6 @@ def _jsonable(x: Any) -> Any:
     if x is None or isinstance(x, bool | int | float | str):
         return x
     return str(x)
-
-
-def _quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-        cr * cp * cy + sr * sp * sy,
-    )
 
 
 class MissionLog:
@@ -302,7 +289,7 @@ class MissionLog:
                 ),
             )
             p = np.asarray(state.position, dtype=float)
-            qx, qy, qz, qw = _quaternion(state.roll, state.pitch, state.yaw)
+            qw, qx, qy, qz = quaternion(state.roll, state.pitch, state.yaw)
             ns = self._ns(t)
             self._pose.log(
                 PoseInFrame(
@@ -310,7 +297,7 @@ class MissionLog:
                     frame_id="world",
                     pose=Pose(
                         position=Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                        orientation=Quaternion(x=qx, y=qy, z=qz, w=qw),
+                        orientation=Quaternion(x=float(qx), y=float(qy), z=float(qz), w=float(qw)),
                     ),
                 ),
                 log_time=ns,

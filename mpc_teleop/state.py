@@ -3,7 +3,10 @@
 Frames: world ENU (x east, y north, z up), body FLU (x forward, y left, z up). Angles are Z-Y-X
 Euler (yaw, pitch, roll), so R = Rz(yaw) Ry(pitch) Rx(roll). Positive pitch tilts the nose down
 (thrust toward +x body); positive roll tilts the left side up (thrust toward -y body).
-Conversion to NED/FRD happens only in ``hardware``.
+Quaternions are [w, x, y, z]. Rotations go through :class:`scipy.spatial.transform.Rotation` (its
+intrinsic ``"ZYX"`` sequence is this Z-Y-X convention); the functions below fix the order of the
+angles and of the quaternion's components once for the project. Conversion to NED/FRD happens only
+in ``hardware``.
 """
 
 from __future__ import annotations
@@ -11,7 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
 
 FloatArray = NDArray[np.float64]
 
@@ -61,17 +65,29 @@ class AttitudeCommand:
 
 
 def rotation(roll: float, pitch: float, yaw: float) -> FloatArray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll), body FLU to world ENU."""
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
+    """R = Rz(yaw) Ry(pitch) Rx(roll), body FLU to world ENU (angles in rad)."""
+    return Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+
+
+def quaternion(roll: float, pitch: float, yaw: float) -> FloatArray:
+    """Unit quaternion [w, x, y, z] (w >= 0) of R = Rz(yaw) Ry(pitch) Rx(roll), rad."""
+    return Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_quat(canonical=True, scalar_first=True)
+
+
+def quaternion_matrix(q: ArrayLike) -> FloatArray:
+    """Rotation matrix of a quaternion [w, x, y, z] (normalised first)."""
+    return Rotation.from_quat(np.asarray(q, dtype=float), scalar_first=True).as_matrix()
+
+
+def matrix_quaternion(r: ArrayLike) -> FloatArray:
+    """Unit quaternion [w, x, y, z] (w >= 0) of a rotation matrix."""
+    return Rotation.from_matrix(np.asarray(r, dtype=float)).as_quat(canonical=True, scalar_first=True)
+
+
+def euler(r: ArrayLike) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) of R = Rz(yaw) Ry(pitch) Rx(roll), rad (pitch in [-pi/2, pi/2])."""
+    yaw, pitch, roll = Rotation.from_matrix(np.asarray(r, dtype=float)).as_euler("ZYX")
+    return float(roll), float(pitch), float(yaw)
 
 
 def wrap_angle(angle: float | FloatArray) -> float | FloatArray:

@@ -11,11 +11,12 @@ formula, and a world vector as v_enu = T v_ned and back. :func:`convert` does bo
 
 from __future__ import annotations
 
-import math
 from typing import overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from mpc_teleop.state import euler, matrix_quaternion, quaternion_matrix, rotation
 
 FloatArray = NDArray[np.float64]
 
@@ -57,58 +58,16 @@ def convert(
     return v, r
 
 
-def quaternion_to_matrix(q: ArrayLike) -> FloatArray:
-    """Rotation matrix of a quaternion [w, x, y, z] (normalised first)."""
-    w, x, y, z = np.asarray(q, dtype=float) / max(float(np.linalg.norm(q)), 1e-12)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def matrix_to_quaternion(r: ArrayLike) -> FloatArray:
-    """Quaternion [w, x, y, z] with w >= 0 of a rotation matrix (Shepperd's method)."""
-    m = np.asarray(r, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    out = np.asarray(q)
-    out /= np.linalg.norm(out)
-    return out if out[0] >= 0 else -out
-
-
-def euler_zyx(r: ArrayLike) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) of R = Rz(yaw) Ry(pitch) Rx(roll), rad."""
-    m = np.asarray(r, dtype=float)
-    pitch = -math.asin(float(np.clip(m[2, 0], -1.0, 1.0)))
-    return math.atan2(m[2, 1], m[2, 2]), pitch, math.atan2(m[1, 0], m[0, 0])
-
-
 def mavlink_attitude(q_ned_frd: ArrayLike) -> tuple[float, float, float]:
     """Controller (roll, pitch, yaw) in ENU/FLU of a MAVLink attitude quaternion, rad."""
-    _, r = convert(rotation=quaternion_to_matrix(q_ned_frd))
-    return euler_zyx(r)
+    _, r = convert(rotation=quaternion_matrix(q_ned_frd))
+    return euler(r)
 
 
 def controller_quaternion(roll: float, pitch: float, yaw: float) -> FloatArray:
     """MAVLink quaternion [w, x, y, z] (FRD -> NED) of controller angles in ENU/FLU, rad."""
-    from mpc_teleop.state import rotation
-
     _, r = convert(rotation=rotation(roll, pitch, yaw))
-    return matrix_to_quaternion(r)
+    return matrix_quaternion(r)
 
 
 def body_rates_for_yaw_rate(yaw_rate: float, q_ned_frd: ArrayLike) -> FloatArray:
@@ -117,11 +76,11 @@ def body_rates_for_yaw_rate(yaw_rate: float, q_ned_frd: ArrayLike) -> FloatArray
     The angular velocity is (0, 0, yaw_rate) in ENU, that is (0, 0, -yaw_rate) in NED; in the body
     it reads R^T (0, 0, -yaw_rate).
     """
-    r = quaternion_to_matrix(q_ned_frd)
+    r = quaternion_matrix(q_ned_frd)
     return r.T @ np.array([0.0, 0.0, -float(yaw_rate)])
 
 
 def yaw_rate_from_body_rate(body_yaw_rate: float, q_ned_frd: ArrayLike) -> float:
     """Inverse of :func:`body_rates_for_yaw_rate` from its third component alone (rad/s)."""
-    r33 = float(quaternion_to_matrix(q_ned_frd)[2, 2])
+    r33 = float(quaternion_matrix(q_ned_frd)[2, 2])
     return -float(body_yaw_rate) / max(r33, 0.1)

@@ -32,7 +32,7 @@ from mpc_teleop.field import DistanceField
 from mpc_teleop.guidance import acceleration_to_attitude, pd_feedforward
 from mpc_teleop.operator import OperatorInput
 from mpc_teleop.params import ControllerConfig
-from mpc_teleop.state import AttitudeCommand, VehicleState, wrap_angle
+from mpc_teleop.state import AttitudeCommand, VehicleState, euler, quaternion_matrix, wrap_angle
 from mpc_teleop.trajectory import Trajectory
 
 from ..operator_input import ChannelMap, OperatorSample, from_manual_control, from_rc_channels
@@ -42,7 +42,7 @@ from .connection import Link
 from .dead_reckoning import DeadReckoning
 from .errors import ConnectError, ModeError, ParamError
 from .failsafe import FailsafeMonitor, FailsafeParams
-from .frames import controller_quaternion, convert, euler_zyx, quaternion_to_matrix
+from .frames import controller_quaternion, convert
 from .mission import STATE_CODES, Event, Mission, State
 
 
@@ -431,7 +431,7 @@ class OnboardRunner:
                 )
             )
         else:
-            roll, pitch, yaw = euler_zyx(quaternion_to_matrix(q))
+            roll, pitch, yaw = euler(quaternion_matrix(q))
             self.link.send(lambda mav: mav.vision_position_estimate_encode(t_us, *pos, roll, pitch, yaw))
         self.counts["vision_sent"] += 1
 

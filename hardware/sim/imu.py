@@ -22,6 +22,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
 from mpc_teleop.state import rotation, wrap_angle
 
@@ -115,18 +116,12 @@ class SampleClock:
 def body_rates(roll: float, pitch: float, roll_rate: float, pitch_rate: float, yaw_rate: float) -> FloatArray:
     """Body angular rate from Z-Y-X Euler angle rates, rad/s.
 
-    omega_b = [phi' - psi' sin(theta), theta' cos(phi) + psi' cos(theta) sin(phi),
-    -theta' sin(phi) + psi' cos(theta) cos(phi)].
+    With R = Rz(yaw) Ry(pitch) Rx(roll), each angle's rate turns about its own intermediate axis:
+    omega_b = (phi', 0, 0) + Rx(phi)^T (0, theta', 0) + (Ry(theta) Rx(phi))^T (0, 0, psi').
     """
-    sr, cr = math.sin(roll), math.cos(roll)
-    sp, cp = math.sin(pitch), math.cos(pitch)
-    return np.array(
-        [
-            roll_rate - yaw_rate * sp,
-            pitch_rate * cr + yaw_rate * cp * sr,
-            -pitch_rate * sr + yaw_rate * cp * cr,
-        ]
-    )
+    about_y = Rotation.from_euler("X", roll).inv().apply([0.0, pitch_rate, 0.0])
+    about_z = Rotation.from_euler("YX", [pitch, roll]).inv().apply([0.0, 0.0, yaw_rate])
+    return np.array([roll_rate, 0.0, 0.0]) + about_y + about_z
 
 
 class Imu:

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from hardware.logs import CHANNELS, LogError, MissionLog, _quaternion, read_log
+from hardware.logs import CHANNELS, LogError, MissionLog, read_log
 from hardware.sim import scenarios
 from hardware.sim.runner import Simulation, TruthField
 from hardware.sim.scenarios import field_region
@@ -121,15 +121,6 @@ def test_bad_logs_are_clear_errors(tmp_path: Path) -> None:
     junk.write_bytes(b"not an mcap file at all")
     with pytest.raises(LogError, match="not a readable MCAP"):
         read_log(junk)
-
-
-def test_quaternion_hand_worked() -> None:
-    # yaw of 90 degrees about z: (0, 0, sin 45, cos 45)
-    assert _quaternion(0.0, 0.0, math.pi / 2) == pytest.approx((0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5)))
-    # roll of 180 degrees about x: (1, 0, 0, 0)
-    assert _quaternion(math.pi, 0.0, 0.0) == pytest.approx((1.0, 0.0, 0.0, 0.0), abs=1e-12)
-    q = np.array(_quaternion(0.3, -0.2, 2.0))
-    assert np.linalg.norm(q) == pytest.approx(1.0)
 
 
 def test_live_foxglove_server(tmp_path: Path) -> None:
