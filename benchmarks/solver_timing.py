@@ -1,18 +1,22 @@
-"""Per-step time of the MPC speed law for each QP solver and horizon, on 2 cores and on 1.
+"""Whole control step of the MPC law for each QP solver and horizon, and of the analytic law, on 2
+cores and on 1.
 
 For each CPU count (each in its own process: affinity and BLAS/OpenMP thread variables are set
-before the solvers load), each solver and each horizon N, the wall mission is flown in closed loop
-with the MPC law and every law step is timed (the whole step: boundary refinement from the scan,
-vector updates, solve, supervisor). Reported: build time, per-step p50/p99/max, solver iterations,
-the first input's error against daqp (exact active set) fed the same inputs, fallbacks, and p99 as
-a share of the 10 ms control period.
+before the solvers load), the wall mission is flown in closed loop once with the analytic law (row
+``analytic``) and once per solver and horizon N with the MPC law, and every ``Controller.step`` is
+timed: the whole step (path scan, law, supervisor, reference, guidance, yaw, diagnostics). For the
+MPC rows also the QP call alone (``solve``), the solver's iterations, and the first input's error
+against the exact solution: quadprog (Goldfarb-Idnani dual active set, exact at its final active
+set) fed the same sequence of law inputs after the flight. Every solver solves the same condensed,
+strictly convex QP. ``p99_vs_analytic`` is the step p99 over the analytic row's, in the same process.
 
-    python -m benchmarks.solver_timing --out DIR [--quick]
+    python -m benchmarks.solver_timing --out DIR [--quick] [--cpus 2,1]
 """
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -31,6 +35,52 @@ from benchmarks.common import (
 NAME = "solver_timing"
 HORIZONS = (15, 25, 40)
 QUICK_HORIZONS = (25,)
+QUICK_SOLVERS = ("daqp", "osqp")
+EXACT = "quadprog"
+
+
+def _fly(scenario: Any, cfg: Any, law: Any) -> dict[str, Any]:
+    """Fly ``scenario`` with ``law``; time every controller step, keep every law input."""
+    from hardware.sim.runner import SimOptions, Simulation
+
+    sim = Simulation(scenario, cfg, SimOptions())
+    controller = sim.controller
+    controller.law = law
+    law.reset()
+    steps: list[float] = []
+    inputs: list[Any] = []
+    decisions: list[Any] = []
+    solves: list[float] = []
+    iters: list[int] = []
+    run_law, run_step = law.step, controller.step
+
+    def law_step(inp: Any) -> Any:
+        d = run_law(inp)
+        inputs.append(inp)
+        decisions.append(d)
+        last = getattr(law, "last", None)
+        if last is not None:
+            solves.append(last.solve_time)
+            iters.append(last.iterations)
+        return d
+
+    def step(*args: Any, **kwargs: Any) -> Any:
+        t = time.perf_counter()
+        out = run_step(*args, **kwargs)
+        steps.append(time.perf_counter() - t)
+        return out
+
+    law.step = law_step
+    controller.step = step  # type: ignore[method-assign]
+    res = sim.run()
+    return {
+        "steps": steps,
+        "inputs": inputs,
+        "decisions": decisions,
+        "solves": solves,
+        "iters": iters,
+        "fallbacks": int(res.summary["fallbacks"]),
+    }
 
 
 def _worker(cpus: int, quick: bool) -> dict[str, Any]:
@@ -38,7 +88,7 @@ def _worker(cpus: int, quick: bool) -> dict[str, Any]:
     import numpy as np
 
     from hardware.sim import scenarios
-    from hardware.sim.runner import SimOptions, Simulation
+    from mpc_teleop.laws.analytic import AnalyticLaw
     from mpc_teleop.laws.mpc import MpcLaw
     from mpc_teleop.laws.solvers import installed_solvers
     from mpc_teleop.params import ControllerConfig
@@ -46,8 +96,26 @@ def _worker(cpus: int, quick: bool) -> dict[str, Any]:
     base = scenarios.get("wall")
     duration = 16.0 if quick else base.duration
     scenario = type(base)(**{**base.__dict__, "duration": duration})
-    solvers = ["osqp", "daqp"] if quick else installed_solvers()
-    rows = []
+    installed = installed_solvers()
+    solvers = [s for s in QUICK_SOLVERS if s in installed] if quick else installed
+    exact_name = EXACT if EXACT in installed else "daqp"
+    cfg0 = ControllerConfig(law="analytic")
+    flown = _fly(scenario, cfg0, AnalyticLaw(cfg0, scenario.trajectory))
+    analytic = percentiles(flown["steps"], 1e3)
+    rows = [
+        {
+            "cpus": cpus,
+            "solver": "analytic",
+            "horizon": 0,
+            "step_p50_ms": analytic["p50"],
+            "step_p99_ms": analytic["p99"],
+            "step_max_ms": analytic["max"],
+            "p99_vs_analytic": 1.0,
+            "fallbacks": 0,
+            "p99_over_period": analytic["p99"] / (cfg0.timestep * 1e3),
+            "steps": analytic["n"],
+        }
+    ]
     for horizon in QUICK_HORIZONS if quick else HORIZONS:
         interval = 2.4 / (horizon - 1)  # the same 2.41 s horizon, finer or coarser
         for solver in solvers:
@@ -56,27 +124,16 @@ def _worker(cpus: int, quick: bool) -> dict[str, Any]:
             t0 = time.perf_counter()
             law = MpcLaw(cfg, scenario.trajectory)
             build = time.perf_counter() - t0
-            exact = MpcLaw(cfg.replace(mpc={**mpc, "solver": "daqp"}), scenario.trajectory)
-            sim = Simulation(scenario, cfg, SimOptions())
-            sim.controller.law = law
-            steps: list[float] = []
-            iters: list[int] = []
-            errors: list[float] = []
-
-            def timed(inp, law=law, run=law.step, exact=exact, steps=steps, iters=iters, errors=errors):
-                t = time.perf_counter()
-                d = run(inp)
-                steps.append(time.perf_counter() - t)
-                iters.append(law.last.iterations if law.last is not None else 0)
+            flown = _fly(scenario, cfg, law)
+            # the exact solution of the same problems: the same law inputs, in the same order
+            exact = MpcLaw(cfg.replace(mpc={**mpc, "solver": exact_name}), scenario.trajectory)
+            errors = []
+            for inp, d in zip(flown["inputs"], flown["decisions"], strict=True):
                 e = exact.step(inp)
                 if not d.fallback and not e.fallback:
                     errors.append(abs(d.acceleration - e.acceleration))
-                return d
-
-            law_step = timed
-            sim.controller.law.step = law_step  # type: ignore[method-assign]
-            res = sim.run()
-            step = percentiles(steps, 1e3)
+            step = percentiles(flown["steps"], 1e3)
+            solve = percentiles(flown["solves"], 1e3)
             rows.append(
                 {
                     "cpus": cpus,
@@ -87,16 +144,20 @@ def _worker(cpus: int, quick: bool) -> dict[str, Any]:
                     "step_p50_ms": step["p50"],
                     "step_p99_ms": step["p99"],
                     "step_max_ms": step["max"],
-                    "iter_p50": float(np.percentile(iters, 50)),
-                    "iter_p99": float(np.percentile(iters, 99)),
+                    "p99_vs_analytic": step["p99"] / analytic["p99"],
+                    "solve_p50_ms": solve["p50"],
+                    "solve_p99_ms": solve["p99"],
+                    "iter_p50": float(np.percentile(flown["iters"], 50)),
+                    "iter_p99": float(np.percentile(flown["iters"], 99)),
                     "first_input_err_p99": float(np.percentile(errors, 99)) if errors else float("nan"),
                     "first_input_err_max": float(np.max(errors)) if errors else float("nan"),
-                    "fallbacks": int(res.summary["fallbacks"]),
+                    "fallbacks": flown["fallbacks"],
                     "p99_over_period": step["p99"] / (cfg.timestep * 1e3),
                     "steps": step["n"],
                 }
             )
-    return {"restriction": restricted, "rows": rows}
+    load = os.getloadavg()
+    return {"restriction": restricted, "rows": rows, "exact": exact_name, "load_average": load}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -123,6 +184,9 @@ def main(argv: list[str] | None = None) -> int:
         "step_p50_ms",
         "step_p99_ms",
         "step_max_ms",
+        "p99_vs_analytic",
+        "solve_p50_ms",
+        "solve_p99_ms",
         "iter_p50",
         "iter_p99",
         "first_input_err_p99",
@@ -131,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
         "p99_over_period",
     ]
     lines = [
-        f"# MPC per-step time, wall mission ({'quick' if args.quick else 'full'})",
+        f"# Whole control step per law and QP solver, wall mission ({'quick' if args.quick else 'full'})",
         "",
         "Each CPU count ran in its own process: "
         + "; ".join(
@@ -139,7 +203,11 @@ def main(argv: list[str] | None = None) -> int:
             f"{', '.join(f'{k}={v}' for k, v in r['restriction']['threads_env'].items())}"
             for r in runs
         ),
-        "The machine is shared: timings are noisy. first_input_err: |u_0 - u_0(daqp)|, m/s^2.",
+        "Load average (1, 5, 15 min) at the end of each process: "
+        + "; ".join(f"{len(r['restriction']['cpus'])} core(s): {', '.join(f'{x:.1f}' for x in r['load_average'])}" for r in runs)
+        + ". The machine is shared: timings are noisy.",
+        f"first_input_err: |u_0 - u_0({runs[0]['exact']})|, the exact solution of the same QP, m/s^2. "
+        "step: the whole Controller.step; solve: the QP call alone.",
         "",
         markdown_table(rows, cols),
     ]
@@ -167,13 +235,13 @@ def _plot(rows: list[dict[str, Any]], out: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(9, 4))
-    labels = [f"{r['solver']}\nN={r['horizon']}\n{r['cpus']}c" for r in rows]
+    labels = [f"{r['solver']}\nN={r['horizon']}\n{r['cpus']}c" if r["horizon"] else f"{r['solver']}\n{r['cpus']}c" for r in rows]
     x = range(len(rows))
     ax.bar([i - 0.2 for i in x], [r["step_p50_ms"] for r in rows], 0.4, label="p50")
     ax.bar([i + 0.2 for i in x], [r["step_p99_ms"] for r in rows], 0.4, label="p99")
     ax.axhline(1.0, color="k", lw=0.8, ls="--", label="1 ms")
     ax.set_xticks(list(x), labels, fontsize=6)
-    ax.set_ylabel("MPC step, ms")
+    ax.set_ylabel("control step, ms")
     ax.set_yscale("log")
     ax.legend()
     fig.tight_layout()

@@ -9,7 +9,8 @@ Each 100 Hz step (see :mod:`mpc_teleop.laws.qp` for the problem itself):
 3. boundary b: progress from the current reference to where the test of eq. (14) with d_des starts
    to hold, refined between the scan's last free point and its first hit against the obstacle point
    found there, and shortened by how far the MAV runs ahead of its reference (tracking lag < 0);
-4. vectors q, l, u updated, the solver (OSQP by default, set up once, warm-started) solves;
+4. vectors q, l, u updated, the solver (daqp by default, set up once, started from the previous
+   active set) solves;
 5. supervisor: the first input is flown unless the QP was not solved, returned non-finite values,
    needed a slack above tolerance (infeasible), or the whole step overran its time budget; then the
    analytic law decides in the same step (``fallback=True``), and the reason is counted and logged.
@@ -62,7 +63,8 @@ class MpcParams:
     """Options of the MPC law (``ControllerConfig.mpc``).
 
     Attributes:
-        solver: QP solver name: "osqp" (set up once, warm-started) or any installed qpsolvers name.
+        solver: QP solver name: "daqp" (dual active set, set up once, started from the previous
+            active set), "osqp" (set up once, warm-started) or any installed qpsolvers name.
         horizon: N, number of intervals of the horizon grid.
         interval: length of every interval but the first (which is the control period t_s), s.
         max_acceleration: a_max on the path acceleration, m/s^2 (None: a_stop of eq. 15).
@@ -80,14 +82,14 @@ class MpcParams:
         time_budget: a step whose computation takes longer falls back to the analytic law, s. It is
             measured as the thread's CPU time, so that a CPU shared with other processes (a
             simulation on a busy machine) does not count as overrun; onboard, the loop has its core.
-        eps_abs: OSQP absolute tolerance.
-        eps_rel: OSQP relative tolerance.
-        polish: OSQP solution polishing.
+        eps_abs: OSQP absolute tolerance (with ``solver = "osqp"``).
+        eps_rel: OSQP relative tolerance (with ``solver = "osqp"``).
+        polish: OSQP solution polishing (with ``solver = "osqp"``).
         lag_compensation: shorten the boundary by how far the MAV runs ahead of its reference.
         refine_points: points used to refine the admissible-region boundary between two scan points.
     """
 
-    solver: str = "osqp"
+    solver: str = "daqp"
     horizon: int = 25
     interval: float = 0.1
     max_acceleration: float | None = None
@@ -144,7 +146,8 @@ class MpcParams:
 
 @dataclass(frozen=True)
 class MpcStep:
-    """What the MPC computed at its last step (for tests, benchmarks and plots).
+    """What the MPC computed at its last step (for tests, benchmarks and plots). ``vectors`` and
+    ``reference`` are the law's own buffers, overwritten in place at the next step: copy to keep.
 
     Attributes:
         vectors: the QP vectors of the step.
@@ -220,6 +223,7 @@ class MpcLaw(SpeedLaw):
         alpha = spd.filter_alpha
         self._decay = alpha ** (np.round(self.qp.times / config.timestep) - 1.0)
         self._scale = trajectory.timestep * spd.reference_speed  # progress per index, m
+        self._reference = np.zeros(self.qp.n)
         self._vectors = cycle_vectors(
             self.qp, 0.0, 0.0, np.zeros(self.qp.n), math.inf, constant_vectors(self.qp)
         )
@@ -281,7 +285,7 @@ class MpcLaw(SpeedLaw):
         s = inp.direction
         ts = self.config.timestep
         vmax = self.limits.max_speed
-        v0 = float(np.clip(s * inp.previous_speed, -vmax, vmax))
+        v0 = min(max(s * inp.previous_speed, -vmax), vmax)
         if self._last_previous is not None:
             a_prev = s * (inp.previous_speed - self._last_previous) / ts
         else:
@@ -291,8 +295,10 @@ class MpcLaw(SpeedLaw):
             v_op = (inp.filtered_speed - alpha * inp.previous_speed) / (1.0 - alpha)
         else:
             v_op = inp.filtered_speed
-        v_op = float(np.clip(v_op, -vmax, vmax))
-        reference = s * (v_op + (inp.filtered_speed - v_op) * self._decay)
+        v_op = min(max(v_op, -vmax), vmax)
+        reference = self._reference
+        np.multiply(self._decay, s * (inp.filtered_speed - v_op), out=reference)
+        reference += s * v_op
         b = self.boundary(inp)
         vectors = cycle_vectors(self.qp, v0, a_prev, reference, b, self._vectors)
         return vectors, b, v0, a_prev, reference
@@ -319,9 +325,10 @@ class MpcLaw(SpeedLaw):
         if not res.found:
             return self._fall_back(inp, f"QP not solved ({res.status})", t0)
         x = res.x
-        if not np.all(np.isfinite(x)):
+        if not math.isfinite(float(x.sum())):
             return self._fall_back(inp, "QP returned non-finite values", t0)
-        e_p, e_v = x[qp.col_slack_position], x[qp.col_slack_speed]
+        layout = qp.layout
+        e_p, e_v = float(x[layout.col_slack_position]), float(x[layout.col_slack_speed])
         if e_p > p.position_tolerance:
             return self._fall_back(
                 inp, f"infeasible: cannot stop before the boundary ({e_p:.3f} m short)", t0
@@ -334,14 +341,15 @@ class MpcLaw(SpeedLaw):
         s = inp.direction
         ts = self.config.timestep
         lo, hi = first_input_bounds(a_prev, self.limits.max_acceleration, self.limits.max_jerk, ts)
-        u0 = float(np.clip(x[0], lo, hi))
-        v1 = float(np.clip(v0 + u0 * ts, -self.limits.max_speed, self.limits.max_speed))
+        u0 = min(max(float(x[0]), lo), hi)
+        vmax = self.limits.max_speed
+        v1 = min(max(v0 + u0 * ts, -vmax), vmax)
         u0 = (v1 - v0) / ts
         active = False
         if math.isfinite(b):
-            pos, speeds, _ = qp.plan(x)
-            margin = np.append(b - pos, b - pos[-1] - self.limits.terminal_coefficient * speeds[-1]) + e_p
-            active = bool(np.any(margin < 5e-3))
+            # b - p_k (and the terminal's b - p_N - c v_N) with the slack given back
+            margin = layout.boundary_margin(vectors.upper, qp.A_dense, x)
+            active = float(margin.min()) < 5e-3
         if active and abs(v1) < self.config.speed.stabilize_below:
             status, reason = "hold", f"holding before the obstacle ({b:.2f} m of progress left)"
         elif active:

@@ -12,23 +12,20 @@ The grid is non-uniform: dt_0 is the control period (the first input is what the
 flies, so its acceleration and jerk bounds hold exactly at the loop rate), the other N-1 intervals
 are coarser (they only have to cover a full stop with margin).
 
-The QP is sparse (not condensed): the node speeds and positions are variables tied by the
-dynamics as equality rows, so the KKT matrix OSQP factors is banded and cheap to refactor when
-OSQP adapts its step size; the condensed maps v = v_0 + S_v u, p = v_0 t + S_p u are kept for
-checks.
-
-Decision vector z = (u_0..u_{N-1}, v_1..v_N, p_1..p_N, e_p, e_v): inputs, states and two slacks (position, m; speed, m/s)
-that keep the QP solvable when the boundary moves by map noise; the supervisor treats a slack above
-its tolerance as infeasibility. Cost (0.5 z'Pz + q'z)::
+The QP is condensed: node speeds and positions are linear in the inputs (:func:`dynamics_maps`),
+``v = v_0 + S_v u`` and ``p = v_0 t + S_p u``, so the decision vector is z = (u_0..u_{N-1}, e_p, e_v):
+the N inputs and two slacks (position, m; speed, m/s) that keep the QP solvable when the boundary
+moves by map noise; the supervisor treats a slack above its tolerance as infeasibility. Cost
+(0.5 z'Hz + q'z)::
 
     sum_k g(t_k) dt_{k-1} w_v (v_k - r_k)^2 + sum_k dt_k w_a u_k^2 + sum_k w_j (u_k - u_{k-1})^2 / tau_k
       + M_p e_p + M_v e_v + w_e (e_p^2 + e_v^2)
 
-(g(t) = exp(-t / tau_d), the discount of :class:`QpWeights`, on the tracking term only: the
-effort terms stay undiscounted, which keeps the Hessian well conditioned for OSQP)
-
-with r the operator's filtered speed (eq. 2) predicted over the horizon, u_{-1} = a_prev the
-acceleration flown at the previous step, tau_0 = dt_0, tau_k = (dt_{k-1} + dt_k) / 2. Constraints::
+(g(t) = exp(-t / tau_d), the discount of :class:`QpWeights`, on the tracking term only) with r the
+operator's filtered speed (eq. 2) predicted over the horizon, u_{-1} = a_prev the acceleration flown
+at the previous step, tau_0 = dt_0, tau_k = (dt_{k-1} + dt_k) / 2. H is dense, (N + 2) square, and
+positive definite (w_a > 0 on every input, w_e on the slacks): every solver, active-set ones that
+need strict convexity included, solves this same problem. Constraints::
 
     |u_k| <= a_max; u_0 within a_prev +- j_max dt_0          (acceleration, jerk at the loop rate)
     |u_k - u_{k-1}| <= j_max tau_k                           (jerk on the coarse grid)
@@ -39,8 +36,9 @@ acceleration flown at the previous step, tau_0 = dt_0, tau_k = (dt_{k-1} + dt_k)
 
 The terminal coefficient c = D(v_max) / v_max bounds the jerk-limited stop distance D(v) by its
 chord (D is convex), so a plan ending at (p_N, v_N) can still stop before b. Everything that
-changes per cycle (v_0, a_prev, r, b) enters q, l and u only, and only a few entries of them
-(:func:`cycle_vectors` updates them in place).
+changes per cycle (v_0, a_prev, r, b) enters q, l and u only, and only a few entries of them.
+:class:`QpLayout` is the one place that knows the rows: it builds the constraint matrix, writes the
+constant and the per-cycle bounds, and names every row.
 """
 
 from __future__ import annotations
@@ -134,110 +132,6 @@ def horizon_steps(control_period: float, interval: float, count: int) -> FloatAr
     return np.concatenate([[control_period], np.full(count - 1, interval)])
 
 
-@dataclass(frozen=True)
-class ProgressQp:
-    """The constant part of the QP, built once (see :func:`build_qp`).
-
-    Attributes:
-        steps: dt_k, (N,), s.
-        times: node times t_1..t_N, (N,), s.
-        speed_map: S_v, (N, N): v = v_0 + S_v u (the condensed dynamics, for checks).
-        position_map: S_p, (N, N): p = v_0 t + S_p u.
-        P: cost Hessian, CSC, upper triangle (OSQP's convention).
-        P_full: the same Hessian, both triangles (for the other solvers).
-        A: constraint matrix, CSC.
-        weights: the cost weights.
-        limits: the bounds.
-        tracking: the tracking weights g(t_k) dt_{k-1} w_v at the nodes, (N,).
-    """
-
-    steps: FloatArray
-    times: FloatArray
-    speed_map: FloatArray
-    position_map: FloatArray
-    P: sp.csc_matrix
-    P_full: sp.csc_matrix
-    A: sp.csc_matrix
-    weights: QpWeights
-    limits: QpLimits
-    tracking: FloatArray
-
-    @property
-    def n(self) -> int:
-        """Horizon length N (number of inputs)."""
-        return len(self.steps)
-
-    @property
-    def n_var(self) -> int:
-        """Length of z = (u_0..u_{N-1}, v_1..v_N, p_1..p_N, e_p, e_v)."""
-        return 3 * self.n + 2
-
-    # columns of z
-    @property
-    def cols_input(self) -> slice:
-        return slice(0, self.n)
-
-    @property
-    def cols_speed(self) -> slice:
-        return slice(self.n, 2 * self.n)
-
-    @property
-    def cols_position(self) -> slice:
-        return slice(2 * self.n, 3 * self.n)
-
-    @property
-    def col_slack_position(self) -> int:
-        return 3 * self.n
-
-    @property
-    def col_slack_speed(self) -> int:
-        return 3 * self.n + 1
-
-    # row blocks of A
-    @property
-    def rows_dynamics(self) -> slice:
-        """v then p recursions (equalities), 2N rows."""
-        return slice(0, 2 * self.n)
-
-    @property
-    def rows_acceleration(self) -> slice:
-        return slice(2 * self.n, 3 * self.n)
-
-    @property
-    def rows_jerk(self) -> slice:
-        return slice(3 * self.n, 4 * self.n - 1)
-
-    @property
-    def rows_speed(self) -> slice:
-        return slice(4 * self.n - 1, 5 * self.n - 1)
-
-    @property
-    def rows_position(self) -> slice:
-        return slice(5 * self.n - 1, 6 * self.n - 1)
-
-    @property
-    def row_terminal(self) -> int:
-        return 6 * self.n - 1
-
-    @property
-    def rows_slack(self) -> slice:
-        return slice(6 * self.n, 6 * self.n + 2)
-
-    @property
-    def m(self) -> int:
-        return 6 * self.n + 2
-
-    def jerk_tau(self) -> FloatArray:
-        """tau_k, (N,), s: tau_0 = dt_0, tau_k = (dt_{k-1} + dt_k) / 2."""
-        dt = self.steps
-        return np.concatenate([[dt[0]], 0.5 * (dt[:-1] + dt[1:])])
-
-    def plan(self, z: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(p, v, u) of a solution, p and v at the nodes t_1..t_N."""
-        z = np.asarray(z, dtype=float)
-        return z[self.cols_position], z[self.cols_speed], z[self.cols_input]
-
-
 def dynamics_maps(steps: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Node times t (N,), S_v and S_p (N, N) of the double integrator on the grid ``steps``."""
     dt = np.asarray(steps, dtype=float)
@@ -253,90 +147,230 @@ def dynamics_maps(steps: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray
     return t, sv, spm
 
 
-def build_qp(steps: FloatArray, weights: QpWeights, limits: QpLimits) -> ProgressQp:
-    """Build the constant matrices of the progress QP (pure: no solver involved).
-
-    Sparse (non-condensed) form: the states are variables tied by the dynamics as equality rows,
-    so P is diagonal but for the jerk band and A has a few entries per row.
-    """
+def jerk_tau(steps: FloatArray) -> FloatArray:
+    """tau_k, (N,), s: tau_0 = dt_0, tau_k = (dt_{k-1} + dt_k) / 2."""
     dt = np.asarray(steps, dtype=float)
-    n = len(dt)
-    t, sv, spm = dynamics_maps(dt)
-    tau = np.concatenate([[dt[0]], 0.5 * (dt[:-1] + dt[1:])])
-    w_track = weights.speed * dt * np.exp(-t / weights.discount_time)
-    iu, iv, ip = 0, n, 2 * n
-    ep, ev = 3 * n, 3 * n + 1
-    nz = 3 * n + 2
-    # Hessian
-    d = sp.eye(n, format="csr") - sp.eye(n, k=-1, format="csr")  # (Delta u)_k = u_k - u_{k-1}
-    h_u = sp.diags(2.0 * weights.acceleration * dt) + 2.0 * weights.jerk * (d.T @ sp.diags(1.0 / tau) @ d)
-    p_full = sp.block_diag(
-        [
-            h_u,
-            sp.diags(2.0 * w_track),
-            sp.csr_matrix((n, n)),
-            sp.diags([2.0 * weights.slack_quadratic] * 2),
-        ],
-        format="csc",
-    )
-    # constraints
-    rows: list[int] = []
-    cols: list[int] = []
-    vals: list[float] = []
-
-    def put(r: int, c: int, v: float) -> None:
-        rows.append(r)
-        cols.append(c)
-        vals.append(v)
-
-    for k in range(n):
-        # speed: v_{k+1} - v_k - dt_k u_k = 0 (v_0 in the bounds)
-        put(k, iv + k, 1.0)
-        if k > 0:
-            put(k, iv + k - 1, -1.0)
-        put(k, iu + k, -dt[k])
-        # position: p_{k+1} - p_k - dt_k v_k - dt_k^2/2 u_k = 0 (p_0 = 0, v_0 in the bounds)
-        r = n + k
-        put(r, ip + k, 1.0)
-        if k > 0:
-            put(r, ip + k - 1, -1.0)
-            put(r, iv + k - 1, -dt[k])
-        put(r, iu + k, -0.5 * dt[k] ** 2)
-        put(2 * n + k, iu + k, 1.0)  # acceleration
-        if k > 0:  # jerk on the coarse grid
-            put(3 * n + k - 1, iu + k, 1.0)
-            put(3 * n + k - 1, iu + k - 1, -1.0)
-        put(4 * n - 1 + k, iv + k, 1.0)  # speed bound with slack
-        put(4 * n - 1 + k, ev, -1.0)
-        put(5 * n - 1 + k, ip + k, 1.0)  # boundary with slack
-        put(5 * n - 1 + k, ep, -1.0)
-    put(6 * n - 1, ip + n - 1, 1.0)  # terminal
-    put(6 * n - 1, iv + n - 1, limits.terminal_coefficient)
-    put(6 * n - 1, ep, -1.0)
-    put(6 * n, ep, 1.0)
-    put(6 * n + 1, ev, 1.0)
-    a = sp.csc_matrix((vals, (rows, cols)), shape=(6 * n + 2, nz))
-    return ProgressQp(
-        steps=dt,
-        times=t,
-        speed_map=sv,
-        position_map=spm,
-        P=sp.triu(p_full, format="csc"),
-        P_full=p_full,
-        A=a,
-        weights=weights,
-        limits=limits,
-        tracking=w_track,
-    )
+    return np.concatenate([[dt[0]], 0.5 * (dt[:-1] + dt[1:])])
 
 
 @dataclass(frozen=True)
 class QpVectors:
-    """The per-cycle part of the QP: linear cost and constraint bounds."""
+    """The per-cycle part of the QP: linear cost and constraint bounds (rows of :class:`QpLayout`)."""
 
     q: FloatArray
     lower: FloatArray
     upper: FloatArray
+
+
+class QpLayout:
+    """The columns and rows of the condensed QP: built, updated and named here only.
+
+    Columns: u_0..u_{N-1} (m/s^2), e_p (m), e_v (m/s). Rows, in this order, each ``lower <= A z <= upper``:
+
+    ========  =====  ===============================  ======================================
+    block     rows   A z                              bounds
+    ========  =====  ===============================  ======================================
+    input     N      u_k                              +-a_max; u_0 in the first-input box
+    slack     2      e_p, e_v                         [0, inf)
+    jerk      N-1    u_k - u_{k-1}                    +-j_max tau_k
+    speed     N      (S_v u)_k - e_v                  [-v_max - v_0, v_max - v_0]
+    position  N      (S_p u)_k - e_p                  (-inf, b - v_0 t_k]
+    terminal  1      (S_p u + c S_v u)_N - e_p        (-inf, b - v_0 (t_N + c)]
+    ========  =====  ===============================  ======================================
+
+    The first :attr:`bounds` rows bound one variable each (active-set solvers take them as simple
+    bounds; OSQP gets them as identity rows of A).
+
+    Args:
+        steps: dt_k, (N,), s.
+        limits: the bounds.
+    """
+
+    BLOCKS = ("input", "slack", "jerk", "speed", "position", "terminal")
+
+    def __init__(self, steps: FloatArray, limits: QpLimits) -> None:
+        self.steps = np.asarray(steps, dtype=float)
+        self.limits = limits
+        n = self.n = len(self.steps)
+        self.times, self.speed_map, self.position_map = dynamics_maps(self.steps)
+        self.n_var = n + 2
+        self.col_slack_position = n
+        self.col_slack_speed = n + 1
+        sizes = {"input": n, "slack": 2, "jerk": n - 1, "speed": n, "position": n, "terminal": 1}
+        self.rows: dict[str, slice] = {}
+        r = 0
+        for name in self.BLOCKS:
+            self.rows[name] = slice(r, r + sizes[name])
+            r += sizes[name]
+        self.m = r
+        self.bounds = n + 2
+        c = limits.terminal_coefficient
+        # the constant offsets v_0 multiplies in the speed, position and terminal bounds
+        self._position_offset = np.append(self.times, self.times[-1] + c)
+        self._boundary_rows = slice(self.rows["position"].start, self.rows["terminal"].stop)
+
+    def name(self, row: int) -> str:
+        """``block[k]`` of a row index (for messages and tests)."""
+        for block, rows in self.rows.items():
+            if rows.start <= row < rows.stop:
+                return f"{block}[{row - rows.start}]"
+        raise IndexError(f"row {row} outside the {self.m} rows of the QP")
+
+    def matrix(self) -> FloatArray:
+        """A, dense (m, n_var)."""
+        n, c = self.n, self.limits.terminal_coefficient
+        a = np.zeros((self.m, self.n_var))
+        u = slice(0, n)
+        a[self.rows["input"], u] = np.eye(n)
+        a[self.rows["slack"], n:] = np.eye(2)
+        jerk = self.rows["jerk"]
+        a[jerk, 1:n] = np.eye(n - 1)
+        a[jerk, 0 : n - 1] -= np.eye(n - 1)
+        a[self.rows["speed"], u] = self.speed_map
+        a[self.rows["speed"], self.col_slack_speed] = -1.0
+        a[self.rows["position"], u] = self.position_map
+        a[self.rows["position"], self.col_slack_position] = -1.0
+        term = self.rows["terminal"].start
+        a[term, u] = self.position_map[-1] + c * self.speed_map[-1]
+        a[term, self.col_slack_position] = -1.0
+        return a
+
+    def constant_bounds(self) -> tuple[FloatArray, FloatArray]:
+        """(lower, upper) with every entry that never changes written (the others at zero)."""
+        lim = self.limits
+        lower = np.zeros(self.m)
+        upper = np.zeros(self.m)
+        lower[self.rows["input"]] = -lim.max_acceleration
+        upper[self.rows["input"]] = lim.max_acceleration
+        upper[self.rows["slack"]] = INFINITY
+        jerk = lim.max_jerk * jerk_tau(self.steps)[1:]
+        lower[self.rows["jerk"]] = -jerk
+        upper[self.rows["jerk"]] = jerk
+        lower[self._boundary_rows] = -INFINITY
+        upper[self._boundary_rows] = INFINITY
+        return lower, upper
+
+    def update_bounds(
+        self,
+        lower: FloatArray,
+        upper: FloatArray,
+        speed: float,
+        first_input: tuple[float, float],
+        boundary: float,
+    ) -> None:
+        """Write this cycle's entries in place: the first-input box, the speed rows (shifted by v_0)
+        and the boundary rows (b - v_0 t; none when b is infinite)."""
+        vmax = self.limits.max_speed
+        lower[0], upper[0] = first_input
+        rows = self.rows["speed"]
+        lower[rows] = -vmax - speed
+        upper[rows] = vmax - speed
+        rows = self._boundary_rows
+        if boundary < INFINITY:
+            np.multiply(self._position_offset, -speed, out=upper[rows])
+            upper[rows] += boundary
+        else:
+            upper[rows] = INFINITY
+
+    def boundary_margin(self, upper: FloatArray, a: FloatArray, z: FloatArray) -> FloatArray:
+        """How far each position row and the terminal row are from their bound, m (b - p_k + e_p)."""
+        rows = self._boundary_rows
+        return upper[rows] - a[rows] @ z
+
+    def plan(self, z: FloatArray, speed: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(p, v, u) of a solution from v_0 = ``speed``, p and v at the nodes t_1..t_N."""
+        u = np.asarray(z, dtype=float)[: self.n]
+        return speed * self.times + self.position_map @ u, speed + self.speed_map @ u, u
+
+
+@dataclass(frozen=True)
+class ProgressQp:
+    """The constant part of the QP, built once (see :func:`build_qp`).
+
+    Attributes:
+        layout: the rows and columns (and the dynamics maps S_v, S_p, the node times).
+        H: cost Hessian, dense, (n_var, n_var), positive definite.
+        P: the same Hessian's upper triangle, CSC (OSQP's convention).
+        A_dense: constraint matrix, dense, (m, n_var).
+        A: the same, CSC.
+        weights: the cost weights.
+        limits: the bounds.
+        tracking: the tracking weights g(t_k) dt_{k-1} w_v at the nodes, (N,).
+        tracking_gain: G = 2 S_v' diag(tracking), (N, N): the inputs' linear cost is G (v_0 - r).
+    """
+
+    layout: QpLayout
+    H: FloatArray
+    P: sp.csc_matrix
+    A_dense: FloatArray
+    A: sp.csc_matrix
+    weights: QpWeights
+    limits: QpLimits
+    tracking: FloatArray
+    tracking_gain: FloatArray
+
+    @property
+    def n(self) -> int:
+        """Horizon length N (number of inputs)."""
+        return self.layout.n
+
+    @property
+    def n_var(self) -> int:
+        """Length of z = (u_0..u_{N-1}, e_p, e_v)."""
+        return self.layout.n_var
+
+    @property
+    def m(self) -> int:
+        """Number of rows (variable bounds first)."""
+        return self.layout.m
+
+    @property
+    def steps(self) -> FloatArray:
+        """dt_k, (N,), s."""
+        return self.layout.steps
+
+    @property
+    def times(self) -> FloatArray:
+        """Node times t_1..t_N, (N,), s."""
+        return self.layout.times
+
+    def jerk_tau(self) -> FloatArray:
+        """tau_k, (N,), s (see :func:`jerk_tau`)."""
+        return jerk_tau(self.steps)
+
+    def plan(self, z: FloatArray, speed: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(p, v, u) of a solution from v_0 = ``speed`` (see :meth:`QpLayout.plan`)."""
+        return self.layout.plan(z, speed)
+
+
+def build_qp(steps: FloatArray, weights: QpWeights, limits: QpLimits) -> ProgressQp:
+    """Build the constant matrices of the condensed progress QP (pure: no solver involved)."""
+    layout = QpLayout(steps, limits)
+    dt, t, sv = layout.steps, layout.times, layout.speed_map
+    n = layout.n
+    tau = jerk_tau(dt)
+    w_track = weights.speed * dt * np.exp(-t / weights.discount_time)
+    d = np.eye(n) - np.eye(n, k=-1)  # (Delta u)_k = u_k - u_{k-1}, u_{-1} in q
+    h = np.zeros((layout.n_var, layout.n_var))
+    h[:n, :n] = (
+        np.diag(2.0 * weights.acceleration * dt)
+        + 2.0 * weights.jerk * d.T @ np.diag(1.0 / tau) @ d
+        + 2.0 * sv.T @ np.diag(w_track) @ sv
+    )
+    h[n:, n:] = np.diag([2.0 * weights.slack_quadratic] * 2)
+    h = 0.5 * (h + h.T)
+    a = layout.matrix()
+    return ProgressQp(
+        layout=layout,
+        H=h,
+        P=sp.triu(sp.csc_matrix(h), format="csc"),
+        A_dense=a,
+        A=sp.csc_matrix(a),
+        weights=weights,
+        limits=limits,
+        tracking=w_track,
+        tracking_gain=2.0 * sv.T * w_track[None, :],
+    )
 
 
 def first_input_bounds(
@@ -351,24 +385,10 @@ def first_input_bounds(
 
 def constant_vectors(qp: ProgressQp) -> QpVectors:
     """The parts of q, l and u that never change (the start of every :func:`cycle_vectors`)."""
-    n = qp.n
-    lim = qp.limits
     q = np.zeros(qp.n_var)
-    q[qp.col_slack_position] = qp.weights.slack_position
-    q[qp.col_slack_speed] = qp.weights.slack_speed
-    lower = np.zeros(qp.m)
-    upper = np.zeros(qp.m)
-    lower[qp.rows_acceleration] = -lim.max_acceleration
-    upper[qp.rows_acceleration] = lim.max_acceleration
-    jerk = lim.max_jerk * qp.jerk_tau()[1:]
-    lower[qp.rows_jerk] = -jerk
-    upper[qp.rows_jerk] = jerk
-    lower[qp.rows_speed] = -lim.max_speed
-    upper[qp.rows_speed] = lim.max_speed
-    lower[5 * n - 1 : 6 * n] = -INFINITY
-    upper[5 * n - 1 : 6 * n] = INFINITY
-    lower[qp.rows_slack] = 0.0
-    upper[qp.rows_slack] = INFINITY
+    q[qp.layout.col_slack_position] = qp.weights.slack_position
+    q[qp.layout.col_slack_speed] = qp.weights.slack_speed
+    lower, upper = qp.layout.constant_bounds()
     return QpVectors(q, lower, upper)
 
 
@@ -394,27 +414,23 @@ def cycle_vectors(
     n = qp.n
     lim = qp.limits
     vec = out if out is not None else constant_vectors(qp)
-    q, lower, upper = vec.q, vec.lower, vec.upper
-    dt0 = qp.steps[0]
-    q[qp.cols_speed] = -2.0 * qp.tracking * np.asarray(reference, dtype=float)
-    q[0] = -2.0 * qp.weights.jerk * previous_acceleration / dt0
-    lower[0] = upper[0] = speed  # v_1 - dt_0 u_0 = v_0
-    lower[n] = upper[n] = dt0 * speed  # p_1 - dt_0^2/2 u_0 = dt_0 v_0
-    lower[2 * n], upper[2 * n] = first_input_bounds(
-        previous_acceleration, lim.max_acceleration, lim.max_jerk, dt0
-    )
+    dt0 = float(qp.steps[0])
+    # tracking: sum w_k (v_0 + (S_v u)_k - r_k)^2 -> q_u = G (v_0 - r); jerk from u_{-1} = a_prev
+    np.matmul(qp.tracking_gain, speed - np.asarray(reference, dtype=float), out=vec.q[:n])
+    vec.q[0] -= 2.0 * qp.weights.jerk * previous_acceleration / dt0
     b = boundary if math.isfinite(boundary) and boundary < INFINITY else INFINITY
-    upper[5 * n - 1 : 6 * n] = b
+    box = first_input_bounds(previous_acceleration, lim.max_acceleration, lim.max_jerk, dt0)
+    qp.layout.update_bounds(vec.lower, vec.upper, speed, box, b)
     return vec
 
 
 def objective(qp: ProgressQp, vectors: QpVectors, z: FloatArray) -> float:
-    """0.5 z'Pz + q'z (without the constant term)."""
+    """0.5 z'Hz + q'z (without the constant term)."""
     z = np.asarray(z, dtype=float)
-    return float(0.5 * z @ (qp.P_full @ z) + vectors.q @ z)
+    return float(0.5 * z @ (qp.H @ z) + vectors.q @ z)
 
 
 def violation(qp: ProgressQp, vectors: QpVectors, z: FloatArray) -> float:
     """Largest constraint violation of ``z``, in the rows' units (0 when feasible)."""
-    az = qp.A @ np.asarray(z, dtype=float)
+    az = qp.A_dense @ np.asarray(z, dtype=float)
     return float(max(np.max(vectors.lower - az), np.max(az - vectors.upper), 0.0))

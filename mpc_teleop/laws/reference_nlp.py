@@ -69,12 +69,13 @@ def solve_reference(law: MpcLaw, inp: LawInput, *, tol: float = 1e-9) -> Referen
     """
     import casadi as ca
 
-    saved = law._vectors
+    saved, saved_reference = law._vectors, law._reference
     law._vectors = type(saved)(saved.q.copy(), saved.lower.copy(), saved.upper.copy())
+    law._reference = saved_reference.copy()
     try:
         _, b, v0, a_prev, reference = law.problem(inp)
     finally:
-        law._vectors = saved
+        law._vectors, law._reference = saved, saved_reference
     qp, lim, w = law.qp, law.limits, law.weights
     n = qp.n
     dt = qp.steps
@@ -120,10 +121,10 @@ def solve_reference(law: MpcLaw, inp: LawInput, *, tol: float = 1e-9) -> Referen
     opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "tol": tol, "sb": "yes"})
     # start from the QP's own plan when there is one
     if law.last is not None and np.all(np.isfinite(law.last.x)):
-        z = law.last.x
-        opti.set_initial(u, z[qp.cols_input])
-        opti.set_initial(v, z[qp.cols_speed])
-        opti.set_initial(p, z[qp.cols_position])
+        p_plan, v_plan, u_plan = qp.plan(law.last.x, law.last.speed0)
+        opti.set_initial(u, u_plan)
+        opti.set_initial(v, v_plan)
+        opti.set_initial(p, p_plan)
     t0 = time.perf_counter()
     try:
         sol = opti.solve()

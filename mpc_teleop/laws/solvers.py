@@ -1,11 +1,15 @@
-"""QP solvers for the MPC, chosen by name: OSQP set up once (the default), others through qpsolvers.
+"""QP solvers for the MPC, chosen by name: daqp set up once (the default), OSQP set up once, others
+through qpsolvers.
 
 A solver is set up once with the constant matrices of :class:`~mpc_teleop.laws.qp.ProgressQp`, then
-each cycle gets only the vectors (q, l, u). ``"osqp"`` keeps one OSQP workspace: ``update(q=, l=,
-u=)`` and a warm start from the previous solution (its default). Any other name is a solver of
-qpsolvers (daqp, proxqp, piqp, clarabel, quadprog, highs, ... where installed), called with the
-problem rewritten as ``G z <= h, A z = b`` (rows with equal bounds become equalities; absent bounds
-are dropped), which those interfaces rebuild each call: they are there to compare against.
+each cycle gets only the vectors (q, l, u). ``"daqp"`` keeps one DAQP workspace (a dual active-set
+method, exact at its final active set): ``update(f=, bupper=, blower=)`` and a solve that starts
+from the previous step's active set. ``"osqp"`` keeps one OSQP workspace: ``update(q=, l=, u=)`` and a
+warm start from the previous solution. Any other name is a solver of qpsolvers (proxqp, piqp,
+clarabel, quadprog, highs, ... where installed; ``qpsolvers:daqp`` and ``qpsolvers:osqp`` for those
+two), called with the variable-bound rows as ``lb <= z <= ub`` and the others as ``G z <= h``, which
+those interfaces rebuild each call: they are there to compare against. All of them solve the same
+condensed, strictly convex problem.
 
 An unknown or missing name raises :class:`~mpc_teleop.errors.SolverError` listing what is installed.
 :meth:`QpSolver.solve` never raises: a failure is a :class:`QpResult` with ``found=False``.
@@ -143,7 +147,7 @@ class OsqpSolver(QpSolver):
 
 
 class QpsolversSolver(QpSolver):
-    """Any solver of qpsolvers, the problem rebuilt as ``G z <= h, A z = b`` each call."""
+    """Any solver of qpsolvers, the problem rebuilt as ``lb <= z <= ub, G z <= h`` each call."""
 
     def __init__(self, name: str, **options: Any) -> None:
         import qpsolvers
@@ -156,27 +160,28 @@ class QpsolversSolver(QpSolver):
 
     def setup(self, qp: ProgressQp, vectors: QpVectors) -> None:
         self._qp = qp
-        self._A = qp.A.tocsr()
-        self._A_dense = qp.A.toarray()
-        self._P = qp.P_full.toarray() if self._dense else qp.P_full
+        nb = qp.layout.bounds
+        self._G_dense = qp.A_dense[nb:]
+        self._G = sp.csr_matrix(self._G_dense)
+        self._P = qp.H if self._dense else sp.csc_matrix(qp.H)
 
     def problem(self, vectors: QpVectors) -> Any:
         """The qpsolvers ``Problem`` for these vectors."""
-        lo, hi = vectors.lower, vectors.upper
-        eq = np.abs(hi - lo) <= 1e-12 * np.maximum(1.0, np.abs(hi))
-        up = (~eq) & (hi < INFINITY)
-        dn = (~eq) & (lo > -INFINITY)
-        a = self._A_dense if self._dense else self._A
-        rows_g = [a[up], -a[dn]]
+        if self._qp is None:
+            raise SolverError("solver not set up")
+        nb = self._qp.layout.bounds
+        lo, hi = vectors.lower[nb:], vectors.upper[nb:]
+        up = hi < INFINITY
+        dn = lo > -INFINITY
+        g_all = self._G_dense if self._dense else self._G
         if self._dense:
-            g = np.vstack(rows_g)
-            aeq = a[eq] if eq.any() else None
+            g = np.vstack([g_all[up], -g_all[dn]])
         else:
-            g = sp.vstack(rows_g, format="csc")
-            aeq = sp.csc_matrix(a[eq]) if eq.any() else None
+            g = sp.vstack([g_all[up], -g_all[dn]], format="csc")
         h = np.concatenate([hi[up], -lo[dn]])
-        beq = hi[eq] if eq.any() else None
-        return self._qpsolvers.Problem(self._P, vectors.q, g, h, aeq, beq)
+        lb = vectors.lower[:nb]
+        ub = np.where(vectors.upper[:nb] < INFINITY, vectors.upper[:nb], np.inf)
+        return self._qpsolvers.Problem(self._P, vectors.q, g, h, lb=lb, ub=ub)
 
     def solve(self, vectors: QpVectors) -> QpResult:
         t0 = time.perf_counter()
@@ -196,6 +201,70 @@ class QpsolversSolver(QpSolver):
         return QpResult(found, x, "solved" if found else "non-finite", iters, time.perf_counter() - t0)
 
 
+class DaqpSolver(QpSolver):
+    """DAQP with a persistent workspace: the variable-bound rows as simple bounds, the others as
+    general rows; each cycle ``update(f=, bupper=, blower=)`` (H and A stay factored) and a solve
+    that starts from the previous active set.
+
+    Args:
+        iteration_limit: active-set changes allowed in one solve.
+        time_limit: wall-clock cap of one solve, s (0: none).
+    """
+
+    name = "daqp"
+
+    def __init__(self, iteration_limit: int = 1000, time_limit: float = 0.0) -> None:
+        import daqp
+
+        self._daqp = daqp
+        self.iteration_limit = iteration_limit
+        self.time_limit = time_limit
+        self._model: Any = None
+        self._n = 0
+
+    def setup(self, qp: ProgressQp, vectors: QpVectors) -> None:
+        model = self._daqp.Model()
+        a = np.ascontiguousarray(qp.A_dense[qp.layout.bounds :])
+        sense = np.zeros(qp.m, dtype=np.int32)
+        flag, _ = model.setup(np.ascontiguousarray(qp.H), vectors.q, a, vectors.upper, vectors.lower, sense)
+        if flag < 0:
+            raise SolverError(f"daqp could not set up the QP (exit flag {flag})")
+        model.settings = {"iter_limit": self.iteration_limit, "time_limit": self.time_limit}
+        self._model = model
+        self._n = qp.n_var
+
+    def solve(self, vectors: QpVectors) -> QpResult:
+        t0 = time.perf_counter()
+        if self._model is None:
+            return _failed("not set up", self._n, t0)
+        try:
+            flag = self._model.update(f=vectors.q, bupper=vectors.upper, blower=vectors.lower)
+            if flag < 0:
+                return _failed(f"update refused ({flag})", self._n, t0)
+            x, _, exitflag, info = self._model.solve()
+        except Exception as exc:  # a solver error is data here
+            return _failed(f"error: {exc!r}", self._n, t0)
+        iters = int(info.get("iterations", 0))
+        # 1: optimal; 2: soft optimal (not used here); anything else (infeasible, cycling, limits) fails
+        if exitflag != 1:
+            return _failed(_DAQP_STATUS.get(exitflag, f"exit flag {exitflag}"), self._n, t0, iters)
+        x = np.asarray(x, dtype=float)
+        found = bool(x.shape == (self._n,) and np.all(np.isfinite(x)))
+        return QpResult(found, x, "solved" if found else "non-finite", iters, time.perf_counter() - t0)
+
+
+#: DAQP's exit flags (its documentation, "parameters")
+_DAQP_STATUS = {
+    -1: "infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "iteration limit",
+    -5: "non-convex",
+    -6: "initial working set overdetermined",
+    -7: "time limit",
+}
+
+
 def _iterations(extras: dict[str, Any]) -> int:
     for key in ("iter", "iterations", "nb_iter", "iterations_count"):
         value = extras.get(key)
@@ -210,32 +279,38 @@ def _iterations(extras: dict[str, Any]) -> int:
 
 
 def installed_solvers() -> list[str]:
-    """Names accepted by :func:`make_solver` on this machine: ``osqp`` first, then qpsolvers'."""
+    """Names accepted by :func:`make_solver` on this machine: the persistent ``daqp`` and ``osqp``
+    first, then qpsolvers' (its ``daqp`` and ``osqp`` as ``qpsolvers:daqp``, ``qpsolvers:osqp``)."""
     names: list[str] = []
-    try:
-        import osqp  # noqa: F401
-
-        names.append("osqp")
-    except ImportError:
-        pass
+    for module in _PERSISTENT:
+        try:
+            __import__(module)
+        except ImportError:
+            continue
+        names.append(module)
     try:
         import qpsolvers
 
-        names += [s for s in sorted(qpsolvers.available_solvers) if s != "osqp"]
+        names += [s for s in sorted(qpsolvers.available_solvers) if s not in _PERSISTENT]
     except ImportError:
         pass
     return names
 
 
+_PERSISTENT = ("daqp", "osqp")
+
+
 def make_solver(name: str, *, osqp: OsqpSettings | None = None, **options: Any) -> QpSolver:
     """The solver called ``name``.
 
-    ``"osqp"`` is the persistent OSQP workspace (with ``osqp`` settings); ``"qpsolvers:osqp"`` is
-    OSQP through qpsolvers (rebuilt each call, for comparison); any other name is looked up in
-    qpsolvers. Raises :class:`SolverError` naming the installed solvers when ``name`` is unknown or
-    not installed.
+    ``"daqp"`` and ``"osqp"`` are persistent workspaces (``osqp`` settings for the latter);
+    ``"qpsolvers:daqp"`` and ``"qpsolvers:osqp"`` run them through qpsolvers (rebuilt each call, for
+    comparison); any other name is looked up in qpsolvers. Raises :class:`SolverError` naming the
+    installed solvers when ``name`` is unknown or not installed.
     """
     installed = installed_solvers()
+    if name == "daqp" and "daqp" in installed:
+        return DaqpSolver(**options)
     if name == "osqp" and "osqp" in installed:
         return OsqpSolver(osqp)
     inner = name.removeprefix("qpsolvers:")
@@ -245,9 +320,9 @@ def make_solver(name: str, *, osqp: OsqpSettings | None = None, **options: Any) 
         available = set(qpsolvers.available_solvers)
     except ImportError:
         available = set()
-    if inner in available and inner != "osqp" or name == "qpsolvers:osqp" and "osqp" in available:
+    if inner in available and (inner not in _PERSISTENT or name != inner):
         return QpsolversSolver(inner, **options)
     raise SolverError(
         f"unknown or missing QP solver '{name}' (installed: {', '.join(installed) or 'none'}; "
-        "'qpsolvers:osqp' runs OSQP through qpsolvers)"
+        "'qpsolvers:daqp' and 'qpsolvers:osqp' run those through qpsolvers)"
     )

@@ -7,9 +7,15 @@ def test_quick_run_writes_the_table_and_json(tmp_path, capsys):
     assert solver_timing.main(["--quick", "--cpus", "1", "--out", str(tmp_path)]) == 0
     data = json.loads((tmp_path / "solver_timing.json").read_text())
     rows = data["rows"]
-    assert {r["solver"] for r in rows} == {"osqp", "daqp"}
+    assert [r["solver"] for r in rows] == ["analytic", "daqp", "osqp"]
     for r in rows:
         assert r["cpus"] == 1 and r["steps"] > 0 and r["step_p50_ms"] <= r["step_p99_ms"] <= r["step_max_ms"]
-    daqp = next(r for r in rows if r["solver"] == "daqp")
-    assert daqp["first_input_err_max"] < 1e-9  # daqp against itself
-    assert "| solver |" in capsys.readouterr().out or "solver" in (tmp_path / "solver_timing.md").read_text()
+    analytic, daqp, osqp = rows
+    assert analytic["p99_vs_analytic"] == 1.0
+    assert daqp["p99_vs_analytic"] == daqp["step_p99_ms"] / analytic["step_p99_ms"]
+    assert daqp["solve_p50_ms"] <= daqp["solve_p99_ms"] < daqp["step_max_ms"] + 1e-9
+    # daqp and quadprog are both exact at their active set; OSQP at its tolerance is not
+    assert daqp["first_input_err_max"] < 1e-4
+    assert osqp["first_input_err_max"] > daqp["first_input_err_max"]
+    assert daqp["fallbacks"] == 0
+    assert "| solver |" in capsys.readouterr().out

@@ -23,12 +23,12 @@ def fly(scenario, mpc=None, solver=None, switch_at=None):
 
 
 class Broken(QpSolver):
-    """A solver that fails in a chosen way from step ``after`` on, else delegates to OSQP."""
+    """A solver that fails in a chosen way from step ``after`` on, else delegates to daqp."""
 
     def __init__(self, how, after=0):
-        from mpc_teleop.laws.solvers import OsqpSolver
+        from mpc_teleop.laws.solvers import DaqpSolver
 
-        self.inner, self.how, self.after, self.calls = OsqpSolver(), how, after, 0
+        self.inner, self.how, self.after, self.calls = DaqpSolver(), how, after, 0
 
     def setup(self, qp, vectors):
         self.inner.setup(qp, vectors)

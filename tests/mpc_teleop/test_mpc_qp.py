@@ -38,19 +38,38 @@ def test_dynamics_maps_by_hand():
     assert spm == pytest.approx(np.array([[0.00005, 0.0], [0.00105, 0.005]]))
 
 
-def test_sparse_rows_reproduce_the_condensed_dynamics():
+def simulate(steps, v0, u):
+    """The double integrator stepped by hand: node speeds and positions."""
+    v, p, vs, ps = v0, 0.0, [], []
+    for dt, uk in zip(steps, u, strict=True):
+        p += dt * v + 0.5 * dt**2 * uk
+        v += dt * uk
+        vs.append(v)
+        ps.append(p)
+    return np.array(ps), np.array(vs)
+
+
+def test_layout_rows_reproduce_the_dynamics_and_are_named():
     qp = build_qp(horizon_steps(0.01, 0.1, 8), QpWeights(), LIMITS)
+    lay = qp.layout
     rng = np.random.default_rng(3)
     u = rng.uniform(-1, 1, qp.n)
-    v0 = 0.7
-    v = v0 + qp.speed_map @ u
-    p = v0 * qp.times + qp.position_map @ u
-    z = np.concatenate([u, v, p, [0.0, 0.0]])
-    vec = cycle_vectors(qp, v0, 0.0, np.zeros(qp.n), math.inf)
-    az = qp.A @ z
-    dyn = qp.rows_dynamics
-    assert az[dyn] == pytest.approx(vec.lower[dyn], abs=1e-12)
-    assert az[dyn] == pytest.approx(vec.upper[dyn], abs=1e-12)
+    v0, e_p, e_v = 0.7, 0.01, 0.02
+    p, v = simulate(qp.steps, v0, u)
+    assert qp.plan(np.concatenate([u, [e_p, e_v]]), v0)[0] == pytest.approx(p, abs=1e-12)
+    az = qp.A_dense @ np.concatenate([u, [e_p, e_v]])
+    assert az[lay.rows["input"]] == pytest.approx(u)
+    assert az[lay.rows["jerk"]] == pytest.approx(np.diff(u))
+    assert az[lay.rows["speed"]] + v0 == pytest.approx(v - e_v, abs=1e-12)
+    assert az[lay.rows["position"]] + v0 * qp.times == pytest.approx(p - e_p, abs=1e-12)
+    term = lay.rows["terminal"].start
+    assert az[term] + v0 * (qp.times[-1] + 0.6) == pytest.approx(p[-1] + 0.6 * v[-1] - e_p, abs=1e-12)
+    # the bounds b - v_0 t turn those rows into p_k - e_p <= b
+    vec = cycle_vectors(qp, v0, 0.0, np.zeros(qp.n), 2.0)
+    assert vec.upper[lay.rows["position"]] - az[lay.rows["position"]] == pytest.approx(2.0 - p + e_p)
+    assert [lay.name(r) for r in (0, qp.n, qp.n + 2, lay.m - 1)] == ["input[0]", "slack[0]", "jerk[0]", "terminal[0]"]
+    assert lay.m == qp.A_dense.shape[0] == 4 * qp.n + 2 and qp.n_var == qp.n + 2
+    assert np.all(np.linalg.eigvalsh(qp.H) > 0)  # strictly convex: every solver takes it as it is
 
 
 def test_first_input_bounds_are_never_empty():
@@ -83,6 +102,7 @@ def test_incremental_update_equals_a_full_rebuild(cycles):
         assert np.array_equal(vec.lower, fresh.lower) and np.array_equal(vec.upper, fresh.upper)
     again = build_qp(horizon_steps(0.01, 0.1, 10), QpWeights(), LIMITS)
     assert (again.P != qp.P).nnz == 0 and (again.A != qp.A).nnz == 0
+    assert np.array_equal(again.H, qp.H) and np.array_equal(again.A_dense, qp.A_dense)
 
 
 # ---------------------------------------------------------------------------------- against IPOPT
@@ -114,7 +134,7 @@ def law_input(tr, scanner, field, x, speed, prev_speed, operator, lag=0.0):
 )
 def test_plan_respects_every_constraint_and_matches_ipopt(setting, x, speed, accel, operator, lag):
     tr, field, cfg, scanner = setting
-    law = MpcLaw(cfg.replace(mpc={"solver": "daqp", "time_budget": 1.0}), tr)
+    law = MpcLaw(cfg.replace(mpc={"time_budget": 1.0}), tr)
     prev = speed - accel * 0.01
     law.step(law_input(tr, scanner, field, x, prev, prev, operator, lag))  # primes a_prev
     inp = law_input(tr, scanner, field, x, speed, speed, operator, lag)
@@ -127,7 +147,7 @@ def test_plan_respects_every_constraint_and_matches_ipopt(setting, x, speed, acc
     z = law.last.x
     vec = law.last.vectors
     assert violation(qp, vec, z) < 1e-6
-    p, v, u = qp.plan(z)
+    p, v, u = qp.plan(z, law.last.speed0)
     assert np.all(np.abs(u) <= lim.max_acceleration + 1e-6) and np.all(np.abs(v) <= lim.max_speed + 1e-6)
     assert abs(d.acceleration - law.last.previous_acceleration) <= lim.max_jerk * 0.01 + 1e-9
     assert ref.found, ref.status
@@ -138,21 +158,44 @@ def test_plan_respects_every_constraint_and_matches_ipopt(setting, x, speed, acc
     assert v[:10] == pytest.approx(ref.v[:10], abs=0.05)
 
 
-def test_osqp_first_input_matches_the_exact_solver(setting):
+@pytest.mark.parametrize(("solver", "tolerance"), [("daqp", 1e-6), ("osqp", 0.03), ("clarabel", 1e-4)])
+def test_first_input_matches_the_exact_solution(setting, solver, tolerance):
+    """Every solver solves the same QP: its first input against quadprog's (Goldfarb-Idnani, exact
+    at its active set), fed the same inputs along a braking approach to the wall."""
     tr, field, cfg, scanner = setting
-    exact = MpcLaw(cfg.replace(mpc={"solver": "daqp", "time_budget": 1.0}), tr)
-    osqp = MpcLaw(cfg.replace(mpc={"time_budget": 1.0}), tr)
+    exact = MpcLaw(cfg.replace(mpc={"solver": "quadprog", "time_budget": 1.0}), tr)
+    law = MpcLaw(cfg.replace(mpc={"solver": solver, "time_budget": 1.0}), tr)
     errors = []
     for k, x in enumerate(np.linspace(7.0, 10.6, 40)):
         inp = law_input(tr, scanner, field, x, 0.9 - 0.02 * k, 0.9 - 0.02 * k, 1.0)
-        a, b = exact.step(inp), osqp.step(inp)
+        a, b = exact.step(inp), law.step(inp)
         assert not a.fallback and not b.fallback
         errors.append(abs(a.acceleration - b.acceleration))
-    assert max(errors) < 0.03  # OSQP eps = 1e-3 with polishing
+    assert max(errors) < tolerance
+
+
+def test_daqp_starts_from_the_previous_active_set():
+    """The warm start: a step like the previous one takes no more active-set changes than a cold solve."""
+    from mpc_teleop.laws.solvers import DaqpSolver
+
+    qp = build_qp(horizon_steps(0.01, 0.1, 25), QpWeights(), LIMITS)
+    warm = DaqpSolver()
+    cycles = [(0.8 - 0.01 * k, -0.2, 1.0, 2.0 - 0.01 * k) for k in range(20)]
+    warm.setup(qp, cycle_vectors(qp, *cycles[0][:2], np.full(qp.n, 1.0), cycles[0][3]))
+    warm_iters, cold_iters = [], []
+    for v0, a, r, b in cycles:
+        vec = cycle_vectors(qp, v0, a, np.full(qp.n, r), b)
+        cold = DaqpSolver()
+        cold.setup(qp, vec)
+        w, c = warm.solve(vec), cold.solve(vec)
+        assert w.found and c.found and w.x == pytest.approx(c.x, abs=1e-8)
+        warm_iters.append(w.iterations)
+        cold_iters.append(c.iterations)
+    assert sum(warm_iters[1:]) < sum(cold_iters[1:])
 
 
 def test_unknown_solver_lists_the_installed_ones():
     from mpc_teleop.errors import SolverError
 
-    with pytest.raises(SolverError, match="installed: osqp"):
+    with pytest.raises(SolverError, match="installed: daqp, osqp"):
         make_solver("no-such-solver")
