@@ -11,14 +11,36 @@ from __future__ import annotations
 import argparse
 import importlib
 import pkgutil
+import signal
 import sys
+import threading
 from collections.abc import Sequence
+from typing import Any
 
 from mpc_teleop.errors import MpcTeleopError
 
 
 class UsageError(Exception):
     """A command-line mistake; printed as one line."""
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that the command's ``finally`` blocks run (the MCAP log
+    is finished and stays readable). A BaseException, so no ``except Exception`` swallows it."""
+
+
+def _terminate(_signum: int, _frame: object) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut the clean-up short
+    raise Terminated
+
+
+def terminate_on_sigterm() -> Any:
+    """Make SIGTERM unwind the command like an exception (commands with their own stop call
+    ``signal.signal`` after this and take over); returns the previous handler. Only the main
+    thread can set a handler: elsewhere nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _terminate)
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -54,14 +76,21 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = terminate_on_sigterm()
     try:
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
         print("mpc-teleop: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print(f"mpc-teleop {args.command}: terminated", file=sys.stderr)
+        return 143
     except _user_errors() as exc:
         print(f"mpc-teleop {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -39,7 +39,9 @@ class Gamepad:
     ) -> None:
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
         os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
-        import pygame
+        from hardware.extras import require
+
+        pygame = require("pygame", "hardware", "a gamepad or USB radio")
 
         pygame.init()
         pygame.joystick.init()

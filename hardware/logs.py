@@ -453,6 +453,9 @@ class LogData:
 def read_log(path: str | Path) -> LogData:
     """Read a mission log (raises :class:`LogError` when it is missing, not MCAP, or lacks
     ``/mission``)."""
+    from hardware.extras import require
+
+    require("mcap", "gui", "reading a mission log")
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 

@@ -72,6 +72,9 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     perceived = None
     if args.map == "perceived":
+        from hardware.extras import require
+
+        require("edt", "perception", "the perceived map (--map perceived)")
         from hardware.sim.camera import perceived_map
 
         perceived = perceived_map(scenario, seed=args.seed)

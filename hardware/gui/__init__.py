@@ -12,15 +12,21 @@ A command that flies a mission uses it in three calls::
 from __future__ import annotations
 
 import argparse
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mpc_teleop.params import ControllerConfig
 from mpc_teleop.trajectory import Trajectory
 
+from ..extras import require
 from .config import GroundStationConfig, GroundStationError, is_loopback
 from .live import LiveOperator, RealtimePacer
-from .rosbridge import RosbridgeServer
-from .station import GroundStation
+
+if TYPE_CHECKING:
+    from .rosbridge import RosbridgeServer
+    from .station import GroundStation
+
+#: the servers need the ``gui`` extra (websockets); they are imported when first used
+_SERVERS = {"GroundStation": "station", "RosbridgeServer": "rosbridge"}
 
 __all__ = [
     "GroundStation",
@@ -34,6 +40,14 @@ __all__ = [
     "is_loopback",
     "start",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _SERVERS:
+        require("websockets", "gui", "the ground station")
+        module = __import__(f"{__name__}.{_SERVERS[name]}", fromlist=[name])
+        return getattr(module, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -90,6 +104,9 @@ def start(
     ``station.sink`` to its telemetry sinks and calls ``station.stop()`` at the end."""
     if not getattr(args, "gui", False):
         return None
+    require("websockets", "gui", "the ground station (--gui)")
+    from .station import GroundStation
+
     station = GroundStation(
         config_from_args(args),
         trajectory,

@@ -19,6 +19,7 @@ from typing import Any
 
 from mpc_teleop.params import ControllerConfig
 
+from ..extras import available, require
 from . import add_arguments as add_gui_arguments
 from . import start as start_station
 from .config import GroundStationError
@@ -77,7 +78,15 @@ class SimSession:
             source = self.live
         self.log: logs.MissionLog | None = None
         self.log_path: Path | None = None
-        if not args.no_log:
+        if args.gui:
+            require("websockets", "gui", "the ground station (--gui)")
+        wants_log = not args.no_log
+        if wants_log and args.log is None and args.foxglove_port is None and not available("foxglove"):
+            # the default log is skipped on a core install; asking for it by name needs the extra
+            print("mission log skipped: the MCAP log needs pip install 'mpc-teleop[gui]'", file=sys.stderr)
+            wants_log = False
+        if wants_log:
+            require("foxglove", "gui", "the MCAP mission log")
             self.log_path = args.log or out / "mission.mcap"
             self.log = logs.MissionLog(
                 self.log_path,
