@@ -2,8 +2,10 @@
 
 The rig (section IV-A) is two synchronised cameras with a 22 cm baseline and about 100 degrees of
 field of view, looking along the body +x axis (optionally pitched). Each pixel's ray is cast against
-the world's :class:`~hardware.sim.world.Box` and :class:`~hardware.sim.world.Cylinder` primitives;
-the grey level is a procedural texture evaluated at the 3-D hit point (so it is fixed to the world's
+the world's :class:`~hardware.sim.world.Box` and :class:`~hardware.sim.world.Cylinder` primitives
+by Intel Embree (through ``embreex``) over a triangle mesh of the world, the hit refined exactly on
+the primitive it belongs to; a numpy caster over the primitives themselves is kept as the reference
+(``backend="numpy"``, 20-50 times slower). The grey level is a procedural texture evaluated at the 3-D hit point (so it is fixed to the world's
 surfaces and stable from frame to frame, as feature tracking needs), shaded by a directional light,
 plus Gaussian image noise. The images come out rectified (ideal pinholes with parallel axes, no
 distortion); the calibration is written in OpenCV's FileStorage format so the stereo chain loads it
@@ -211,7 +213,8 @@ def _corners(o: Box | Cylinder) -> FloatArray:
 
 
 class _Texture:
-    """Band-limited 3-D value noise fixed to the world (a periodic random lattice, trilinear)."""
+    """Band-limited 3-D value noise fixed to the world (a periodic random lattice, trilinear with
+    smoothstep weights, three octaves faded out where they would alias)."""
 
     def __init__(self, scale: float, seed: int, size: int = 32, octaves: int = 3) -> None:
         rng = np.random.default_rng(seed)
@@ -220,84 +223,85 @@ class _Texture:
         self.scales = [scale * 2.9**k for k in range(octaves)]
         self.size = size
 
-    def __call__(self, points: FloatArray, footprint: FloatArray) -> NDArray[np.float32]:
-        """Texture value in [0, 1] at world ``points``, filtered for a pixel ``footprint`` (m)."""
-        total = np.zeros(len(points), dtype=np.float32)
-        weight_sum = np.zeros(len(points), dtype=np.float32)
+    def __call__(
+        self, x: NDArray[np.float32], y: NDArray[np.float32], z: NDArray[np.float32], footprint: FloatArray
+    ) -> NDArray[np.float32]:
+        """Texture value in [0, 1] at world points (x, y, z), m, filtered for a pixel ``footprint`` (m)."""
+        n = len(x)
+        total = np.zeros(n, dtype=np.float32)
+        weight_sum = np.zeros(n, dtype=np.float32)
         S = self.size
         m = S - 1
+        fp = np.maximum(footprint, 1e-9).astype(np.float32)
         for table, s in zip(self.tables, self.scales, strict=True):
             # octaves finer than ~2 px alias: fade them out (a cheap mip-mapping)
-            w = np.clip((s / np.maximum(footprint, 1e-9) - 2.0) / 2.0, 0.0, 1.0).astype(np.float32)
-            live = np.flatnonzero(w > 0)
+            w = np.float32(s / 2.0) / fp
+            w -= 1.0
+            np.clip(w, 0.0, 1.0, out=w)
+            live = np.flatnonzero(w)
             if live.size == 0:
                 continue
-            q = points[live] / s
-            base = np.floor(q)
-            f = (q - base).astype(np.float32)
-            f = f * f * (3 - 2 * f)  # smoothstep keeps the interpolated texture C1
-            i = base.astype(np.int64) & m
-            i1 = (i + 1) & m
-            gx = (1 - f[:, 0], f[:, 0])
-            gy = (1 - f[:, 1], f[:, 1])
-            gz = (1 - f[:, 2], f[:, 2])
-            ix = (i[:, 0] * S * S, i1[:, 0] * S * S)
-            iy = (i[:, 1] * S, i1[:, 1] * S)
-            iz = (i[:, 2], i1[:, 2])
-            v = np.zeros(len(q), dtype=np.float32)
-            for a in (0, 1):
-                for b in (0, 1):
-                    wab = gx[a] * gy[b]
-                    ab = ix[a] + iy[b]
-                    v += wab * (gz[0] * table[ab + iz[0]] + gz[1] * table[ab + iz[1]])
-            amp = w[live]  # equal octave weights: texture at every scale
-            total[live] += amp * v
-            weight_sum[live] += amp
-        return np.where(weight_sum > 0, total / np.maximum(weight_sum, 1e-9), 0.5).astype(np.float32)
+            full = live.size == n
+            cells = []
+            weights = []
+            for c in (x, y, z):
+                q = (c if full else c[live]) * np.float32(1.0 / s)
+                base = np.floor(q)
+                f = q - base
+                f *= f * (3 - 2 * f)  # smoothstep keeps the interpolated texture C1
+                cells.append(base.astype(np.int32) & m)
+                weights.append(f)
+            fx, fy, fz = weights
+            ix, iy, iz = cells
+            # the 8 corners: flat index of the cell's lowest corner plus the wrapped steps along x, y, z
+            index = (ix * S + iy) * S + iz
+            x1 = (((ix + 1) & m) - ix) * (S * S)
+            y1 = (((iy + 1) & m) - iy) * S
+            z1 = ((iz + 1) & m) - iz
+            v = np.zeros(live.size, dtype=np.float32)
+            for dx, gx in ((0, 1 - fx), (x1, fx)):
+                for dy, gy in ((0, 1 - fy), (y1, fy)):
+                    ab = index + dx + dy
+                    lo = table[ab]
+                    lo += fz * (table[ab + z1] - lo)
+                    lo *= gx * gy
+                    v += lo
+            amp = w if full else w[live]
+            if full:
+                total += amp * v
+                weight_sum += amp
+            else:
+                total[live] += amp * v
+                weight_sum[live] += amp
+        return np.where(weight_sum > 0, total / np.maximum(weight_sum, 1e-9), np.float32(0.5)).astype(
+            np.float32, copy=False
+        )
 
 
-class StereoCamera:
-    """Renders the stereo rig's images of ``world``.
+@dataclass(frozen=True)
+class Hits:
+    """What the rays of one image hit.
 
-    Args:
-        world: the scene (its Box and Cylinder primitives).
-        rig: the stereo geometry and image model.
-        seed: seed of the texture and the image noise.
+    Attributes:
+        t: (N,) ray parameter of the first hit, m along rays with a unit optical-axis component
+            (so it is the depth); inf where the ray meets nothing.
+        owner: (N,) index of the obstacle hit in ``world.obstacles``, -1 where nothing.
+        lambert: (N,) ``|n . light|`` for the surface normal n at the hit (0 where nothing).
     """
 
-    def __init__(self, world: World, rig: StereoRig | None = None, seed: int = 0) -> None:
-        self.world = world
-        self.rig = rig or StereoRig()
-        self.rng = np.random.default_rng(seed)
-        self.texture = _Texture(self.rig.texture_scale, seed)
-        r = self.rig
-        u, v = np.meshgrid(np.arange(r.width, dtype=float), np.arange(r.height, dtype=float))
-        K = r.K
-        self._rays_cam = np.stack(
-            [(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1
-        ).reshape(-1, 3)
-        self._all_pixels = np.arange(r.width * r.height)
-        self._albedo = np.array(
-            [0.6 + 0.4 * (zlib.crc32(o.name.encode()) % 997) / 997.0 for o in world.obstacles]
-        )
-        self._light = np.array([0.3, 0.5, 0.81]) / np.linalg.norm([0.3, 0.5, 0.81])
+    t: FloatArray
+    owner: NDArray[np.intp]
+    lambert: NDArray[np.float32]
 
-    def poses(
-        self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0
-    ) -> tuple[FloatArray, FloatArray]:
-        """4x4 world poses of the left and right cameras for a body pose (ZYX Euler, rad)."""
-        R_wb = rotation(roll, pitch, yaw)
-        cm, sm = math.cos(self.rig.pitch), math.sin(self.rig.pitch)
-        R_mount = np.array([[cm, 0.0, sm], [0.0, 1.0, 0.0], [-sm, 0.0, cm]])
-        R_wc = R_wb @ R_mount @ _BODY_FROM_CAM
-        half = R_wb @ np.array([0.0, self.rig.baseline / 2, 0.0])
-        out = []
-        for c in (np.asarray(position, dtype=float) + half, np.asarray(position, dtype=float) - half):
-            T = np.eye(4)
-            T[:3, :3] = R_wc
-            T[:3, 3] = c
-            out.append(T)
-        return out[0], out[1]
+
+class NumpyCaster:
+    """The reference ray caster: every primitive's exact intersection in numpy, one primitive at a time
+    over the pixels its bounding box covers (0.8-2 s per 640x480 image)."""
+
+    def __init__(self, world: World, rig: StereoRig) -> None:
+        self.world = world
+        self.rig = rig
+        self._all_pixels = np.arange(rig.width * rig.height)
 
     def _pixels_of(self, o: Box | Cylinder, T_wc: FloatArray) -> NDArray[np.intp] | None:
         """Flat indices of the pixels whose rays can meet ``o`` (all when unsure; None: none)."""
@@ -318,10 +322,10 @@ class StereoCamera:
             return self._all_pixels
         return (np.arange(v0, v1 + 1)[:, None] * r.width + np.arange(u0, u1 + 1)[None, :]).ravel()
 
-    def _cast(self, T_wc: FloatArray) -> tuple[FloatArray, NDArray[np.intp]]:
-        """Depth along the optical axis (the rays have a unit z component) and the primitive hit."""
+    def cast(self, T_wc: FloatArray, rays_cam: FloatArray, light: FloatArray) -> Hits:
+        """Cast the camera-frame rays ``rays_cam`` (N, 3) from pose ``T_wc``."""
         origin = T_wc[:3, 3]
-        dirs = _rotate(self._rays_cam, T_wc[:3, :3])
+        dirs = _rotate(rays_cam, T_wc[:3, :3])
         with np.errstate(divide="ignore"):
             inv = 1.0 / dirs
         n = len(dirs)
@@ -339,31 +343,259 @@ class StereoCamera:
             sel = pix[closer]
             best[sel] = t[closer]
             owner[sel] = k
-        return best, owner
-
-    def _image(self, T_wc: FloatArray) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
-        r = self.rig
-        depth, owner = self._cast(T_wc)
-        hit = np.isfinite(depth)
-        origin = T_wc[:3, 3]
-        dirs = _rotate(self._rays_cam[hit], T_wc[:3, :3])
-        pts = origin + dirs * depth[hit, None]
-        footprint = depth[hit] / r.focal
-        tex = self.texture(pts, footprint)
+        hit = np.flatnonzero(owner >= 0)
+        pts = origin + dirs[hit] * best[hit, None]
         own = owner[hit]
-        albedo = self._albedo[own]
         normal = np.zeros_like(pts)
         for k in np.unique(own):
             m = own == k
             normal[m] = _normals(pts[m], self.world.obstacles[k])
-        lambert = np.abs(
-            normal[:, 0] * self._light[0] + normal[:, 1] * self._light[1] + normal[:, 2] * self._light[2]
+        lambert = np.zeros(n, dtype=np.float32)
+        lambert[hit] = np.abs(normal @ light)
+        return Hits(best, owner, lambert)
+
+
+def cylinder_segments(radius: float, tolerance: float = 1e-3) -> int:
+    """Sides of the inscribed polygon whose radial error ``radius (1 - cos(pi / n))`` stays within
+    ``tolerance`` (m); at least 16."""
+    return max(16, math.ceil(math.pi / math.acos(max(1.0 - tolerance / radius, -1.0))))
+
+
+@dataclass(frozen=True)
+class WorldMesh:
+    """The world's primitives as one triangle mesh, with what each triangle stands for.
+
+    Boxes give 12 triangles each; a cylinder gives an inscribed prism of
+    :func:`cylinder_segments` sides (2 triangles a side, a fan on each cap). Planar triangles carry
+    their plane ``normal . x = offset`` (exact for box faces and caps); cylinder sides carry their
+    cylinder's index so a hit is moved onto the true surface.
+
+    Attributes:
+        vertices: (T, 3, 3) triangle corners, m (float32, as the engine takes them).
+        owner: (T,) obstacle index of each triangle.
+        normal: (T, 3) unit outward normal of each triangle's plane.
+        offset: (T,) plane offset, m.
+        cylinder: (T,) for side triangles, the (x, y, radius) row in ``cylinders``; -1 elsewhere.
+        cylinders: (C, 3) the cylinders' axis (x, y) and radius, m.
+    """
+
+    vertices: NDArray[np.float32]
+    owner: NDArray[np.intp]
+    normal: FloatArray
+    offset: FloatArray
+    cylinder: NDArray[np.intp]
+    cylinders: FloatArray
+
+    @classmethod
+    def of(cls, world: World, tolerance: float = 1e-3) -> WorldMesh:
+        """Tessellate ``world``: cylinders with an inscribed polygon within ``tolerance`` (m)."""
+        tris: list[FloatArray] = []
+        owner: list[int] = []
+        normal: list[FloatArray] = []
+        cyl_of: list[int] = []
+        cylinders: list[tuple[float, float, float]] = []
+        for k, o in enumerate(world.obstacles):
+            if isinstance(o, Box):
+                lo, hi = np.asarray(o.lo, dtype=float), np.asarray(o.hi, dtype=float)
+                for axis in range(3):
+                    u, v = (axis + 1) % 3, (axis + 2) % 3
+                    for side, value in ((-1.0, lo[axis]), (1.0, hi[axis])):
+                        quad = np.zeros((4, 3))
+                        quad[:, axis] = value
+                        quad[:, u] = [lo[u], hi[u], hi[u], lo[u]]
+                        quad[:, v] = [lo[v], lo[v], hi[v], hi[v]]
+                        n = np.zeros(3)
+                        n[axis] = side
+                        for tri in (quad[[0, 1, 2]], quad[[0, 2, 3]]):
+                            tris.append(tri)
+                            owner.append(k)
+                            normal.append(n)
+                            cyl_of.append(-1)
+            else:
+                m = cylinder_segments(o.radius, tolerance)
+                a = 2 * math.pi * np.arange(m + 1) / m
+                ring = np.c_[o.x + o.radius * np.cos(a), o.y + o.radius * np.sin(a)]
+                c = len(cylinders)
+                cylinders.append((o.x, o.y, o.radius))
+                for i in range(m):
+                    (x0, y0), (x1, y1) = ring[i], ring[i + 1]
+                    mid = 0.5 * (a[i] + a[i + 1])
+                    n = np.array([math.cos(mid), math.sin(mid), 0.0])
+                    p00, p10 = [x0, y0, o.z0], [x1, y1, o.z0]
+                    p01, p11 = [x0, y0, o.z1], [x1, y1, o.z1]
+                    for tri in (np.array([p00, p10, p11]), np.array([p00, p11, p01])):
+                        tris.append(tri)
+                        owner.append(k)
+                        normal.append(n)
+                        cyl_of.append(c)
+                    for z, nz in ((o.z0, -1.0), (o.z1, 1.0)):
+                        tris.append(np.array([[o.x, o.y, z], [x0, y0, z], [x1, y1, z]]))
+                        owner.append(k)
+                        normal.append(np.array([0.0, 0.0, nz]))
+                        cyl_of.append(-1)
+        verts = np.asarray(tris, dtype=float).reshape(-1, 3, 3)
+        nrm = np.asarray(normal, dtype=float).reshape(-1, 3)
+        return cls(
+            vertices=verts.astype(np.float32),
+            owner=np.asarray(owner, dtype=np.intp),
+            normal=nrm,
+            offset=np.einsum("ij,ij->i", nrm, verts[:, 0, :]),
+            cylinder=np.asarray(cyl_of, dtype=np.intp),
+            cylinders=np.asarray(cylinders, dtype=float).reshape(-1, 3),
         )
-        grey = np.zeros(len(depth), dtype=np.float32)
-        grey[hit] = 255.0 * albedo * (0.35 + 0.65 * lambert) * (0.15 + 0.8 * tex)
+
+
+class EmbreeCaster:
+    """Rays cast by Intel Embree (``embreex``) against :class:`WorldMesh`; each hit is then moved
+    onto the exact primitive in float64: a plane for box faces and caps, the quadratic for cylinder
+    sides. Depth is exact wherever the mesh and the primitive agree on what is hit; they disagree only
+    in the cylinders' silhouette slivers, thinner than the tessellation tolerance (1 mm)."""
+
+    def __init__(self, world: World, rig: StereoRig, tolerance: float = 1e-3) -> None:
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
+
+        self.mesh = WorldMesh.of(world, tolerance)
+        self.scene = rtcore_scene.EmbreeScene()
+        if len(self.mesh.vertices):
+            TriangleMesh(self.scene, self.mesh.vertices)
+        self._origins = np.empty((0, 3), dtype=np.float32)
+
+    def cast(self, T_wc: FloatArray, rays_cam: FloatArray, light: FloatArray) -> Hits:
+        """Cast the camera-frame rays ``rays_cam`` (N, 3, unit z) from pose ``T_wc``."""
+        mesh = self.mesh
+        n = len(rays_cam)
+        if not len(mesh.vertices):
+            return Hits(np.full(n, np.inf), np.full(n, -1, dtype=np.intp), np.zeros(n, dtype=np.float32))
+        origin, R = T_wc[:3, 3], T_wc[:3, :3]
+        if len(self._origins) != n:
+            self._origins = np.empty((n, 3), dtype=np.float32)
+        self._origins[:] = origin
+        dirs = _rotate(rays_cam, R).astype(np.float32)
+        prim = self.scene.run(self._origins, dirs).astype(np.intp)
+        # per-triangle terms, with one extra row standing for "no hit" (index -1)
+        n_cam = mesh.normal @ R  # triangle normals in the camera frame
+        num = np.append(mesh.offset - mesh.normal @ origin, np.inf)
+        a, b, c = (np.append(n_cam[:, k], 1.0) for k in range(3))
+        owner = np.append(mesh.owner, -1)[prim]
+        lam = np.append(np.abs(mesh.normal @ light), 0.0).astype(np.float32)[prim]
+        # exact plane hit in float64: n . (o + t R r) = offset, with r = (x, y, 1) the camera ray
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = num[prim] / (a[prim] * rays_cam[:, 0] + b[prim] * rays_cam[:, 1] + c[prim])
+        side = np.flatnonzero(np.append(mesh.cylinder, -1)[prim] >= 0)
+        if side.size:
+            cx, cy, r = mesh.cylinders[mesh.cylinder[prim[side]]].T
+            d = _rotate(rays_cam[side], R)
+            ox, oy = origin[0] - cx, origin[1] - cy
+            dx, dy = d[:, 0], d[:, 1]
+            qa = dx * dx + dy * dy
+            qb = ox * dx + oy * dy
+            qc = ox * ox + oy * oy - r * r
+            disc = qb * qb - qa * qc
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ts = (-qb - np.sqrt(np.maximum(disc, 0.0))) / qa
+            # the inscribed prism lies inside the cylinder: its hits always meet the true side first
+            ok = (disc >= 0) & (qa > 1e-12) & (ts > 0) & (qc > 0)
+            ts = np.where(ok, ts, t[side])
+            t[side] = ts
+            px, py = ox + ts * dx, oy + ts * dy
+            rr = np.maximum(np.hypot(px, py), 1e-9)
+            lam[side] = np.abs((px * light[0] + py * light[1]) / rr)
+        bad = ~(t > 0) & (owner >= 0)  # degenerate: a ray in a face's plane
+        if bad.any():
+            t[bad], owner[bad], lam[bad] = np.inf, -1, 0.0
+        t[owner < 0] = np.inf
+        return Hits(t, owner, lam)
+
+
+BACKENDS = ("embree", "numpy")
+
+
+class StereoCamera:
+    """Renders the stereo rig's images of ``world``.
+
+    Args:
+        world: the scene (its Box and Cylinder primitives).
+        rig: the stereo geometry and image model.
+        seed: seed of the texture and the image noise.
+        backend: the ray caster: ``"embree"`` (Intel Embree over the world's mesh, the default) or
+            ``"numpy"`` (the reference, exact on the primitives, 20-50 times slower).
+    """
+
+    def __init__(
+        self, world: World, rig: StereoRig | None = None, seed: int = 0, backend: str = "embree"
+    ) -> None:
+        if backend not in BACKENDS:
+            raise CameraError(f"unknown ray-casting backend '{backend}' (available: {', '.join(BACKENDS)})")
+        self.world = world
+        self.rig = rig or StereoRig()
+        self.backend = backend
+        self.rng = np.random.default_rng(seed)
+        self.texture = _Texture(self.rig.texture_scale, seed)
+        r = self.rig
+        u, v = np.meshgrid(np.arange(r.width, dtype=float), np.arange(r.height, dtype=float))
+        K = r.K
+        self._rays_cam = np.stack(
+            [(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1
+        ).reshape(-1, 3)
+        self._albedo = np.array(
+            [0.6 + 0.4 * (zlib.crc32(o.name.encode()) % 997) / 997.0 for o in world.obstacles]
+        )
+        self._albedo32 = self._albedo.astype(np.float32)
+        self._rays_cam32 = self._rays_cam.astype(np.float32)
+        self._light = np.array([0.3, 0.5, 0.81]) / np.linalg.norm([0.3, 0.5, 0.81])
+        self.caster: EmbreeCaster | NumpyCaster = (
+            EmbreeCaster(world, self.rig) if backend == "embree" else NumpyCaster(world, self.rig)
+        )
+
+    def poses(
+        self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0
+    ) -> tuple[FloatArray, FloatArray]:
+        """4x4 world poses of the left and right cameras for a body pose (ZYX Euler, rad)."""
+        R_wb = rotation(roll, pitch, yaw)
+        cm, sm = math.cos(self.rig.pitch), math.sin(self.rig.pitch)
+        R_mount = np.array([[cm, 0.0, sm], [0.0, 1.0, 0.0], [-sm, 0.0, cm]])
+        R_wc = R_wb @ R_mount @ _BODY_FROM_CAM
+        half = R_wb @ np.array([0.0, self.rig.baseline / 2, 0.0])
+        out = []
+        for c in (np.asarray(position, dtype=float) + half, np.asarray(position, dtype=float) - half):
+            T = np.eye(4)
+            T[:3, :3] = R_wc
+            T[:3, 3] = c
+            out.append(T)
+        return out[0], out[1]
+
+    def _image(self, T_wc: FloatArray) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+        r = self.rig
+        hits = self.caster.cast(T_wc, self._rays_cam, self._light)
+        depth = hits.t
+        hit = hits.owner >= 0
+        everywhere = bool(hit.all())
+        idx = None if everywhere else np.flatnonzero(hit)
+        d = depth if idx is None else depth[idx]
+        rays = self._rays_cam32 if idx is None else self._rays_cam32[idx]
+        # hit points in float32 (the texture lattice needs ~1e-4 of a 4 cm cell)
+        R = T_wc[:3, :3].astype(np.float32)
+        d32 = d.astype(np.float32)
+        o = T_wc[:3, 3]
+        x, y, z = (
+            np.float32(o[k]) + d32 * (R[k, 0] * rays[:, 0] + R[k, 1] * rays[:, 1] + R[k, 2]) for k in range(3)
+        )
+        tex = self.texture(x, y, z, d * (1.0 / r.focal))
+        own = hits.owner if idx is None else hits.owner[idx]
+        lam = hits.lambert if idx is None else hits.lambert[idx]
+        shade = self._albedo32[own] * (np.float32(0.35) + np.float32(0.65) * lam)
+        shade *= np.float32(0.15) + np.float32(0.8) * tex
+        shade *= np.float32(255.0)
+        if idx is None:
+            grey = shade
+        else:
+            grey = np.zeros(len(depth), dtype=np.float32)
+            grey[idx] = shade
         if r.noise_std > 0:
-            grey += self.rng.normal(0.0, r.noise_std, len(grey)).astype(np.float32)
-        img = np.clip(np.rint(grey), 0, 255).astype(np.uint8).reshape(r.height, r.width)
+            grey += np.float32(r.noise_std) * self.rng.standard_normal(len(grey), dtype=np.float32)
+        np.clip(grey, 0.0, 255.0, out=grey)
+        img = np.rint(grey, out=grey).astype(np.uint8).reshape(r.height, r.width)
         return img, depth.astype(np.float32).reshape(r.height, r.width)
 
     def render(

@@ -110,3 +110,81 @@ def test_mount_pitch_tilts_the_optical_axis_down() -> None:
     # positive pitch is nose down, as the body's: the optical axis is (cos 0.3, 0, -sin 0.3)
     assert np.allclose(T_left[:3, 2], [math.cos(0.3), 0.0, -math.sin(0.3)])
     assert np.allclose(T_right[:3, 3] - T_left[:3, 3], [0.0, -0.22, 0.0])  # right camera to the right
+
+
+# -- the engine against the reference caster ----------------------------------------------------------
+
+WALL_POSES = [  # body poses along the wall mission: the wall, the crates, the pillar 5 m away, the aisles
+    (np.array([8.0, 6.3, 1.8]), -np.pi / 2 + 0.3, 0.05, -0.03),
+    (np.array([14.0, 6.3, 1.8]), 0.0, 0.02, 0.0),
+    (np.array([19.0, 26.6, 1.8]), np.pi / 2, 0.0, 0.04),
+    (np.array([11.25, 30.0, 2.5]), -np.pi / 2, 0.1, 0.0),
+]
+
+
+def test_cylinders_are_tessellated_within_the_tolerance() -> None:
+    from hardware.sim.camera import WorldMesh, cylinder_segments
+
+    n = cylinder_segments(0.4, 1e-3)
+    # inscribed n-gon: radial error r (1 - cos(pi / n)) within 1 mm, one side fewer would not be
+    assert 0.4 * (1 - math.cos(math.pi / n)) <= 1e-3 < 0.4 * (1 - math.cos(math.pi / (n - 1)))
+    world = World((Cylinder(0.0, 0.0, 0.4, 0.0, 2.0), Box((1, 1, 1), (2, 2, 2))), BOUNDS)
+    mesh = WorldMesh.of(world)
+    assert len(mesh.vertices) == 4 * n + 12
+    # every vertex lies on its primitive's surface (float32 corners)
+    assert np.abs(world.signed_distance(mesh.vertices.reshape(-1, 3).astype(float))).max() < 1e-6
+
+
+def test_engine_depth_matches_the_reference_caster() -> None:
+    from hardware.sim.scenarios import warehouse
+
+    rig = StereoRig(width=160, height=120)
+    engine = StereoCamera(warehouse(), rig, seed=0, backend="embree")
+    reference = StereoCamera(warehouse(), rig, seed=0, backend="numpy")
+    pillar = [k for k, o in enumerate(warehouse().obstacles) if o.name == "pillar"][0]
+    for pos, yaw, pitch, roll in WALL_POSES:
+        T, _ = engine.poses(pos, yaw, pitch, roll)
+        a = engine.caster.cast(T, engine._rays_cam, engine._light)
+        b = reference.caster.cast(T, reference._rays_cam, reference._light)
+        same = a.owner == b.owner
+        # the two disagree on what is hit only along the cylinder's silhouette (a sub-mm sliver)
+        assert same.mean() > 0.998
+        assert np.all(np.isin(np.flatnonzero(~same), np.flatnonzero((a.owner == pillar) | (b.owner == pillar))))
+        err = np.abs(a.t[same] - b.t[same])
+        assert err.max() < 1e-6  # exact on the primitives, not on the mesh
+        assert np.allclose(a.lambert[same], b.lambert[same], atol=1e-5)
+    # the pillar (r = 0.4 m) seen from 5 m: every hit back-projects onto the true cylinder
+    T, _ = engine.poses(WALL_POSES[2][0], WALL_POSES[2][1])
+    hit = engine.caster.cast(T, engine._rays_cam, engine._light)
+    on = hit.owner == pillar
+    p = T[:3, 3] + (engine._rays_cam[on] @ T[:3, :3].T) * hit.t[on, None]
+    assert on.sum() > 100 and np.all((hit.t[on] > 4.9) & (hit.t[on] < 5.3))
+    assert np.abs(np.hypot(p[:, 0] - 19.0, p[:, 1] - 32.0) - 0.4).max() < 1e-6
+
+
+def test_engine_images_keep_the_stereo_statistics_of_the_reference() -> None:
+    """The stereo chain's coverage and bad-pixel rates on the engine's images are those it gets on
+    the reference renderer's, within 1 percentage point."""
+    from hardware.sim.scenarios import warehouse
+    from perception.stereo import StereoProcessor, bad_pixel_rates
+
+    rig = StereoRig(width=320, height=240)
+    rates: dict[str, list[dict[str, float]]] = {}
+    for backend in ("embree", "numpy"):
+        cam = StereoCamera(warehouse(), rig, seed=7, backend=backend)
+        sp = StereoProcessor(cam.calibration())
+        out = []
+        for k, (pos, yaw, pitch, roll) in enumerate(WALL_POSES):
+            f = cam.render(pos, yaw, pitch, roll, time=float(k))
+            disp = sp.process(f.left, f.right, f.T_world_cam, f.time).disparity
+            out.append(bad_pixel_rates(disp, f.depth, sp.focal, sp.baseline))
+        rates[backend] = out
+    for e, n in zip(rates["embree"], rates["numpy"], strict=True):
+        assert e["density"] > 0.3  # something was matched
+        for key in ("density", "bad_1px", "bad_3px", "bad_3px_valid"):
+            assert abs(e[key] - n[key]) < 0.01, (key, e[key], n[key])
+
+
+def test_unknown_backend_is_rejected() -> None:
+    with pytest.raises(CameraError, match="available: embree, numpy"):
+        StereoCamera(wall_world(), StereoRig(width=32, height=24), backend="optix")
