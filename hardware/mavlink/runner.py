@@ -38,11 +38,11 @@ from mpc_teleop.trajectory import Trajectory
 from ..operator_input import ChannelMap, OperatorSample, from_manual_control, from_rc_channels
 from ..sim.runner import STATUS_CODES
 from . import messages as m
+from . import vision
 from .connection import Link
 from .dead_reckoning import DeadReckoning
 from .errors import ConnectError, ModeError, ParamError
 from .failsafe import FailsafeMonitor, FailsafeParams
-from .frames import controller_quaternion, convert
 from .mission import STATE_CODES, Event, Mission, State
 
 
@@ -419,20 +419,18 @@ class OnboardRunner:
         return tgt.thrust
 
     def _send_vision(self, state: VehicleState) -> None:
-        pos, _ = convert(vector=state.position)
-        vel, _ = convert(vector=state.velocity)
-        q = controller_quaternion(state.roll, state.pitch, state.yaw)
-        t_us = int(state.time * 1e6)
+        """The estimate to the autopilot as external vision (:mod:`hardware.mavlink.vision`)."""
+        odo = vision.odometry(state)
         if self.p.vision_output == "odometry":
-            nan21 = [math.nan] * 21
+            self.link.send(lambda mav: vision.encode_odometry(mav, odo))
+        else:
+            roll, pitch, yaw = euler(quaternion_matrix(odo.q))
+            cov = list(odo.pose_covariance)
             self.link.send(
-                lambda mav: mav.odometry_encode(
-                    t_us, 1, 8, *pos, q, *vel, math.nan, math.nan, math.nan, nan21, nan21
+                lambda mav: mav.vision_position_estimate_encode(
+                    odo.time_usec, *odo.position, roll, pitch, yaw, cov, odo.reset_counter
                 )
             )
-        else:
-            roll, pitch, yaw = euler(quaternion_matrix(q))
-            self.link.send(lambda mav: mav.vision_position_estimate_encode(t_us, *pos, roll, pitch, yaw))
         self.counts["vision_sent"] += 1
 
     # -- start-up ------------------------------------------------------------------------------

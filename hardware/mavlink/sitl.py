@@ -41,6 +41,7 @@ from . import messages as m
 from .connection import Link
 from .errors import ParamError
 from .frames import controller_quaternion, convert, mavlink_attitude, yaw_rate_from_body_rate
+from .sensor_stream import SensorStream
 
 ACK_ACCEPTED, ACK_DENIED, ACK_UNSUPPORTED, ACK_FAILED = 0, 2, 3, 4
 
@@ -99,6 +100,9 @@ class SimulatedAutopilot:
         params: see :class:`SitlParams`.
         seed: seed of the plant's random draws.
         ground: height of the floor, m.
+        sensors: the simulated IMU, telemeter and camera to publish
+            (:class:`~hardware.mavlink.sensor_stream.SensorStream`); with an IMU, it also sends
+            ATTITUDE_QUATERNION (the IMU's attitude estimate) in place of the plant's attitude.
     """
 
     def __init__(
@@ -111,8 +115,10 @@ class SimulatedAutopilot:
         params: SitlParams | None = None,
         seed: int = 0,
         ground: float = 0.0,
+        sensors: SensorStream | None = None,
     ) -> None:
         self.p = params or SitlParams()
+        self.sensors = sensors
         self.world = world
         self._obstacles = world.without("floor")  # the floor is landed on, not collided with
         self.plant = QuadrotorPlant(self.p.plant, np.asarray(start, dtype=float), yaw, seed=seed)
@@ -362,8 +368,10 @@ class SimulatedAutopilot:
             pos, _ = convert(vector=p.position)
             vel, _ = convert(vector=p.velocity)
             self.onboard.send(lambda mav: mav.local_position_ned_encode(t_ms, *pos, *vel))
+        if self.sensors is not None:
+            self.sensors.publish(p, self.time, self.onboard)
         q = controller_quaternion(p.roll, p.pitch, p.yaw)
-        if self._due(31, self.rates[31]):
+        if (self.sensors is None or not self.sensors.attitude) and self._due(31, self.rates[31]):
             self.onboard.send(lambda mav: mav.attitude_quaternion_encode(t_ms, *q, 0.0, 0.0, -p.yaw_rate))
         if self._due("ext", 2.0):
             landed = m.MAV_LANDED_STATE_ON_GROUND if self.landed else m.MAV_LANDED_STATE_IN_AIR
