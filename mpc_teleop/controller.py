@@ -19,6 +19,7 @@ The step never raises, sleeps or prints; what happened is in its :class:`Diagnos
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -26,10 +27,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .errors import ConfigError
 from .field import DistanceField
 from .guidance import acceleration_to_attitude, pd_feedforward
 from .laws import SpeedLaw, make_law
-from .laws.base import LawInput, SpeedDecision
+from .laws.base import FallbackKind, LawInput, Reason, SpeedDecision, Status
 from .obstacles import PathScan, PathScanner
 from .operator import OperatorInput, YawMode, sanitize
 from .params import ControllerConfig
@@ -56,10 +58,12 @@ class Diagnostics:
     direction: int  # s
     avoidance_active: bool
     emergency: bool
-    status: str
-    reason: str
+    status: Status
+    reason: Reason
+    detail: str  # the reason for a human, with its numbers
     law: str  # the law that decided this step
     fallback: bool
+    fallback_kind: FallbackKind | None  # why the configured law handed the step to its fallback
     obstacle_ahead: bool
     mav_distance: float  # d_mav_obs, m (inf without obstacle ahead)
     clearance: float  # distance from the MAV to the closest obstacle in the map, m
@@ -91,13 +95,19 @@ class Controller:
         trajectory: the reference T of eq. (1); its timestep must equal ``config.timestep``.
         config: parameters (validated).
         law: the speed law; by default built from ``config.law``.
+        initial_state: the MAV's state when tele-operation begins; its yaw is psi_des(0) of the
+            absolute yaw mode (section II-C). Without it, the state of the first step is taken, so
+            the first command never turns the MAV towards a yaw it never had.
     """
 
     def __init__(
-        self, trajectory: Trajectory, config: ControllerConfig | None = None, law: SpeedLaw | None = None
+        self,
+        trajectory: Trajectory,
+        config: ControllerConfig | None = None,
+        law: SpeedLaw | None = None,
+        *,
+        initial_state: VehicleState | None = None,
     ) -> None:
-        from .errors import ConfigError
-
         self.config = config or ControllerConfig()
         if abs(trajectory.timestep - self.config.timestep) > 1e-9:
             raise ConfigError(
@@ -108,10 +118,11 @@ class Controller:
         self.law = law or make_law(self.config.law, self.config, trajectory)
         self.scanner = PathScanner(trajectory, self.config.avoidance, self.config.speed.max_speed)
         self.yaw = YawController(self.config.yaw, self.config.timestep)
-        self.reset()
+        self.reset(initial_state)
 
     def reset(self, state: VehicleState | None = None, index: float = 0.0) -> None:
-        """Start a tele-operation at ``index`` (0: the trajectory start, section II-A)."""
+        """Start a tele-operation at ``index`` (0: the trajectory start, section II-A) from ``state``
+        (None: the state of the next step is the initial one)."""
         self.index = float(np.clip(index, 0.0, self.trajectory.n))
         self.speed = 0.0
         self.direction = 1
@@ -120,6 +131,7 @@ class Controller:
         self._late_stop = False
         self._late_stop_until = -math.inf
         self.law.reset()
+        self._started = state is not None
         self.yaw.reset(state.yaw if state is not None else 0.0, YawMode.ABSOLUTE)
 
     def set_law(self, law: SpeedLaw) -> None:
@@ -175,6 +187,9 @@ class Controller:
         sp, av = cfg.speed, cfg.avoidance
         ts = cfg.timestep
         now = state.time if now is None else now
+        if not self._started:  # psi_des(0) = psi_c(0) when tele-operation begins (section II-C)
+            self.yaw.reset(float(state.yaw) if math.isfinite(state.yaw) else 0.0, YawMode.ABSOLUTE)
+            self._started = True
         clean = sanitize(operator, sp.max_speed, sp.max_yaw_rate)
         op = clean.value
         position = np.asarray(state.position, dtype=float)
@@ -209,54 +224,60 @@ class Controller:
             if not math.isfinite(decision.speed):
                 raise FloatingPointError("law returned a non-finite speed")
         except Exception as exc:  # the step never raises: stop as the analytic law would
-            decision = _brake_to_rest(self.speed, av.braking_acceleration, ts, f"law error: {exc!r}")
+            decision = _brake_to_rest(
+                self.speed, av.braking_acceleration, ts, Status.LAW_FAILED_STOP, Reason.LAW_ERROR, repr(exc)
+            )
 
         map_age = float(now - field.stamp) if math.isfinite(field.stamp) else 0.0
         emergency = bool(scan.found and scan.mav_distance < av.safety_distance)
         late = not emergency and self._late_stopping(scan, path_speed, vc, now)
         if late or emergency:
-            why = (
+            detail = (
                 f"obstacle found {scan.mav_distance:.2f} m ahead at {path_speed:.2f} m/s, inside the braking "
                 f"distance: hard stop at {av.hard_braking_acceleration} m/s^2"
                 if late
                 else f"obstacle {scan.mav_distance:.2f} m ahead, under d_safe {av.safety_distance} m"
             )
-            decision = SpeedDecision(
-                0.0,
-                None,
-                True,
-                decision.stopping_distance,
-                "emergency",
-                why,
-                decision.law,
-                decision.fallback,
-                decision.solve_time,
+            decision = dataclasses.replace(
+                decision,
+                speed=0.0,
+                acceleration=None,
+                avoidance_active=True,
+                status=Status.LATE_OBSTACLE_STOP if late else Status.EMERGENCY,
+                reason=Reason.LATE_OBSTACLE if late else Reason.WITHIN_SAFETY,
+                detail=detail,
             )
         elif map_age > av.max_map_age or not state.healthy or scan.status_blind:
-            why = (
-                f"map is {map_age:.1f} s old"
-                if map_age > av.max_map_age
-                else "state estimate lost"
-                if not state.healthy
-                else scan.reason_blind
-            )
-            stop = _brake_to_rest(self.speed, av.braking_acceleration, ts, why)
-            decision = SpeedDecision(
-                stop.speed,
-                stop.acceleration,
-                True,
-                stop.stopping_distance,
-                "stopping",
-                why,
-                decision.law,
-                decision.fallback,
-                decision.solve_time,
+            if map_age > av.max_map_age:
+                status, reason, detail = (
+                    Status.STALE_MAP_STOP,
+                    Reason.MAP_TOO_OLD,
+                    f"map is {map_age:.1f} s old",
+                )
+            elif not state.healthy:
+                status, reason, detail = (
+                    Status.ESTIMATE_LOST_STOP,
+                    Reason.ESTIMATE_LOST,
+                    "state estimate lost",
+                )
+            else:
+                status, reason, detail = Status.STALE_MAP_STOP, Reason.MAP_UNREADABLE, scan.reason_blind
+            stop = _brake_to_rest(self.speed, av.braking_acceleration, ts, status, reason, detail)
+            decision = dataclasses.replace(
+                decision,
+                speed=stop.speed,
+                acceleration=stop.acceleration,
+                avoidance_active=True,
+                stopping_distance=stop.stopping_distance,
+                status=status,
+                reason=reason,
+                detail=detail,
             )
 
         # eqs. (3)-(6)
         speed = float(np.clip(decision.speed, -sp.max_speed, sp.max_speed))
         mu = time_multiplier(speed, sp.reference_speed)
-        if decision.acceleration is not None and not decision.status == "stopping":
+        if decision.acceleration is not None and decision.status not in _BRAKE_TO_REST:
             dmu = decision.acceleration / sp.reference_speed
         else:
             dmu = (mu - self._mu) / ts
@@ -312,8 +333,10 @@ class Controller:
             emergency=emergency or late,
             status=decision.status,
             reason=decision.reason,
+            detail=decision.detail,
             law=decision.law,
             fallback=decision.fallback,
+            fallback_kind=decision.fallback_kind,
             obstacle_ahead=scan.found,
             mav_distance=scan.mav_distance,
             clearance=scan.clearance,
@@ -338,7 +361,14 @@ _LATE_STOP_REST = 0.1  # m/s: a hard stop ends when the MAV is this slow
 _LATE_STOP_SLACK = 0.3  # s: or this long after it should have come to rest
 
 
-def _brake_to_rest(previous: float, braking_acceleration: float, timestep: float, why: str) -> SpeedDecision:
+_BRAKE_TO_REST = frozenset(
+    {Status.STALE_MAP_STOP, Status.ESTIMATE_LOST_STOP, Status.LAW_FAILED_STOP}
+)  # the speed ramps down at a_stop; the reference acceleration is the ramp's own
+
+
+def _brake_to_rest(
+    previous: float, braking_acceleration: float, timestep: float, status: Status, reason: Reason, detail: str
+) -> SpeedDecision:
     """Ramp the speed to zero at the braking acceleration."""
     mag = max(abs(previous) - braking_acceleration * timestep, 0.0)
     return SpeedDecision(
@@ -346,8 +376,9 @@ def _brake_to_rest(previous: float, braking_acceleration: float, timestep: float
         -math.copysign(braking_acceleration, previous) if mag > 0 else 0.0,
         True,
         float("nan"),
-        "stopping",
-        why,
+        status,
+        reason,
+        detail,
         "supervisor",
     )
 

@@ -38,6 +38,21 @@ def in_collision(offset: FloatArray, desired_distance: float, vertical_ratio: fl
     return ellipsoid_norm_sq(offset, desired_distance, vertical_ratio) <= 1.0
 
 
+def collision_ahead(norm_sq: FloatArray) -> NDArray[np.bool_]:
+    """Which scanned points count as collisions: inside the ellipsoid of eq. (14) (``norm_sq`` of
+    :func:`ellipsoid_norm_sq` <= 1, one value per point in scan order) and *approached*: the
+    ellipsoid distance did not grow on the way to the point (at the first point: does not grow
+    from it to the next). A point the path is moving away from is one the vehicle may always back
+    off from (section III's release when the operator reverses).
+    """
+    m = np.asarray(norm_sq, dtype=float)
+    approaching = np.ones(len(m), dtype=bool)
+    if len(m) > 1:
+        approaching[0] = not (m[1] > m[0] + 1e-12)
+        approaching[1:] = m[1:] <= m[:-1] + 1e-12
+    return (m <= 1.0) & approaching
+
+
 def lookahead_length(avoidance: AvoidanceParams, max_speed: float) -> float:
     """Path length worth scanning: beyond d_act + d_stop(v_max) + margin nothing changes the speed, m."""
     d_stop = max(
@@ -122,12 +137,7 @@ class PathScanner:
         clearance = float(dist[-1])
         dist, nearest = dist[:-1], nearest[:-1]
         m = ellipsoid_norm_sq(nearest - pos, av.desired_distance, av.vertical_ratio)
-        inside = m <= 1.0
-        approaching = np.empty_like(inside)
-        approaching[0] = len(m) == 1 or not (m[1] > m[0] + 1e-12)
-        approaching[1:] = m[1:] <= m[:-1] + 1e-12
-        # a point inside the ellipsoid counts unless the path is moving away from its obstacle there
-        hit = inside & approaching
+        hit = collision_ahead(m)
         hits = np.flatnonzero(hit)
         if hits.size == 0:
             return PathScan(
@@ -161,9 +171,7 @@ class PathScanner:
         s, idx, pos = self.points_ahead(index, direction, length=remaining)
         dist, nearest = field.query(pos)
         m = ellipsoid_norm_sq(nearest - pos, self.avoidance.desired_distance, self.avoidance.vertical_ratio)
-        inside = m <= 1.0
-        approaching = np.concatenate([[True], m[1:] <= m[:-1] + 1e-12])
-        hits = np.flatnonzero(inside & approaching)
+        hits = np.flatnonzero(collision_ahead(m))
         if hits.size == 0:
             return float(idx[-1])
         return float(idx[max(int(hits[0]) - 1, 0)])

@@ -30,6 +30,7 @@ import numpy as np
 from mpc_teleop.controller import Controller
 from mpc_teleop.field import DistanceField
 from mpc_teleop.guidance import acceleration_to_attitude, pd_feedforward
+from mpc_teleop.laws.base import STATUS_CODES
 from mpc_teleop.operator import OperatorInput
 from mpc_teleop.params import ControllerConfig
 from mpc_teleop.state import AttitudeCommand, VehicleState, euler, quaternion_matrix, wrap_angle
@@ -778,7 +779,7 @@ class OnboardRunner:
         values = (
             self._now - self._teleop_t0, p[0], p[1], p[2], v[0], v[1], v[2], float(np.linalg.norm(v)),
             state.yaw, d.operator_speed, d.speed, d.index, d.progress, float(d.avoidance_active),
-            float(d.emergency), float(STATUS_CODES.get(d.status, 6)), d.mav_distance, d.clearance,
+            float(d.emergency), float(STATUS_CODES[d.status]), d.mav_distance, d.clearance,
             thrust, float(STATE_CODES[self.mission.state]), float(stale),
         )  # fmt: skip
         for k, x in zip(SERIES, values, strict=True):

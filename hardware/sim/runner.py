@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from mpc_teleop.controller import Controller, Diagnostics
 from mpc_teleop.field import DistanceField
+from mpc_teleop.laws.base import REASON_CODES, STATUS_CODES, Status
 from mpc_teleop.params import ControllerConfig
 from mpc_teleop.state import AttitudeCommand, VehicleState
 
@@ -123,8 +124,7 @@ class Simulation:
         self.operator = operator or scenario.operator.at
         start = tr.position[0] + np.asarray(self.options.start_offset)
         self.plant = QuadrotorPlant(self.options.plant, start, scenario.start_yaw, seed=self.options.seed)
-        self.controller = Controller(tr, config)
-        self.controller.reset(self.plant.true_state())
+        self.controller = Controller(tr, config, initial_state=self.plant.true_state())
 
     def _tangent(self, index: float) -> FloatArray:
         """Unit direction of increasing progress at ``index`` (for the speed along the path)."""
@@ -223,9 +223,8 @@ _SERIES = (
     "solve_time",
     "law_mpc",
     "status_code",
+    "reason_code",
 )
-
-STATUS_CODES = {"free": 0, "braking": 1, "hold": 2, "emergency": 3, "stopping": 4, "fallback": 5}
 
 
 def _record(
@@ -286,7 +285,8 @@ def _record(
         d.step_time,
         d.solve_time,
         float(d.law == "mpc"),
-        STATUS_CODES.get(d.status, 6),
+        STATUS_CODES[d.status],
+        REASON_CODES[d.reason],
     )
     for key, value in zip(_SERIES, values, strict=True):
         rows[key].append(value)
@@ -306,7 +306,7 @@ def stop_distances(series: dict[str, FloatArray], ts: float, min_rest: float = 0
         (series["avoidance_active"] > 0)
         & (series["speed"] < 0.05)
         & (np.abs(series["operator_speed"]) > 0.05)
-        & (series["status_code"] >= STATUS_CODES["hold"])
+        & (series["status_code"] >= STATUS_CODES[Status.HOLD])
     )
     out = []
     for a, b in _episodes(rest):

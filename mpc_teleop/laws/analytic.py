@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 
-from .base import LawInput, SpeedDecision, SpeedLaw
+from .base import LawInput, Reason, SpeedDecision, SpeedLaw, Status
 
 
 def stopping_distance(
@@ -73,7 +73,14 @@ class AnalyticLaw(SpeedLaw):
         d_stop = stopping_distance(vc, av.braking_acceleration, av.activation_distance, av.desired_distance)
         if not scan.found or scan.mav_distance > d_stop + av.desired_distance:
             return SpeedDecision(
-                inp.filtered_speed, None, False, d_stop, "free", "no obstacle within reach", self.name
+                inp.filtered_speed,
+                None,
+                False,
+                d_stop,
+                Status.FREE,
+                Reason.NO_OBSTACLE,
+                "no obstacle within reach",
+                self.name,
             )
         if scan.mav_distance <= av.desired_distance:
             return SpeedDecision(
@@ -81,7 +88,8 @@ class AnalyticLaw(SpeedLaw):
                 None,
                 True,
                 d_stop,
-                "hold",
+                Status.HOLD,
+                Reason.WITHIN_DESIRED,
                 f"obstacle {scan.mav_distance:.2f} m ahead, within d_des",
                 self.name,
             )
@@ -102,7 +110,8 @@ class AnalyticLaw(SpeedLaw):
             None,
             limited,
             d_stop,
-            "braking" if limited else "free",
+            Status.BRAKING if limited else Status.FREE,
+            Reason.BRAKING_ENVELOPE if limited else Reason.SLOWER_THAN_ENVELOPE,
             f"obstacle {scan.mav_distance:.2f} m ahead, speed limited to {cap:.2f} m/s (eq. 16)"
             if limited
             else f"obstacle {scan.mav_distance:.2f} m ahead, operator slower than the braking envelope",

@@ -41,7 +41,7 @@ from ..params import ControllerConfig, check_range
 from ..stopping import stop_distance, stop_time
 from ..trajectory import Trajectory
 from .analytic import AnalyticLaw, stopping_distance
-from .base import LawInput, SpeedDecision, SpeedLaw
+from .base import FallbackKind, LawInput, Reason, SpeedDecision, SpeedLaw, Status
 from .qp import (
     ProgressQp,
     QpLimits,
@@ -229,7 +229,7 @@ class MpcLaw(SpeedLaw):
         )
         self.solver.setup(self.qp, self._vectors)
         self.fallback = AnalyticLaw(config, trajectory)
-        self.fallbacks: Counter[str] = Counter()
+        self.fallbacks: Counter[FallbackKind] = Counter()
         self.last: MpcStep | None = None
         self._last_previous: float | None = None
         self._cpu0 = 0.0
@@ -310,7 +310,7 @@ class MpcLaw(SpeedLaw):
         try:
             decision = self._step(inp, t0)
         except Exception as exc:  # failure is data inside the step
-            decision = self._fall_back(inp, f"error: {exc!r}", t0)
+            decision = self._fall_back(inp, FallbackKind.ERROR, repr(exc), t0)
         self._last_previous = float(inp.previous_speed)
         return decision
 
@@ -323,21 +323,21 @@ class MpcLaw(SpeedLaw):
         qp = self.qp
         p = self.params
         if not res.found:
-            return self._fall_back(inp, f"QP not solved ({res.status})", t0)
+            return self._fall_back(inp, FallbackKind.NOT_SOLVED, res.status, t0)
         x = res.x
         if not math.isfinite(float(x.sum())):
-            return self._fall_back(inp, "QP returned non-finite values", t0)
+            return self._fall_back(inp, FallbackKind.NON_FINITE, "", t0)
         layout = qp.layout
         e_p, e_v = float(x[layout.col_slack_position]), float(x[layout.col_slack_speed])
         if e_p > p.position_tolerance:
             return self._fall_back(
-                inp, f"infeasible: cannot stop before the boundary ({e_p:.3f} m short)", t0
+                inp, FallbackKind.INFEASIBLE, f"cannot stop before the boundary ({e_p:.3f} m short)", t0
             )
         if e_v > p.speed_tolerance:
-            return self._fall_back(inp, f"infeasible: speed bound exceeded by {e_v:.3f} m/s", t0)
+            return self._fall_back(inp, FallbackKind.INFEASIBLE, f"speed bound exceeded by {e_v:.3f} m/s", t0)
         elapsed = time.thread_time() - self._cpu0
         if elapsed > p.time_budget:
-            return self._fall_back(inp, f"deadline: step took {elapsed * 1e3:.2f} ms", t0)
+            return self._fall_back(inp, FallbackKind.DEADLINE, f"step took {elapsed * 1e3:.2f} ms", t0)
         s = inp.direction
         ts = self.config.timestep
         lo, hi = first_input_bounds(a_prev, self.limits.max_acceleration, self.limits.max_jerk, ts)
@@ -351,11 +351,13 @@ class MpcLaw(SpeedLaw):
             margin = layout.boundary_margin(vectors.upper, qp.A_dense, x)
             active = float(margin.min()) < 5e-3
         if active and abs(v1) < self.config.speed.stabilize_below:
-            status, reason = "hold", f"holding before the obstacle ({b:.2f} m of progress left)"
+            status, reason = Status.HOLD, Reason.WITHIN_DESIRED
+            detail = f"holding before the obstacle ({b:.2f} m of progress left)"
         elif active:
-            status, reason = "braking", f"plan limited by the obstacle {b:.2f} m ahead along the path"
+            status, reason = Status.BRAKING, Reason.PLAN_LIMITED
+            detail = f"plan limited by the obstacle {b:.2f} m ahead along the path"
         else:
-            status, reason = "free", "no obstacle limits the plan"
+            status, reason, detail = Status.FREE, Reason.NO_OBSTACLE, "no obstacle limits the plan"
         av = self.config.avoidance
         d_stop = stopping_distance(
             inp.mav_speed, av.braking_acceleration, av.activation_distance, av.desired_distance
@@ -367,13 +369,14 @@ class MpcLaw(SpeedLaw):
             stopping_distance=d_stop,
             status=status,
             reason=reason,
+            detail=detail,
             law=self.name,
             fallback=False,
             solve_time=res.solve_time,
         )
 
-    def _fall_back(self, inp: LawInput, why: str, t0: float) -> SpeedDecision:
-        kind = why.split(":")[0].split(" (")[0]
+    def _fall_back(self, inp: LawInput, kind: FallbackKind, detail: str, t0: float) -> SpeedDecision:
+        why = f"{kind.value} ({detail})" if detail else kind.value
         self.fallbacks[kind] += 1
         if self.fallbacks[kind] == 1:
             log.warning("MPC fell back to the analytic law: %s", why)
@@ -382,9 +385,9 @@ class MpcLaw(SpeedLaw):
         d = self.fallback.step(inp)
         return dataclasses.replace(
             d,
-            status="fallback",
-            reason=f"MPC {why}; analytic law: {d.status}, {d.reason}",
+            detail=f"MPC {why}; analytic law: {d.detail}",
             law=self.fallback.name,
             fallback=True,
             solve_time=time.perf_counter() - t0,
+            fallback_kind=kind,
         )

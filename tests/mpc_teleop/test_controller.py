@@ -5,7 +5,7 @@ import pytest
 
 from mpc_teleop.controller import Controller
 from mpc_teleop.field import DistanceField, EmptyField
-from mpc_teleop.laws.base import SpeedLaw
+from mpc_teleop.laws.base import Reason, SpeedLaw, Status
 from mpc_teleop.operator import OperatorInput, YawMode
 from mpc_teleop.params import ControllerConfig
 from mpc_teleop.state import VehicleState
@@ -26,7 +26,7 @@ def test_free_path_advances_at_the_operator_speed(straight_trajectory):
         out = c.step(state_at(tr, c.index, 1.0, t=k * 0.01), OperatorInput(1.0), EmptyField())
     d = out.diagnostics
     assert d.filtered_speed == pytest.approx(1.0, abs=1e-6) and d.mu == pytest.approx(1.0, abs=1e-6)
-    assert d.status == "free" and not d.avoidance_active
+    assert d.status is Status.FREE and not d.avoidance_active
     assert c.index == pytest.approx(d.index + 1.0)
     assert np.isfinite([out.command.thrust, out.command.roll, out.command.pitch, out.command.yaw_rate]).all()
 
@@ -58,7 +58,7 @@ def test_emergency_under_d_safe_stops_and_holds(straight_trajectory):
     c.speed = 1.0
     out = c.step(state_at(tr, i, 1.0), OperatorInput(1.0), field)
     d = out.diagnostics
-    assert d.emergency and d.speed == 0.0 and d.status == "emergency"
+    assert d.emergency and d.speed == 0.0 and d.status is Status.EMERGENCY
     assert out.command.acceleration[0] < 0  # braking: the hold point is where the MAV is, it moves +x
     # reversing away is allowed at once
     for _ in range(50):
@@ -95,7 +95,12 @@ def test_no_map_or_no_state_means_stop(straight_trajectory, case):
         st = state_at(tr, c.index, abs(c.speed), healthy=case != "unhealthy", t=k * 0.01)
         out = c.step(st, OperatorInput(1.0), field, now=k * 0.01)
         speeds.append(out.diagnostics.speed)
-    assert out.diagnostics.status == "stopping"
+    expected = {
+        "stale": (Status.STALE_MAP_STOP, Reason.MAP_TOO_OLD),
+        "broken": (Status.STALE_MAP_STOP, Reason.MAP_UNREADABLE),
+        "unhealthy": (Status.ESTIMATE_LOST_STOP, Reason.ESTIMATE_LOST),
+    }[case]
+    assert (out.diagnostics.status, out.diagnostics.reason) == expected
     # ramps down at a_stop = 1 m/s^2: 1 s to rest, never a jump
     assert speeds[-1] == 0.0 and np.max(np.abs(np.diff(speeds))) <= 0.01 + 1e-9
 
@@ -112,7 +117,8 @@ def test_a_failing_law_never_breaks_the_step(straight_trajectory):
     c = Controller(tr, ControllerConfig(), law=_Failing(ControllerConfig(), tr))
     c.speed = 0.5
     out = c.step(state_at(tr, 100, 0.5), OperatorInput(1.0), EmptyField())
-    assert out.diagnostics.status == "stopping" and "boom" in out.diagnostics.reason
+    d = out.diagnostics
+    assert d.status is Status.LAW_FAILED_STOP and d.reason is Reason.LAW_ERROR and "boom" in d.detail
     assert out.diagnostics.speed < 0.5
 
 
@@ -146,7 +152,7 @@ def test_obstacle_found_too_late_for_a_stop_brakes_hard(straight_trajectory):
     state = state_at(tr, i, 1.0, t=0.05)
     out = c.step(state, OperatorInput(1.0), field_of(wall_world(12.0)))
     d = out.diagnostics
-    assert d.emergency and d.status == "emergency" and "hard stop" in d.reason
+    assert d.emergency and d.status is Status.LATE_OBSTACLE_STOP and d.reason is Reason.LATE_OBSTACLE
     assert d.speed == 0.0 and d.mav_distance > cfg.avoidance.safety_distance
     np.testing.assert_allclose(
         out.command.acceleration[:2], [-cfg.avoidance.hard_braking_acceleration, 0.0], atol=1e-9
@@ -154,19 +160,20 @@ def test_obstacle_found_too_late_for_a_stop_brakes_hard(straight_trajectory):
     assert abs(c.index - i) < 1.0  # the reference is where the MAV is, not ahead of it
     # still braking while it moves, released once nearly at rest
     out = c.step(state_at(tr, i + 10, 0.5, t=0.06), OperatorInput(1.0), field_of(wall_world(12.0)))
-    assert "hard stop" in out.diagnostics.reason
+    assert out.diagnostics.status is Status.LATE_OBSTACLE_STOP
     out = c.step(state_at(tr, i + 20, 0.05, t=0.07), OperatorInput(1.0), field_of(wall_world(12.0)))
     assert not out.diagnostics.emergency and out.diagnostics.speed <= 0.06
 
     # in gusts the speed may never settle under 0.1 m/s: the hard stop ends when it should be over
     c.reset(index=i)
     c.speed = 1.0
-    assert "hard stop" in c.step(state, OperatorInput(1.0), field_of(wall_world(12.0))).diagnostics.reason
+    first = c.step(state, OperatorInput(1.0), field_of(wall_world(12.0))).diagnostics
+    assert first.status is Status.LATE_OBSTACLE_STOP
     late = [
-        "hard stop"
-        in c.step(
+        c.step(
             state_at(tr, i, 0.3, t=0.05 + k * 0.01), OperatorInput(1.0), field_of(wall_world(12.0))
-        ).diagnostics.reason
+        ).diagnostics.status
+        is Status.LATE_OBSTACLE_STOP
         for k in range(1, 80)
     ]
     # 1 m/s at 4 m/s^2 is 0.25 s, plus 0.3 s of slack
@@ -189,8 +196,19 @@ def test_an_obstacle_known_in_time_never_needs_the_hard_stop(straight_trajectory
     reasons = []
     for k in range(1200):
         out = c.step(VehicleState(k * 0.01, p, v, 0.0), OperatorInput(1.0), field)
-        reasons.append(out.diagnostics.reason)
+        reasons.append(out.diagnostics.status)
         v = v + out.command.acceleration * 0.01
         p = p + v * 0.01
-    assert not any("hard stop" in r for r in reasons)
+    assert Status.LATE_OBSTACLE_STOP not in reasons
     assert np.linalg.norm(v) < 0.05 and 12.0 - p[0] > cfg.avoidance.safety_distance
+
+
+@pytest.mark.parametrize("given", ["at construction", "from the first step"])
+def test_absolute_yaw_starts_at_the_mav_yaw(straight_trajectory, given):
+    # psi_des(0) = psi_c(0) (section II-C): a MAV facing 1.2 rad is not turned towards 0 rad
+    tr = straight_trajectory
+    start = state_at(tr, 0, yaw=1.2)
+    c = Controller(tr, ControllerConfig(), initial_state=start if given == "at construction" else None)
+    out = c.step(start, OperatorInput(0.0, 0.0, YawMode.ABSOLUTE), EmptyField())
+    assert out.diagnostics.yaw_desired == pytest.approx(1.2)
+    assert out.command.yaw_rate == pytest.approx(0.0, abs=1e-9)

@@ -7,6 +7,7 @@ from hardware.sim.runner import SimOptions, Simulation
 from mpc_teleop.errors import ConfigError
 from mpc_teleop.laws import available_laws
 from mpc_teleop.laws.analytic import AnalyticLaw
+from mpc_teleop.laws.base import FallbackKind
 from mpc_teleop.laws.mpc import MpcLaw, MpcParams
 from mpc_teleop.laws.solvers import QpResult, QpSolver
 from mpc_teleop.params import ControllerConfig
@@ -114,7 +115,7 @@ def test_infeasible_when_the_wall_appears_too_close_falls_back(wall_ahead):
     pos = tr.sample(index)[0]
     scan = PathScanner(tr, cfg.avoidance, 1.0).scan(index, 1, field, pos)
     d = law.step(LawInput(0.0, 1.0, 1, 1.0, 1.0, index, scan, 1.0, pos, 0.0))
-    assert d.fallback and d.law == "analytic" and "infeasible" in d.reason
+    assert d.fallback and d.law == "analytic" and d.fallback_kind is FallbackKind.INFEASIBLE
     assert abs(d.speed) < 1.0  # the analytic law brakes
 
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mpc_teleop.laws.base import LawInput
+from mpc_teleop.laws.base import FallbackKind, LawInput
 from mpc_teleop.laws.mpc import MpcLaw
 from mpc_teleop.laws.qp import (
     QpLimits,
@@ -142,7 +142,7 @@ def test_plan_respects_every_constraint_and_matches_ipopt(setting, x, speed, acc
     d = law.step(inp)
     qp, lim = law.qp, law.limits
     if d.fallback:  # this state cannot stop before the boundary: the QP must say so, not the law
-        assert "infeasible" in d.reason
+        assert d.fallback_kind is FallbackKind.INFEASIBLE
         return
     z = law.last.x
     vec = law.last.vectors

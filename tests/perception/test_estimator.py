@@ -9,6 +9,7 @@ import pytest
 
 from hardware.sim import scenarios
 from hardware.sim.runner import SimOptions, Simulation
+from mpc_teleop.laws.base import STATUS_CODES, Status
 from mpc_teleop.params import ControllerConfig
 from perception.estimator import VO_STATUS_CODES, EstimatedStateProvider, EstimatorParams
 from perception.kalman import EstimationError
@@ -47,8 +48,10 @@ def test_vo_loss_brings_the_mav_to_a_stop(flight) -> None:
     lost = s["t"] > OUTAGE + timeout
     assert np.all(s["healthy"][lost] == 0.0)
     assert np.all(s["healthy"][(s["t"] > 1.0) & (s["t"] < OUTAGE)] == 1.0)
-    # the controller is told and brakes: stopping status, then at rest while the operator pushes on
-    assert np.all(r["status_code"][r["t"] > OUTAGE + timeout + 0.05] == 4)
+    # the controller is told and brakes: estimate-lost stop, then at rest while the operator pushes on
+    assert np.all(
+        r["status_code"][r["t"] > OUTAGE + timeout + 0.05] == STATUS_CODES[Status.ESTIMATE_LOST_STOP]
+    )
     assert np.all(r["operator_speed"][r["t"] > OUTAGE] > 0.5)
     # at rest within 2 s of being told (then only the inertial drift of dead reckoning remains)
     told = OUTAGE + timeout

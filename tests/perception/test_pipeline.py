@@ -12,6 +12,7 @@ from hardware.sim.camera import StereoCamera, StereoRig
 from hardware.sim.operators import Segment
 from hardware.sim.runner import SimOptions, Simulation
 from hardware.sim.world import Box, World
+from mpc_teleop.laws.base import STATUS_CODES, Status
 from mpc_teleop.params import ControllerConfig
 from mpc_teleop.state import VehicleState
 from perception.pipeline import NO_MAP_STAMP, PerceivedMapProvider, PerceptionParams
@@ -77,7 +78,7 @@ def test_a_map_that_stops_updating_brings_the_mav_to_rest() -> None:
     assert prov.stats()["dropped"] == 60 and "expected a grey" in prov.dropped[0][1]
     late = t > 6.5  # map older than max_map_age (1 s) since t = 4: braked at 1 m/s^2 to rest
     assert np.all(s["speed"][late] < 0.05)
-    assert np.all(s["status_code"][late] == 4)  # "stopping"
+    assert np.all(s["status_code"][late] == STATUS_CODES[Status.STALE_MAP_STOP])
     assert res.summary["collisions"] == 0
 
 

@@ -10,8 +10,10 @@ const STATUS_TEXT = {
   braking: "BRAKING",
   hold: "HOLDING",
   emergency: "EMERGENCY",
-  stopping: "STOPPING",
-  fallback: "FALLBACK",
+  late_obstacle_stop: "HARD STOP",
+  stale_map_stop: "STOPPING: MAP",
+  estimate_lost_stop: "STOPPING: STATE",
+  law_failed_stop: "STOPPING: LAW",
 };
 
 const state = {
