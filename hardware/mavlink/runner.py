@@ -37,7 +37,6 @@ from mpc_teleop.state import AttitudeCommand, VehicleState, euler, quaternion_ma
 from mpc_teleop.trajectory import Trajectory
 
 from ..operator_input import ChannelMap, OperatorSample, from_manual_control, from_rc_channels
-from ..sim.runner import STATUS_CODES
 from . import messages as m
 from . import vision
 from .connection import Link
