@@ -10,7 +10,9 @@ release when the operator reverses away from the obstacle).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,10 +29,14 @@ def ellipsoid_norm_sq(offset: FloatArray, desired_distance: float, vertical_rati
 
     Eq. (14), n^T M^-1 n <= 1 / d_obs^2 with h = d_obs n, is ``ellipsoid_norm_sq(h) <= 1``.
     """
-    h = np.atleast_2d(offset)
-    scale = np.array([1.0, 1.0, 1.0 / vertical_ratio]) / desired_distance
-    out = np.sum((h * scale) ** 2, axis=1)
-    return np.where(np.all(np.isfinite(h), axis=1), out, np.inf)
+    h = np.asarray(offset, dtype=float)
+    if h.ndim == 1:
+        h = h[None, :]
+    inv = 1.0 / desired_distance**2
+    out = (h * h) @ np.array([inv, inv, inv / vertical_ratio**2])
+    if math.isnan(float(out.sum())):  # a non-finite offset is never inside
+        out[np.isnan(out)] = np.inf
+    return out
 
 
 def in_collision(offset: FloatArray, desired_distance: float, vertical_ratio: float) -> NDArray[np.bool_]:
@@ -102,6 +108,7 @@ class PathScanner:
         self._s = s[keep]
         self._idx = np.flatnonzero(keep).astype(float)
         self._pos = trajectory.position[keep]
+        self._columns = [np.ascontiguousarray(self._pos[:, k]) for k in range(3)]  # np.interp copies strided ones
         self._steps = (
             np.arange(int(np.ceil(self.length / avoidance.scan_spacing)) + 1) * avoidance.scan_spacing
         )
@@ -110,19 +117,31 @@ class PathScanner:
         self, index: float, direction: int, length: float | None = None
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Arc lengths, fractional indices and positions of the scanned points, from ``index``."""
-        s0 = self.trajectory.arc_length_at(index)
         steps = (
             self._steps
             if length is None
             else np.arange(int(np.ceil(length / self.avoidance.scan_spacing)) + 1)
             * self.avoidance.scan_spacing
         )
-        s = np.clip(s0 + direction * steps, 0.0, self.trajectory.length)
-        # drop the repeats once the scan hits an end of the trajectory
-        last = int(np.argmax(s == (self.trajectory.length if direction > 0 else 0.0)))
-        if (direction > 0 and s[-1] >= self.trajectory.length) or (direction < 0 and s[-1] <= 0.0):
-            s = s[: last + 1]
-        pos = np.stack([np.interp(s, self._s, self._pos[:, k]) for k in range(3)], axis=1)
+        return self._ahead(index, direction, steps, 0)
+
+    def _ahead(
+        self, index: float, direction: int, steps: NDArray[np.floating[Any]], extra: int
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`points_ahead` with ``extra`` spare rows after the positions (one batch query)."""
+        s0 = self.trajectory.arc_length_at(index)
+        end = self.trajectory.length if direction > 0 else 0.0
+        room = end - s0 if direction > 0 else s0
+        # the points before the end of the trajectory, then the end itself once
+        count = int(np.searchsorted(steps, room, side="left"))
+        s: FloatArray = np.empty(min(count + 1, len(steps)))
+        np.multiply(steps[: len(s)], direction, out=s)
+        s += s0
+        if count < len(steps):
+            s[count] = end
+        pos = np.empty((len(s) + extra, 3))
+        for k in range(3):
+            pos[: len(s), k] = np.interp(s, self._s, self._columns[k])
         idx = np.interp(s, self._s, self._idx)
         if len(idx):
             idx[0] = index
@@ -131,12 +150,13 @@ class PathScanner:
     def scan(self, index: float, direction: int, field: DistanceField, mav_position: FloatArray) -> PathScan:
         """Closest obstacle along the path in ``direction`` from ``index`` (section III)."""
         av = self.avoidance
-        s, idx, pos = self.points_ahead(index, direction)
-        query = np.vstack([pos, np.asarray(mav_position, dtype=float)[None, :]])
+        # one batched field query per step: the points ahead and the MAV
+        s, idx, query = self._ahead(index, direction, self._steps, 1)
+        query[-1] = mav_position
         dist, nearest = field.query(query)
         clearance = float(dist[-1])
-        dist, nearest = dist[:-1], nearest[:-1]
-        m = ellipsoid_norm_sq(nearest - pos, av.desired_distance, av.vertical_ratio)
+        nearest = nearest[:-1]
+        m = ellipsoid_norm_sq(nearest - query[:-1], av.desired_distance, av.vertical_ratio)
         hit = collision_ahead(m)
         hits = np.flatnonzero(hit)
         if hits.size == 0:
@@ -158,7 +178,7 @@ class PathScanner:
             index=float(idx[k]),
             path_distance=float(abs(s[k] - s[0])),
             obstacle=obstacle.copy(),
-            mav_distance=float(np.linalg.norm(obstacle - mav_position)),
+            mav_distance=math.dist(obstacle, mav_position),
             clearance=clearance,
             free_index=float(idx[max(k - 1, 0)]),
         )

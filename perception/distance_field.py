@@ -7,6 +7,8 @@ the exact geometry). Implements :class:`mpc_teleop.field.DistanceField`.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import distance_transform_edt
@@ -45,8 +47,10 @@ class GridDistanceField(DistanceField):
             _, idx = distance_transform_edt(~occ, return_distances=True, return_indices=True)
             # nearest occupied voxel centre for every voxel, as int16 to keep memory low
             self._nearest = np.moveaxis(idx, 0, -1).astype(np.int16 if max(occ.shape) < 32767 else np.int32)
+            self._nearest_flat = np.ascontiguousarray(self._nearest.reshape(-1, 3))
         else:
             self._nearest = None
+        self._centre0 = self.origin + 0.5 * self.resolution
 
     @property
     def stamp(self) -> float:
@@ -69,18 +73,26 @@ class GridDistanceField(DistanceField):
         return self.origin + (np.asarray(ijk, dtype=float) + 0.5) * self.resolution
 
     def query(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
-        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim == 1:
+            pts = pts[None, :]
         if self._nearest is None:
             return np.full(len(pts), np.inf), np.full((len(pts), 3), np.nan)
-        ijk = self.voxel_of(pts)
-        near = self._nearest[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
-        centre = self.centre_of(near)
+        # voxel of each point (clamped), then its nearest occupied voxel's centre: few numpy calls,
+        # the controller queries ~120 points per step
+        ijk = ((pts - self.origin) * (1.0 / self.resolution)).astype(np.intp)  # floor once clamped at 0
+        flat = np.ravel_multi_index(ijk.T, self.occupied.shape, mode="clip")
+        centre = self._nearest_flat[flat] * self.resolution + self._centre0
         off = centre - pts
-        d = np.linalg.norm(off, axis=1)
+        d = off * off
+        d = np.sqrt(d.sum(axis=1))
         half = 0.5 * self.resolution
-        unit = off / np.maximum(d, 1e-12)[:, None]
-        dist = np.maximum(d - half, 0.0)
-        surface = np.where((d > half)[:, None], pts + unit * dist[:, None], centre)
-        finite = np.all(np.isfinite(pts), axis=1)
-        dist = np.where(finite, dist, 0.0)  # a non-finite query point is treated as touching an obstacle
+        dist = d - half
+        inside = ~(dist > 0.0)  # in the obstacle's voxel (or a non-finite point)
+        np.maximum(dist, 0.0, out=dist)
+        surface = pts + off * (dist / np.maximum(d, 1e-12))[:, None]
+        if inside.any():
+            surface[inside] = centre[inside]
+            if not math.isfinite(float(pts.sum())):  # a non-finite point is treated as touching an obstacle
+                dist[~np.isfinite(pts).all(axis=1)] = 0.0
         return dist, surface
