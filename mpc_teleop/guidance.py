@@ -8,6 +8,8 @@ pitch that point the body z axis along u + g e3 at the current yaw.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -44,10 +46,11 @@ def pd_feedforward(
 def saturate_acceleration(u: FloatArray, gains: GuidanceParams) -> FloatArray:
     """Bound the horizontal norm and the vertical component, keeping the horizontal direction."""
     out = np.array(u, dtype=float)
-    h = float(np.hypot(out[0], out[1]))
+    x, y, z = out.tolist()
+    h = math.hypot(x, y)
     if h > gains.max_horizontal_acceleration:
         out[:2] *= gains.max_horizontal_acceleration / h
-    out[2] = float(np.clip(out[2], -gains.max_vertical_acceleration, gains.max_vertical_acceleration))
+    out[2] = min(max(z, -gains.max_vertical_acceleration), gains.max_vertical_acceleration)
     return out
 
 
@@ -60,15 +63,13 @@ def acceleration_to_attitude(
     bounded by ``max_thrust``. Rotating f into the yaw frame, f' = Rz(-yaw) f, gives
     pitch = atan2(f'_x, f'_z) and roll = atan2(-f'_y, sqrt(f'_x^2 + f'_z^2)).
     """
-    f = np.asarray(u, dtype=float) + np.array([0.0, 0.0, vehicle.gravity])
-    f[2] = max(f[2], 0.1 * vehicle.gravity)  # never command a free fall or an inverted attitude
-    c, s = np.cos(yaw), np.sin(yaw)
-    fx = c * f[0] + s * f[1]
-    fy = -s * f[0] + c * f[1]
-    fz = f[2]
-    pitch = float(np.arctan2(fx, fz))
-    roll = float(np.arctan2(-fy, np.hypot(fx, fz)))
-    pitch = float(np.clip(pitch, -gains.max_tilt, gains.max_tilt))
-    roll = float(np.clip(roll, -gains.max_tilt, gains.max_tilt))
-    thrust = min(vehicle.mass * float(np.linalg.norm(f)), vehicle.max_thrust)
+    ux, uy, uz = (float(x) for x in u)
+    fz = max(uz + vehicle.gravity, 0.1 * vehicle.gravity)  # never a free fall or an inverted attitude
+    c, s = math.cos(yaw), math.sin(yaw)
+    fx = c * ux + s * uy
+    fy = -s * ux + c * uy
+    tilt = gains.max_tilt
+    pitch = min(max(math.atan2(fx, fz), -tilt), tilt)
+    roll = min(max(math.atan2(-fy, math.hypot(fx, fz)), -tilt), tilt)
+    thrust = min(vehicle.mass * math.sqrt(ux * ux + uy * uy + fz * fz), vehicle.max_thrust)
     return thrust, roll, pitch
