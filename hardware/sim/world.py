@@ -8,6 +8,7 @@ EDT (:class:`perception.distance_field.GridDistanceField`), like the on-board ma
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -79,12 +80,38 @@ class World:
     name: str = "world"
     unforeseen: tuple[str, ...] = field(default=())  # names of obstacles the mission does not expect
 
+    @cached_property
+    def _arrays(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The obstacles as arrays: box centres and half extents (B, 3), cylinder axes and radii
+        (C, 3: x, y, radius) and their vertical centres and half heights (C, 2), m."""
+        boxes = [o for o in self.obstacles if isinstance(o, Box)]
+        cyls = [o for o in self.obstacles if isinstance(o, Cylinder)]
+        lo = np.array([b.lo for b in boxes], dtype=float).reshape(-1, 3)
+        hi = np.array([b.hi for b in boxes], dtype=float).reshape(-1, 3)
+        axes = np.array([(c.x, c.y, c.radius) for c in cyls], dtype=float).reshape(-1, 3)
+        zs = np.array([((c.z0 + c.z1) / 2, (c.z1 - c.z0) / 2) for c in cyls], dtype=float).reshape(-1, 2)
+        return (lo + hi) / 2, (hi - lo) / 2, axes, zs
+
     def signed_distance(self, points: ArrayLike) -> FloatArray:
-        """Exact distance from each point to the closest obstacle surface (negative inside), m."""
+        """Exact distance from each point to the closest obstacle surface (negative inside), m.
+
+        All obstacles at once (the same formulas as :meth:`Box.signed_distance` and
+        :meth:`Cylinder.signed_distance`, broadcast over (points, obstacles))."""
         p = np.atleast_2d(np.asarray(points, dtype=float))
         if not self.obstacles:
             return np.full(len(p), np.inf)
-        return np.min(np.stack([o.signed_distance(p) for o in self.obstacles]), axis=0)
+        centre, half, axes, zs = self._arrays
+        best = np.full(len(p), np.inf)
+        if len(centre):
+            q = np.abs(p[:, None, :] - centre[None]) - half[None]
+            d = np.sqrt(np.sum(np.maximum(q, 0.0) ** 2, axis=-1)) + np.minimum(np.max(q, axis=-1), 0.0)
+            best = np.min(d, axis=1)
+        if len(axes):
+            r = np.hypot(p[:, 0, None] - axes[None, :, 0], p[:, 1, None] - axes[None, :, 1]) - axes[None, :, 2]
+            h = np.abs(p[:, 2, None] - zs[None, :, 0]) - zs[None, :, 1]
+            d = np.hypot(np.maximum(r, 0.0), np.maximum(h, 0.0)) + np.minimum(np.maximum(r, h), 0.0)
+            best = np.minimum(best, np.min(d, axis=1))
+        return best
 
     def rasterize(
         self, resolution: float, region: tuple[ArrayLike, ArrayLike] | None = None
@@ -92,15 +119,36 @@ class World:
         """Occupancy grid: a voxel is occupied when its centre lies inside an obstacle. With the
         field's half-voxel surface offset this places surfaces within +-half a voxel of the truth,
         unbiased; an obstacle thinner than a voxel may fall between centres (the worlds here are
-        built of nothing thinner than 0.3 m). Returns (occupied, origin)."""
+        built of nothing thinner than 0.3 m). Returns (occupied, origin).
+
+        The test is separable: a box is the product of three intervals along the grid's axes, a
+        vertical cylinder a disc in (x, y) times an interval in z; each is written into its own
+        sub-block of the grid (the same per-axis tests as ``signed_distance(centre) <= 0``)."""
         lo, hi = (np.asarray(x, dtype=float) for x in (region or self.bounds))
         shape = np.maximum(np.ceil((hi - lo) / resolution).astype(int), 1)
         axes = [lo[k] + (np.arange(shape[k]) + 0.5) * resolution for k in range(3)]
         occ = np.zeros(shape, dtype=bool)
-        gx, gy = np.meshgrid(axes[0], axes[1], indexing="ij")
-        for k, z in enumerate(axes[2]):
-            pts = np.stack([gx, gy, np.full_like(gx, z)], axis=-1).reshape(-1, 3)
-            occ[:, :, k] = (self.signed_distance(pts) <= 0.0).reshape(shape[0], shape[1])
+
+        def span(k: int, inside: NDArray[np.bool_]) -> slice | None:
+            idx = np.flatnonzero(inside)
+            return slice(int(idx[0]), int(idx[-1]) + 1) if idx.size else None
+
+        for o in self.obstacles:
+            if isinstance(o, Box):
+                c = (np.asarray(o.lo) + np.asarray(o.hi)) / 2
+                e = (np.asarray(o.hi) - np.asarray(o.lo)) / 2
+                spans = [span(k, np.abs(axes[k] - c[k]) - e[k] <= 0.0) for k in range(3)]
+                if all(sl is not None for sl in spans):
+                    occ[spans[0], spans[1], spans[2]] = True
+            else:
+                sx = span(0, np.abs(axes[0] - o.x) - o.radius <= 0.0)
+                sy = span(1, np.abs(axes[1] - o.y) - o.radius <= 0.0)
+                zc, ze = (o.z0 + o.z1) / 2, (o.z1 - o.z0) / 2
+                sz = span(2, np.abs(axes[2] - zc) - ze <= 0.0)
+                if sx is None or sy is None or sz is None:
+                    continue
+                disc = np.hypot(axes[0][sx, None] - o.x, axes[1][None, sy] - o.y) - o.radius <= 0.0
+                occ[sx, sy, sz] |= disc[:, :, None]
         return occ, lo
 
     def distance_field(
