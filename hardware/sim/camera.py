@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -214,14 +215,42 @@ def _corners(o: Box | Cylinder) -> FloatArray:
 
 class _Texture:
     """Band-limited 3-D value noise fixed to the world (a periodic random lattice, trilinear with
-    smoothstep weights, three octaves faded out where they would alias)."""
+    smoothstep weights, three octaves faded out where they would alias).
+
+    Each octave's lattice is stored padded by one period-wrapped layer along x and y, with the two
+    values along z of every cell packed side by side: the 8 corners of a cell are then 4 gathers at
+    fixed offsets, with no wrap-around arithmetic per point.
+    """
 
     def __init__(self, scale: float, seed: int, size: int = 32, octaves: int = 3) -> None:
         rng = np.random.default_rng(seed)
-        self.tables = [rng.random(size**3, dtype=np.float32) for _ in range(octaves)]
+        tables = [rng.random(size**3, dtype=np.float32).reshape(size, size, size) for _ in range(octaves)]
         # incommensurate octave ratios keep the lattice's period from showing
         self.scales = [scale * 2.9**k for k in range(octaves)]
         self.size = size
+        wrap = np.arange(size + 1) % size
+        self.pairs = []
+        for t in tables:
+            padded = t[np.ix_(wrap, wrap, wrap)]  # (S+1)^3, periodic
+            pair = np.stack([padded[:, :, :-1], padded[:, :, 1:]], axis=-1)  # (S+1, S+1, S, 2)
+            self.pairs.append(np.ascontiguousarray(pair).view(np.float64).reshape(-1))
+
+    def _axis(
+        self, c: NDArray[np.float32], live: NDArray[np.intp], full: bool, s: float, stride: int
+    ) -> tuple[NDArray[np.int32], NDArray[np.float32]]:
+        """Along one axis: the lattice cell (times its flat stride) and the smoothstep weight."""
+        q = (c if full else c[live]) * np.float32(1.0 / s)
+        base = np.floor(q)
+        q -= base
+        g = q * q
+        q *= -2.0
+        q += 3.0
+        q *= g  # smoothstep keeps the interpolated texture C1
+        i = base.astype(np.int32)
+        i &= self.size - 1
+        if stride != 1:
+            i *= stride
+        return i, q
 
     def __call__(
         self, x: NDArray[np.float32], y: NDArray[np.float32], z: NDArray[np.float32], footprint: FloatArray
@@ -231,9 +260,9 @@ class _Texture:
         total = np.zeros(n, dtype=np.float32)
         weight_sum = np.zeros(n, dtype=np.float32)
         S = self.size
-        m = S - 1
+        step_y, step_x = S, (S + 1) * S  # flat offsets of the next cell along y and x
         fp = np.maximum(footprint, 1e-9).astype(np.float32)
-        for table, s in zip(self.tables, self.scales, strict=True):
+        for pairs, s in zip(self.pairs, self.scales, strict=True):
             # octaves finer than ~2 px alias: fade them out (a cheap mip-mapping)
             w = np.float32(s / 2.0) / fp
             w -= 1.0
@@ -242,40 +271,71 @@ class _Texture:
             if live.size == 0:
                 continue
             full = live.size == n
-            cells = []
-            weights = []
-            for c in (x, y, z):
-                q = (c if full else c[live]) * np.float32(1.0 / s)
-                base = np.floor(q)
-                f = q - base
-                f *= f * (3 - 2 * f)  # smoothstep keeps the interpolated texture C1
-                cells.append(base.astype(np.int32) & m)
-                weights.append(f)
-            fx, fy, fz = weights
-            ix, iy, iz = cells
-            # the 8 corners: flat index of the cell's lowest corner plus the wrapped steps along x, y, z
-            index = (ix * S + iy) * S + iz
-            x1 = (((ix + 1) & m) - ix) * (S * S)
-            y1 = (((iy + 1) & m) - iy) * S
-            z1 = ((iz + 1) & m) - iz
-            v = np.zeros(live.size, dtype=np.float32)
-            for dx, gx in ((0, 1 - fx), (x1, fx)):
-                for dy, gy in ((0, 1 - fy), (y1, fy)):
-                    ab = index + dx + dy
-                    lo = table[ab]
-                    lo += fz * (table[ab + z1] - lo)
-                    lo *= gx * gy
-                    v += lo
+            ix, fx = self._axis(x, live, full, s, step_x)
+            iy, fy = self._axis(y, live, full, s, step_y)
+            index, fz = self._axis(z, live, full, s, 1)
+            index += ix
+            index += iy
+            corners = []
+            for offset in (0, step_y, step_x, step_x + step_y):
+                zz = pairs[index + offset if offset else index].view(np.float32)
+                lo = zz[0::2]
+                corners.append(lo + fz * (zz[1::2] - lo))  # along z
+            v0 = corners[0] + fy * (corners[1] - corners[0])  # along y, at x and x + 1
+            v1 = corners[2] + fy * (corners[3] - corners[2])
+            v = v0 + fx * (v1 - v0)  # along x
             amp = w if full else w[live]
+            v *= amp
             if full:
-                total += amp * v
+                total += v
                 weight_sum += amp
             else:
-                total[live] += amp * v
+                total[live] += v
                 weight_sum[live] += amp
         return np.where(weight_sum > 0, total / np.maximum(weight_sum, 1e-9), np.float32(0.5)).astype(
             np.float32, copy=False
         )
+
+
+@dataclass(frozen=True)
+class CameraRays:
+    """The rig's pixel rays in the camera frame, r = (x, y, 1) (unit optical-axis component), kept
+    as contiguous columns: strided (N, 3) arithmetic costs several times more in numpy.
+
+    Attributes:
+        x: (N,) ``(u - cx) / f`` of every pixel, row-major.
+        y: (N,) ``(v - cy) / f``.
+        x32: ``x`` as float32.
+        y32: ``y`` as float32.
+    """
+
+    x: FloatArray
+    y: FloatArray
+    x32: NDArray[np.float32]
+    y32: NDArray[np.float32]
+
+    @classmethod
+    def of(cls, rig: StereoRig) -> CameraRays:
+        K = rig.K
+        u, v = np.meshgrid(np.arange(rig.width, dtype=float), np.arange(rig.height, dtype=float))
+        x = ((u - K[0, 2]) / K[0, 0]).ravel()
+        y = ((v - K[1, 2]) / K[1, 1]).ravel()
+        return cls(x, y, x.astype(np.float32), y.astype(np.float32))
+
+    def xyz(self) -> FloatArray:
+        """(N, 3) rays."""
+        return np.stack([self.x, self.y, np.ones_like(self.x)], axis=-1)
+
+    def world(self, R: FloatArray, out: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
+        """(N, 3) float32 ray directions ``R r`` (the camera's rotation R, camera to world)."""
+        R32 = R.astype(np.float32)
+        out = np.empty((len(self.x), 3), dtype=np.float32) if out is None else out
+        for k in range(3):
+            col = self.x32 * R32[k, 0]
+            col += self.y32 * R32[k, 1]
+            col += R32[k, 2]
+            out[:, k] = col
+        return out
 
 
 @dataclass(frozen=True)
@@ -322,10 +382,10 @@ class NumpyCaster:
             return self._all_pixels
         return (np.arange(v0, v1 + 1)[:, None] * r.width + np.arange(u0, u1 + 1)[None, :]).ravel()
 
-    def cast(self, T_wc: FloatArray, rays_cam: FloatArray, light: FloatArray) -> Hits:
-        """Cast the camera-frame rays ``rays_cam`` (N, 3) from pose ``T_wc``."""
+    def cast(self, T_wc: FloatArray, rays: CameraRays, light: FloatArray) -> Hits:
+        """Cast the camera-frame ``rays`` from pose ``T_wc``."""
         origin = T_wc[:3, 3]
-        dirs = _rotate(rays_cam, T_wc[:3, :3])
+        dirs = _rotate(rays.xyz(), T_wc[:3, :3])
         with np.errstate(divide="ignore"):
             inv = 1.0 / dirs
         n = len(dirs)
@@ -459,33 +519,34 @@ class EmbreeCaster:
         self.scene = rtcore_scene.EmbreeScene()
         if len(self.mesh.vertices):
             TriangleMesh(self.scene, self.mesh.vertices)
-        self._origins = np.empty((0, 3), dtype=np.float32)
 
-    def cast(self, T_wc: FloatArray, rays_cam: FloatArray, light: FloatArray) -> Hits:
-        """Cast the camera-frame rays ``rays_cam`` (N, 3, unit z) from pose ``T_wc``."""
+    def cast(self, T_wc: FloatArray, rays: CameraRays, light: FloatArray) -> Hits:
+        """Cast the camera-frame ``rays`` from pose ``T_wc``."""
         mesh = self.mesh
-        n = len(rays_cam)
+        n = len(rays.x)
         if not len(mesh.vertices):
             return Hits(np.full(n, np.inf), np.full(n, -1, dtype=np.intp), np.zeros(n, dtype=np.float32))
         origin, R = T_wc[:3, 3], T_wc[:3, :3]
-        if len(self._origins) != n:
-            self._origins = np.empty((n, 3), dtype=np.float32)
-        self._origins[:] = origin
-        dirs = _rotate(rays_cam, R).astype(np.float32)
-        prim = self.scene.run(self._origins, dirs).astype(np.intp)
+        # fresh buffers: the two images of a pair are cast from two threads
+        origins = np.empty((n, 3), dtype=np.float32)
+        origins[:] = origin
+        prim = self.scene.run(origins, rays.world(R)).astype(np.intp)
         # per-triangle terms, with one extra row standing for "no hit" (index -1)
         n_cam = mesh.normal @ R  # triangle normals in the camera frame
         num = np.append(mesh.offset - mesh.normal @ origin, np.inf)
         a, b, c = (np.append(n_cam[:, k], 1.0) for k in range(3))
-        owner = np.append(mesh.owner, -1)[prim]
-        lam = np.append(np.abs(mesh.normal @ light), 0.0).astype(np.float32)[prim]
+        owner = np.take(np.append(mesh.owner, -1), prim)
+        lam = np.take(np.append(np.abs(mesh.normal @ light), 0.0).astype(np.float32), prim)
         # exact plane hit in float64: n . (o + t R r) = offset, with r = (x, y, 1) the camera ray
+        den = np.take(a, prim) * rays.x
+        den += np.take(b, prim) * rays.y
+        den += np.take(c, prim)
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = num[prim] / (a[prim] * rays_cam[:, 0] + b[prim] * rays_cam[:, 1] + c[prim])
-        side = np.flatnonzero(np.append(mesh.cylinder, -1)[prim] >= 0)
+            t = np.take(num, prim) / den
+        side = np.flatnonzero(np.take(np.append(mesh.cylinder, -1), prim) >= 0)
         if side.size:
             cx, cy, r = mesh.cylinders[mesh.cylinder[prim[side]]].T
-            d = _rotate(rays_cam[side], R)
+            d = _rotate(np.stack([rays.x[side], rays.y[side], np.ones(side.size)], axis=-1), R)
             ox, oy = origin[0] - cx, origin[1] - cy
             dx, dy = d[:, 0], d[:, 1]
             qa = dx * dx + dy * dy
@@ -519,30 +580,36 @@ class StereoCamera:
         rig: the stereo geometry and image model.
         seed: seed of the texture and the image noise.
         backend: the ray caster: ``"embree"`` (Intel Embree over the world's mesh, the default) or
-            ``"numpy"`` (the reference, exact on the primitives, 20-50 times slower).
+            ``"numpy"`` (the reference, exact on the primitives, several times slower).
+        parallel: render the right image in a worker thread while this one renders the left (the
+            engine and numpy's array operations release the GIL, so the pair takes about one image's
+            time on two free cores).
     """
 
     def __init__(
-        self, world: World, rig: StereoRig | None = None, seed: int = 0, backend: str = "embree"
+        self,
+        world: World,
+        rig: StereoRig | None = None,
+        seed: int = 0,
+        backend: str = "embree",
+        parallel: bool = True,
     ) -> None:
         if backend not in BACKENDS:
             raise CameraError(f"unknown ray-casting backend '{backend}' (available: {', '.join(BACKENDS)})")
         self.world = world
         self.rig = rig or StereoRig()
         self.backend = backend
-        self.rng = np.random.default_rng(seed)
+        # one noise stream per camera, so the two images can be drawn in parallel, reproducibly
+        self._rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2)]
+        self.parallel = parallel
+        self._pool: ThreadPoolExecutor | None = None
         self.texture = _Texture(self.rig.texture_scale, seed)
         r = self.rig
-        u, v = np.meshgrid(np.arange(r.width, dtype=float), np.arange(r.height, dtype=float))
-        K = r.K
-        self._rays_cam = np.stack(
-            [(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1
-        ).reshape(-1, 3)
+        self.rays = CameraRays.of(r)
         self._albedo = np.array(
             [0.6 + 0.4 * (zlib.crc32(o.name.encode()) % 997) / 997.0 for o in world.obstacles]
         )
         self._albedo32 = self._albedo.astype(np.float32)
-        self._rays_cam32 = self._rays_cam.astype(np.float32)
         self._light = np.array([0.3, 0.5, 0.81]) / np.linalg.norm([0.3, 0.5, 0.81])
         self.caster: EmbreeCaster | NumpyCaster = (
             EmbreeCaster(world, self.rig) if backend == "embree" else NumpyCaster(world, self.rig)
@@ -565,22 +632,23 @@ class StereoCamera:
             out.append(T)
         return out[0], out[1]
 
-    def _image(self, T_wc: FloatArray) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+    def _image(
+        self, T_wc: FloatArray, rng: np.random.Generator
+    ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
         r = self.rig
-        hits = self.caster.cast(T_wc, self._rays_cam, self._light)
+        hits = self.caster.cast(T_wc, self.rays, self._light)
         depth = hits.t
         hit = hits.owner >= 0
         everywhere = bool(hit.all())
         idx = None if everywhere else np.flatnonzero(hit)
         d = depth if idx is None else depth[idx]
-        rays = self._rays_cam32 if idx is None else self._rays_cam32[idx]
+        rx = self.rays.x32 if idx is None else self.rays.x32[idx]
+        ry = self.rays.y32 if idx is None else self.rays.y32[idx]
         # hit points in float32 (the texture lattice needs ~1e-4 of a 4 cm cell)
         R = T_wc[:3, :3].astype(np.float32)
         d32 = d.astype(np.float32)
-        o = T_wc[:3, 3]
-        x, y, z = (
-            np.float32(o[k]) + d32 * (R[k, 0] * rays[:, 0] + R[k, 1] * rays[:, 1] + R[k, 2]) for k in range(3)
-        )
+        o = T_wc[:3, 3].astype(np.float32)
+        x, y, z = (o[k] + d32 * (R[k, 0] * rx + R[k, 1] * ry + R[k, 2]) for k in range(3))
         tex = self.texture(x, y, z, d * (1.0 / r.focal))
         own = hits.owner if idx is None else hits.owner[idx]
         lam = hits.lambert if idx is None else hits.lambert[idx]
@@ -593,7 +661,7 @@ class StereoCamera:
             grey = np.zeros(len(depth), dtype=np.float32)
             grey[idx] = shade
         if r.noise_std > 0:
-            grey += np.float32(r.noise_std) * self.rng.standard_normal(len(grey), dtype=np.float32)
+            grey += np.float32(r.noise_std) * rng.standard_normal(len(grey), dtype=np.float32)
         np.clip(grey, 0.0, 255.0, out=grey)
         img = np.rint(grey, out=grey).astype(np.uint8).reshape(r.height, r.width)
         return img, depth.astype(np.float32).reshape(r.height, r.width)
@@ -603,8 +671,15 @@ class StereoCamera:
     ) -> StereoFrame:
         """The stereo pair seen from a body pose (world ENU position, m; ZYX Euler angles, rad)."""
         T_left, T_right = self.poses(position, yaw, pitch, roll)
-        left, depth = self._image(T_left)
-        right, _ = self._image(T_right)
+        if self.parallel:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(1, thread_name_prefix="stereo-render")
+            job = self._pool.submit(self._image, T_right, self._rngs[1])
+            left, depth = self._image(T_left, self._rngs[0])
+            right, _ = job.result()
+        else:
+            left, depth = self._image(T_left, self._rngs[0])
+            right, _ = self._image(T_right, self._rngs[1])
         return StereoFrame(left, right, depth, self.rig.K, self.rig.baseline, T_left, float(time))
 
     def calibration(self) -> StereoCalibration:

@@ -144,8 +144,8 @@ def test_engine_depth_matches_the_reference_caster() -> None:
     pillar = [k for k, o in enumerate(warehouse().obstacles) if o.name == "pillar"][0]
     for pos, yaw, pitch, roll in WALL_POSES:
         T, _ = engine.poses(pos, yaw, pitch, roll)
-        a = engine.caster.cast(T, engine._rays_cam, engine._light)
-        b = reference.caster.cast(T, reference._rays_cam, reference._light)
+        a = engine.caster.cast(T, engine.rays, engine._light)
+        b = reference.caster.cast(T, reference.rays, reference._light)
         same = a.owner == b.owner
         # the two disagree on what is hit only along the cylinder's silhouette (a sub-mm sliver)
         assert same.mean() > 0.998
@@ -155,9 +155,9 @@ def test_engine_depth_matches_the_reference_caster() -> None:
         assert np.allclose(a.lambert[same], b.lambert[same], atol=1e-5)
     # the pillar (r = 0.4 m) seen from 5 m: every hit back-projects onto the true cylinder
     T, _ = engine.poses(WALL_POSES[2][0], WALL_POSES[2][1])
-    hit = engine.caster.cast(T, engine._rays_cam, engine._light)
+    hit = engine.caster.cast(T, engine.rays, engine._light)
     on = hit.owner == pillar
-    p = T[:3, 3] + (engine._rays_cam[on] @ T[:3, :3].T) * hit.t[on, None]
+    p = T[:3, 3] + (engine.rays.xyz()[on] @ T[:3, :3].T) * hit.t[on, None]
     assert on.sum() > 100 and np.all((hit.t[on] > 4.9) & (hit.t[on] < 5.3))
     assert np.abs(np.hypot(p[:, 0] - 19.0, p[:, 1] - 32.0) - 0.4).max() < 1e-6
 
