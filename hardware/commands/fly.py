@@ -21,7 +21,11 @@ HELP = "fly the trajectory through a PX4/ArduPilot autopilot over MAVLink (onboa
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect", default="udpout:127.0.0.1:14540", help="autopilot link (pymavlink URL)")
+    p.add_argument(
+        "--connect",
+        default="udpin:127.0.0.1:14540",
+        help="autopilot link (pymavlink URL; default %(default)s: PX4 sends to 14540, the runner listens)",
+    )
     p.add_argument(
         "--autopilot", choices=("px4", "ardupilot"), default="px4", help="which autopilot (default px4)"
     )

@@ -18,15 +18,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--world", default="wall", help=f"scenario whose world and start to use: {', '.join(SCENARIOS)}"
     )
-    p.add_argument("--onboard", default="udpin:127.0.0.1:14540", help="link to the onboard runner")
-    p.add_argument("--gcs", default="udpin:127.0.0.1:14550", help="link to the ground station ('none': off)")
+    p.add_argument(
+        "--onboard",
+        default="udpout:127.0.0.1:14540",
+        help="link to the onboard runner or offboard SDK; as PX4, it sends to 14540 (default %(default)s)",
+    )
+    p.add_argument(
+        "--gcs",
+        default="udpout:127.0.0.1:14550",
+        help="link to the ground station, as PX4 sends to 14550 ('none': off; default %(default)s)",
+    )
     p.add_argument(
         "--lockstep", action="store_true", help="one plant step per setpoint (faster than real time)"
     )
     p.add_argument("--hover-thrust", type=float, default=0.5, help="normalised hover thrust (default 0.5)")
     p.add_argument("--attitude-hz", type=float, default=100.0, help="ATTITUDE_QUATERNION rate (default 100)")
     p.add_argument("--position-hz", type=float, default=50.0, help="LOCAL_POSITION_NED rate (default 50)")
-    p.add_argument("--offboard-loss", choices=("hold", "land"), default="hold", help="after COM_OF_LOSS_T")
+    p.add_argument(
+        "--offboard-loss", choices=("hold", "land", "rtl"), default="hold", help="after COM_OF_LOSS_T"
+    )
     p.add_argument("--offboard-loss-timeout", type=float, default=1.0, help="COM_OF_LOSS_T, s (default 1)")
     p.add_argument("--duration", type=float, default=None, help="stop after this simulated time, s")
     p.add_argument(

@@ -4,13 +4,16 @@ pymavlink chooses its wire protocol when ``mavutil`` is first imported: MAVLink 
 environment holds ``MAVLINK20=1``, and MAVLink 1 cannot sign. :func:`mavutil` sets the variable before
 the import and refuses to go on if pymavlink was already imported as MAVLink 1.
 
-UDP: ``udpin:HOST:PORT`` binds and learns its peer from the first datagram it receives (what it sends
-before is dropped); ``udpout:HOST:PORT`` sends first, so the ``udpout`` side must speak first (its
-heartbeat does).
+UDP: ``udpin:HOST:PORT`` binds and sends to the peers it has heard (what it sends before is dropped);
+``udpout:HOST:PORT`` sends first, so the ``udpout`` side must speak first (its heartbeat does).
+A ``udpin`` link admits a sender as a peer (one that then receives everything sent) only once a
+message from it has been accepted: with signing on, a correctly signed one; without signing, any
+well-formed MAVLink message. (pymavlink alone adds every sender of any datagram.)
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import select
 import sys
@@ -90,9 +93,35 @@ class Link:
         self.mavlink = mu.mavlink
         self.counters = LinkCounters(Counter())
         self.signing = signing
-        self._sig_seen = (0, 0)
+        self._sender: Any = None  # where the last datagram came from (udpin), until admitted
         if signing is not None:
             install(self.conn, signing)
+        if getattr(self.conn, "udp_server", False) and hasattr(self.conn, "clients"):
+            self.conn.recv = self._recv_unadmitted
+
+    def _recv_unadmitted(self, n: int | None = None) -> bytes | str:
+        """pymavlink's udpin receive, without adding the sender to its clients (see :meth:`poll`)."""
+        conn = self.conn
+        try:
+            data, self._sender = conn.port.recvfrom(65535)
+        except OSError as exc:
+            if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+                return ""
+            raise
+        return bytes(data)
+
+    def _admit(self, msg: Any) -> None:
+        if self._sender is None:
+            return
+        if self.signing is not None and not getattr(msg, "_signed", False):
+            return  # an unsigned message (even one allowed through) does not make a peer
+        self.conn.clients.add(self._sender)
+        self.conn.clients_last_alive[self._sender] = time.time()
+
+    @property
+    def peers(self) -> set[Any]:
+        """The addresses a ``udpin`` link sends to (empty for other links)."""
+        return set(getattr(self.conn, "clients", set()))
 
     def fileno(self) -> int | None:
         fd = getattr(self.conn, "fd", None)
@@ -134,6 +163,7 @@ class Link:
                     self.counters.malformed += 1
                 continue
             self.counters.received[kind] += 1
+            self._admit(msg)
             out.append(msg)
         return out
 

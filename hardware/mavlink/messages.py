@@ -34,17 +34,55 @@ MAV_STATE_STANDBY = 3
 MAV_STATE_ACTIVE = 4
 MAV_LANDED_STATE_ON_GROUND = 1
 MAV_LANDED_STATE_IN_AIR = 2
-MAV_RESULT_ACCEPTED = 0
+MAV_STATE_CRITICAL = 5
+MAV_STATE_EMERGENCY = 6
+MAV_LANDED_STATE_TAKEOFF = 3
+MAV_LANDED_STATE_LANDING = 4
+MAV_FRAME_LOCAL_NED = 1
+MAV_SEVERITY_CRITICAL = 2
+MAV_SEVERITY_WARNING = 4
+MAV_SEVERITY_INFO = 6
 
-CMD_ARM_DISARM = 400
-CMD_DO_SET_MODE = 176
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_TEMPORARILY_REJECTED = 1
+MAV_RESULT_DENIED = 2
+MAV_RESULT_UNSUPPORTED = 3
+MAV_RESULT_FAILED = 4
+
+CMD_NAV_RETURN_TO_LAUNCH = 20
 CMD_NAV_LAND = 21
-CMD_SET_MESSAGE_INTERVAL = 511
+CMD_NAV_TAKEOFF = 22
+CMD_DO_SET_MODE = 176
+CMD_ARM_DISARM = 400
+CMD_GET_HOME_POSITION = 410
 CMD_INJECT_FAILURE = 420
+CMD_GET_MESSAGE_INTERVAL = 510
+CMD_SET_MESSAGE_INTERVAL = 511
+CMD_REQUEST_MESSAGE = 512
+CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+#: COMPONENT_ARM_DISARM param2 that forces a disarm in the air
+FORCE_DISARM = 21196
 FAILURE_UNIT_SENSOR_VIO = 6
 FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL = 105
 FAILURE_TYPE_OK = 0
 FAILURE_TYPE_OFF = 1
+
+#: what an autopilot streams that the onboard runner reads nothing from
+AUTOPILOT_CHATTER = frozenset(
+    {
+        "STATUSTEXT",
+        "SYS_STATUS",
+        "TIMESYNC",
+        "PARAM_VALUE",
+        "ATTITUDE",
+        "BATTERY_STATUS",
+        "HOME_POSITION",
+        "GLOBAL_POSITION_INT",
+        "AUTOPILOT_VERSION",
+        "MESSAGE_INTERVAL",
+        "PING",
+    }
+)
 
 #: SET_ATTITUDE_TARGET type_mask bits (set = ignore)
 IGNORE_ROLL_RATE = 1
@@ -52,6 +90,15 @@ IGNORE_PITCH_RATE = 2
 IGNORE_YAW_RATE = 4
 IGNORE_THRUST = 64
 IGNORE_ATTITUDE = 128
+IGNORE_BODY_RATES = IGNORE_ROLL_RATE | IGNORE_PITCH_RATE | IGNORE_YAW_RATE
+
+#: SET_POSITION_TARGET_LOCAL_NED type_mask bits (set = ignore)
+POS_IGNORE_POSITION = 1 | 2 | 4
+POS_IGNORE_VELOCITY = 8 | 16 | 32
+POS_IGNORE_ACCELERATION = 64 | 128 | 256
+POS_FORCE = 512
+POS_IGNORE_YAW = 1024
+POS_IGNORE_YAW_RATE = 2048
 
 
 class Autopilot(StrEnum):
@@ -221,3 +268,28 @@ def decode_odometry(msg: object) -> tuple[Pose, Attitude] | None:
     vel, _ = convert(vector=v[3:])
     roll, pitch, yaw = mavlink_attitude(q)
     return Pose(t, p, vel), Attitude(t, roll, pitch, yaw)
+
+
+def body_rates_frd(
+    roll: float, pitch: float, roll_rate: float, pitch_rate: float, yaw_rate: float
+) -> tuple[float, float, float]:
+    """Body rates (p, q, r) in FRD, rad/s, of the controller's Euler angles and their rates (FLU,
+    R = Rz(yaw) Ry(pitch) Rx(roll)): omega_body = E(roll, pitch) (roll', pitch', yaw'), then FLU -> FRD
+    flips q and r."""
+    sr, cr = math.sin(roll), math.cos(roll)
+    sp, cp = math.sin(pitch), math.cos(pitch)
+    p = roll_rate - sp * yaw_rate
+    q = cr * pitch_rate + sr * cp * yaw_rate
+    r = -sr * pitch_rate + cr * cp * yaw_rate
+    return p, -q, -r
+
+
+def euler_rates_flu(
+    roll: float, pitch: float, p: float, q_frd: float, r_frd: float
+) -> tuple[float, float, float]:
+    """Inverse of :func:`body_rates_frd`: (roll', pitch', yaw') in rad/s of FRD body rates."""
+    q, r = -q_frd, -r_frd
+    sr, cr = math.sin(roll), math.cos(roll)
+    cp = max(math.cos(pitch), 1e-3)
+    tp = math.sin(pitch) / cp
+    return p + (q * sr + r * cr) * tp, q * cr - r * sr, (q * sr + r * cr) / cp

@@ -349,7 +349,7 @@ class OnboardRunner:
             self.landed_state = int(msg.landed_state)
         elif kind == "COMMAND_ACK":
             self._command_ack(int(msg.command), int(msg.result))
-        elif kind in ("STATUSTEXT", "SYS_STATUS", "TIMESYNC", "PARAM_VALUE"):
+        elif kind in m.AUTOPILOT_CHATTER:
             pass
         else:
             link.counters.unexpected += 1

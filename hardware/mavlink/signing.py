@@ -5,6 +5,12 @@ timestamp per stream that must increase, which stops replays. It does not encryp
 unsigned frames are refused (except those the configuration allows, e.g. RADIO_STATUS from a radio)
 and counted, as are frames with a wrong signature or an old timestamp.
 
+Frames are checked as the MAVLink C library does, and not as pymavlink 2.4 does: the hash first,
+then the stream's timestamp, which is stored only for a frame whose hash is good. pymavlink stores the
+timestamp before it compares the hash, so one forged frame (wrong key, a timestamp an hour ahead,
+claiming a genuine stream's link id, system and component) would make every later genuine frame of
+that stream look replayed; :func:`install` replaces that check on the connection.
+
 Key file: one line of 64 hexadecimal digits (the 32 bytes). :func:`key_from_passphrase` gives the
 SHA-256 of a passphrase, the convention of MAVProxy's ``signing setup`` and QGroundControl.
 """
@@ -12,8 +18,11 @@ SHA-256 of a passphrase, the convention of MAVProxy's ``signing setup`` and QGro
 from __future__ import annotations
 
 import hashlib
+import hmac
 import os
 import secrets
+import struct
+import types
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -90,6 +99,32 @@ def install(conn: Any, cfg: SigningConfig) -> None:
         return name in allowed
 
     conn.setup_signing(bytes(cfg.key), sign_outgoing=True, allow_unsigned_callback=allow, link_id=cfg.link_id)
+    mavlink.check_signature = types.MethodType(check_signature, mavlink)
+
+
+#: a new stream's first timestamp may be this far behind ours (10 us units: one minute), as in MAVLink
+NEW_STREAM_WINDOW = 6000 * 1000
+
+
+def check_signature(mav: Any, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+    """The signature check of a received MAVLink 2 frame (bound to a pymavlink ``MAVLink`` object):
+    the 48-bit SHA-256 signature over the key and the frame first; only a frame that passes has its
+    timestamp compared with its stream's (link id, system, component) and stored."""
+    s = mav.signing
+    expected = hashlib.sha256(bytes(s.secret_key) + bytes(msgbuf[:-6])).digest()[:6]
+    if not hmac.compare_digest(expected, bytes(msgbuf[-6:])):
+        return False
+    tlow, thigh = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
+    timestamp = tlow + (thigh << 32)
+    stream = (msgbuf[-13], src_system, src_component)
+    last = s.stream_timestamps.get(stream)
+    if last is not None and timestamp <= last:
+        return False  # replayed or out of order
+    if last is None and timestamp + NEW_STREAM_WINDOW < s.timestamp:
+        return False  # a new stream far in the past
+    s.stream_timestamps[stream] = timestamp
+    s.timestamp = max(s.timestamp, timestamp)
+    return True
 
 
 def signing_counts(conn: Any) -> dict[str, int]:

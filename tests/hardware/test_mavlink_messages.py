@@ -52,7 +52,7 @@ def test_autopilot_ignores_unexpected_and_invalid():
     try:
         ap = SimulatedAutopilot(warehouse(), [5.0, 6.3, 0.0], 0.0, link)
         q = [1.0, 0.0, 0.0, 0.0]
-        tx.send(lambda mav: mav.param_request_list_encode(1, 1))  # nothing this autopilot answers
+        tx.send(lambda mav: mav.mission_request_list_encode(1, 1))  # nothing this autopilot answers
         tx.send(lambda mav: mav.set_attitude_target_encode(0, 1, 1, 3, [math.nan, 0, 0, 0], 0, 0, 0, 0.5))
         tx.send(lambda mav: mav.set_attitude_target_encode(0, 1, 1, 3, [2.0, 0, 0, 0], 0, 0, 0, 0.5))
         tx.send(lambda mav: mav.set_attitude_target_encode(0, 1, 1, 3, q, 0, 0, 0, 1.7))
