@@ -28,10 +28,17 @@ class GridDistanceField(DistanceField):
         origin: world position of the grid's minimum corner, m.
         resolution: voxel edge, m.
         stamp: time of the data, s (inf: always fresh).
+        nearest: the EDT's nearest occupied voxel per voxel, (nx, ny, nz, 3) integer indices, as
+            :attr:`nearest` gives it (a cached field); computed when None.
     """
 
     def __init__(
-        self, occupied: NDArray[np.bool_], origin: FloatArray, resolution: float, stamp: float = np.inf
+        self,
+        occupied: NDArray[np.bool_],
+        origin: FloatArray,
+        resolution: float,
+        stamp: float = np.inf,
+        nearest: NDArray[np.integer] | None = None,
     ):
         occ = np.asarray(occupied, dtype=bool)
         if occ.ndim != 3 or min(occ.shape) < 1:
@@ -43,7 +50,13 @@ class GridDistanceField(DistanceField):
         self.resolution = float(resolution)
         self._stamp = float(stamp)
         self._has_obstacle = bool(occ.any())
-        if self._has_obstacle:
+        self._nearest: NDArray[np.integer] | None
+        if self._has_obstacle and nearest is not None:
+            if nearest.shape != (*occ.shape, 3):
+                raise MapError(f"nearest indices of shape {nearest.shape} for a grid of shape {occ.shape}")
+            self._nearest = nearest
+            self._nearest_flat = np.ascontiguousarray(self._nearest.reshape(-1, 3))
+        elif self._has_obstacle:
             _, idx = distance_transform_edt(~occ, return_distances=True, return_indices=True)
             # nearest occupied voxel centre for every voxel, as int16 to keep memory low
             self._nearest = np.moveaxis(idx, 0, -1).astype(np.int16 if max(occ.shape) < 32767 else np.int32)
@@ -59,6 +72,11 @@ class GridDistanceField(DistanceField):
     @stamp.setter
     def stamp(self, value: float) -> None:
         self._stamp = float(value)
+
+    @property
+    def nearest(self) -> NDArray[np.integer] | None:
+        """(nx, ny, nz, 3) indices of each voxel's nearest occupied voxel (None: no obstacle)."""
+        return self._nearest
 
     @property
     def shape(self) -> tuple[int, int, int]:

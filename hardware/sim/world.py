@@ -7,13 +7,17 @@ EDT (:class:`perception.distance_field.GridDistanceField`), like the on-board ma
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from functools import cached_property
+from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from perception.distance_field import GridDistanceField
+from perception.errors import MapError
 
 FloatArray = NDArray[np.float64]
 
@@ -107,7 +111,10 @@ class World:
             d = np.sqrt(np.sum(np.maximum(q, 0.0) ** 2, axis=-1)) + np.minimum(np.max(q, axis=-1), 0.0)
             best = np.min(d, axis=1)
         if len(axes):
-            r = np.hypot(p[:, 0, None] - axes[None, :, 0], p[:, 1, None] - axes[None, :, 1]) - axes[None, :, 2]
+            r = (
+                np.hypot(p[:, 0, None] - axes[None, :, 0], p[:, 1, None] - axes[None, :, 1])
+                - axes[None, :, 2]
+            )
             h = np.abs(p[:, 2, None] - zs[None, :, 0]) - zs[None, :, 1]
             d = np.hypot(np.maximum(r, 0.0), np.maximum(h, 0.0)) + np.minimum(np.maximum(r, h), 0.0)
             best = np.minimum(best, np.min(d, axis=1))
@@ -152,17 +159,70 @@ class World:
         return occ, lo
 
     def distance_field(
-        self, resolution: float = 0.1, region: tuple[ArrayLike, ArrayLike] | None = None
+        self,
+        resolution: float = 0.1,
+        region: tuple[ArrayLike, ArrayLike] | None = None,
+        cache: Path | Literal["default"] | None = "default",
     ) -> GridDistanceField:
-        """The voxel map of this world and its EDT."""
+        """The voxel map of this world and its EDT.
+
+        Args:
+            resolution: voxel edge, m.
+            region: (lo, hi) corners of the mapped volume, m (default: the world's bounds).
+            cache: a directory keeping the EDTs already computed, keyed by the occupancy grid, its
+                placement and the EDT's code; "default": :func:`field_cache`; None: computed every
+                time. A start-up of ``mpc-teleop sim`` is then the rasterisation (milliseconds) and
+                one file read instead of the EDT (0.6 s of CPU for the wall mission's 2.1 M voxels).
+        """
         occ, origin = self.rasterize(resolution, region)
-        return GridDistanceField(occ, origin, resolution)
+        if cache == "default":
+            cache = field_cache()
+        if cache is None:
+            return GridDistanceField(occ, origin, resolution)
+        import hashlib
+
+        import perception.distance_field as module
+
+        key = hashlib.sha256()
+        for part in (np.packbits(occ).tobytes(), repr(occ.shape).encode(), origin.tobytes()):
+            key.update(part)
+        key.update(repr(float(resolution)).encode())
+        key.update(Path(module.__file__ or "").read_bytes())  # a changed EDT invalidates the cache
+        path = cache / f"edt-{key.hexdigest()[:32]}.npy"
+        if path.exists():
+            try:
+                return GridDistanceField(occ, origin, resolution, nearest=np.load(path))
+            except (OSError, ValueError, MapError):
+                pass  # a damaged or foreign file: computed again below
+        fld = GridDistanceField(occ, origin, resolution)
+        if fld.nearest is not None:
+            try:
+                cache.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(f".{os.getpid()}.tmp")
+                with open(tmp, "wb") as f:
+                    np.save(f, fld.nearest)
+                os.replace(tmp, path)  # atomic: concurrent flights never read half a file
+            except OSError:
+                pass  # a read-only cache only costs time
+        return fld
 
     def without(self, *names: str) -> World:
         """The same world without the named obstacles (what the mission planner expected)."""
         return World(
             tuple(o for o in self.obstacles if o.name not in names), self.bounds, self.name, self.unforeseen
         )
+
+
+def field_cache() -> Path | None:
+    """Where the simulator keeps the EDTs of its worlds' voxel maps: ``$MPC_TELEOP_CACHE/fields``,
+    else ``$XDG_CACHE_HOME/mpc-teleop/fields``, else ``~/.cache/mpc-teleop/fields``;
+    ``MPC_TELEOP_CACHE=off`` keeps nothing (None)."""
+    root = os.environ.get("MPC_TELEOP_CACHE")
+    if root is not None:
+        return None if root.strip().lower() in ("", "0", "off", "none") else Path(root) / "fields"
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg) if xdg else Path.home() / ".cache"
+    return base / "mpc-teleop" / "fields"
 
 
 def hall(size: tuple[float, float, float], thickness: float = 0.5) -> tuple[Box, ...]:

@@ -149,7 +149,9 @@ def test_engine_depth_matches_the_reference_caster() -> None:
         same = a.owner == b.owner
         # the two disagree on what is hit only along the cylinder's silhouette (a sub-mm sliver)
         assert same.mean() > 0.998
-        assert np.all(np.isin(np.flatnonzero(~same), np.flatnonzero((a.owner == pillar) | (b.owner == pillar))))
+        assert np.all(
+            np.isin(np.flatnonzero(~same), np.flatnonzero((a.owner == pillar) | (b.owner == pillar)))
+        )
         err = np.abs(a.t[same] - b.t[same])
         assert err.max() < 1e-6  # exact on the primitives, not on the mesh
         assert np.allclose(a.lambert[same], b.lambert[same], atol=1e-5)

@@ -64,3 +64,42 @@ def test_gusts_and_noise_are_seeded():
     assert np.array_equal(a.position, b.position)
     assert not np.allclose(a.position, 0)
     assert np.array_equal(a.measured_state().position, b.measured_state().position)
+
+
+def test_distance_field_cache_gives_the_same_field(tmp_path) -> None:
+    from hardware.sim.scenarios import warehouse
+
+    world = warehouse()
+    region = ((2.0, 2.0, 0.0), (12.0, 9.0, 3.0))
+    fresh = world.distance_field(0.1, region, cache=None)
+    first = world.distance_field(0.1, region, cache=tmp_path)
+    files = list(tmp_path.glob("edt-*.npy"))
+    assert len(files) == 1  # computed once and kept
+    again = world.distance_field(0.1, region, cache=tmp_path)
+    assert np.array_equal(again.nearest, fresh.nearest) and np.array_equal(first.nearest, fresh.nearest)
+    pts = np.random.default_rng(0).uniform((2, 2, 0), (12, 9, 3), (200, 3))
+    assert np.array_equal(again.distance(pts), fresh.distance(pts))
+    # another region is another entry; a damaged entry is recomputed, not trusted
+    world.distance_field(0.1, ((2.0, 2.0, 0.0), (12.0, 9.0, 2.0)), cache=tmp_path)
+    assert len(list(tmp_path.glob("edt-*.npy"))) == 2
+    files[0].write_bytes(b"not an array")
+    assert np.array_equal(world.distance_field(0.1, region, cache=tmp_path).nearest, fresh.nearest)
+
+
+def test_rasterisation_matches_the_signed_distance_at_every_voxel_centre() -> None:
+    world = World(
+        (
+            Box((1.0, 1.0, 0.0), (2.3, 1.7, 1.05)),
+            Cylinder(3.0, 2.0, 0.45, 0.2, 1.6),
+            Box((2.9, 1.9, 1.0), (4, 4, 2)),
+        ),
+        ((0.0, 0.0, 0.0), (5.0, 4.0, 2.0)),
+    )
+    occ, origin = world.rasterize(0.07)
+    idx = np.stack(np.meshgrid(*(np.arange(n) for n in occ.shape), indexing="ij"), axis=-1).reshape(-1, 3)
+    centres = origin + (idx + 0.5) * 0.07
+    assert occ.sum() > 1000
+    assert np.array_equal(occ.reshape(-1), world.signed_distance(centres) <= 0.0)
+    # all obstacles at once give each obstacle's own distance, the smallest
+    each = np.min([o.signed_distance(centres) for o in world.obstacles], axis=0)
+    assert np.allclose(world.signed_distance(centres), each, atol=1e-12)
