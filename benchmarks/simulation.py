@@ -1,0 +1,228 @@
+"""Sensor simulation speed: stereo rendering against the numpy reference, and missions against the clock.
+
+1. **Rendering.** The stereo rig renders pairs of the warehouse from body poses sampled along the
+   wall mission and the aisles (every pose seen once per backend), at 640x480 and 320x240: the
+   Embree renderer (``backend="embree"``, the default) and the numpy reference caster
+   (``backend="numpy"``) in the same process, wall-clock time per pair (p50, p95, p99) and the ratio
+   of the medians. The numpy reference shares the texture and shading code, so the ratio is that of
+   the ray casting plus everything else per pair.
+2. **Truth-map mission.** ``mpc-teleop sim wall`` (58 s simulated) in this process: start-up (the
+   scenario, the voxel map and its EDT, the controller) and the loop alone, as a real-time factor
+   (simulated time over wall-clock time of the loop).
+3. **Full stack.** ``mpc-teleop sim wall --map perceived --state estimated`` as a user runs it (a
+   subprocess, no plots): its wall-clock time, against the 58 s mission.
+4. ``--profile``: the full-stack mission once more in this process under cProfile (the main thread's
+   CPU time, ``time.thread_time``), the top functions by cumulative time written to
+   ``OUT/simulation_profile.txt``.
+
+Times are wall clock on whatever else the machine is doing; the ratios come from one run.
+
+    python -m benchmarks.simulation --out runs/benchmarks [--quick] [--profile]
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .common import base_parser, markdown_table, write_json, write_markdown
+
+NAME = "simulation"
+RESOLUTIONS = ((640, 480), (320, 240))
+
+
+def poses(n: int) -> list[tuple[np.ndarray, float, float, float]]:
+    """``n`` body poses (position, yaw, pitch, roll) along the wall mission and the aisles, facing
+    along the path with small attitude excursions."""
+    from hardware.sim import scenarios
+
+    out = []
+    for name in ("wall", "aisles"):
+        tr = scenarios.get(name).trajectory
+        for k in np.linspace(0, len(tr.position) - 2, max(1, n // 2)).astype(int):
+            d = tr.position[k + 1] - tr.position[k]
+            yaw = math.atan2(d[1], d[0])
+            out.append((tr.position[k].copy(), yaw + 0.2 * math.sin(k), 0.05 * math.cos(k), 0.03))
+    return out[:n]
+
+
+def time_rendering(width: int, height: int, backend: str, views: list[Any]) -> list[float]:
+    """Wall-clock seconds per stereo pair for each pose (after one warm-up pair)."""
+    from hardware.sim.camera import StereoCamera, StereoRig
+    from hardware.sim.scenarios import warehouse
+
+    cam = StereoCamera(warehouse(), StereoRig(width=width, height=height), seed=0, backend=backend)
+    cam.render(*views[0])
+    out = []
+    for k, (p, yaw, pitch, roll) in enumerate(views):
+        t0 = time.perf_counter()
+        cam.render(p, yaw, pitch, roll, time=float(k))
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def stats_ms(samples: list[float]) -> dict[str, float]:
+    a = np.asarray(samples) * 1e3
+    return {
+        "p50_ms": float(np.percentile(a, 50)),
+        "p95_ms": float(np.percentile(a, 95)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "n": int(a.size),
+    }
+
+
+def truth_mission(duration: float | None) -> dict[str, Any]:
+    """``sim wall`` on the truth map in this process: start-up and loop wall-clock times."""
+    import dataclasses
+
+    from hardware.sim import scenarios
+    from hardware.sim.runner import SimOptions, Simulation
+    from mpc_teleop.params import ControllerConfig
+
+    t0 = time.perf_counter()
+    scenario = scenarios.get("wall")
+    if duration is not None:
+        scenario = dataclasses.replace(scenario, duration=min(duration, scenario.duration))
+    sim = Simulation(scenario, ControllerConfig(), SimOptions(seed=0))
+    t1 = time.perf_counter()
+    result = sim.run()
+    t2 = time.perf_counter()
+    return {
+        "mission": "sim wall (truth map)",
+        "simulated_s": scenario.duration,
+        "startup_s": t1 - t0,
+        "loop_s": t2 - t1,
+        "real_time_factor": scenario.duration / (t2 - t1),
+        "collisions": result.summary["collisions"],
+        "min_obstacle_distance_m": result.summary["min_obstacle_distance_m"],
+    }
+
+
+def full_stack_args(out: Path, duration: float | None) -> list[str]:
+    args = ["sim", "wall", "--map", "perceived", "--state", "estimated", "--no-plots", "--quiet"]
+    args += ["--out", str(out)]
+    if duration is not None:
+        args += ["--duration", f"{duration:g}"]
+    return args
+
+
+def full_stack_mission(duration: float | None) -> dict[str, Any]:
+    """The full-stack command in a subprocess, as a user runs it: wall clock and its summary."""
+    import json
+
+    from hardware.sim import scenarios
+
+    simulated = scenarios.get("wall").duration if duration is None else duration
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        cmd = [sys.executable, "-m", "hardware.cli", *full_stack_args(out, duration)]
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
+        wall = time.perf_counter() - t0
+        row: dict[str, Any] = {
+            "mission": "sim wall --map perceived --state estimated",
+            "simulated_s": simulated,
+            "wall_clock_s": wall,
+            "real_time_factor": simulated / wall,
+            "exit_status": proc.returncode,
+        }
+        if proc.returncode != 0:
+            row["error"] = proc.stderr.strip().splitlines()[-1:] or ["?"]
+            return row
+        summary = json.loads((out / "summary.json").read_text())
+        row["collisions"] = summary.get("collisions")
+        row["min_obstacle_distance_m"] = summary.get("min_obstacle_distance_m")
+        row["safety_breaches"] = summary.get("safety_breaches")
+        perception = out / "perception.json"
+        if perception.exists():
+            row["perception"] = json.loads(perception.read_text())
+    return row
+
+
+def profile_full_stack(out: Path, duration: float | None) -> Path:
+    """The full-stack mission under cProfile in this process (main-thread CPU time)."""
+    import cProfile
+    import io
+    import pstats
+
+    from hardware.cli import main
+
+    prof = cProfile.Profile(time.thread_time)
+    with tempfile.TemporaryDirectory() as tmp:
+        prof.enable()
+        main(full_stack_args(Path(tmp) / "run", duration))
+        prof.disable()
+    buf = io.StringIO()
+    stats = pstats.Stats(prof, stream=buf)
+    stats.sort_stats("cumulative").print_stats(45)
+    stats.sort_stats("tottime").print_stats(25)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{NAME}_profile.txt"
+    path.write_text(buf.getvalue())
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = base_parser(NAME, __doc__.splitlines()[0] if __doc__ else NAME)
+    p.add_argument("--poses", type=int, default=40, help="poses per renderer and resolution (default 40)")
+    p.add_argument("--numpy-poses", type=int, default=12, help="poses for the numpy reference (default 12)")
+    p.add_argument("--no-full-stack", action="store_true", help="skip the full-stack mission")
+    p.add_argument("--profile", action="store_true", help="profile the full-stack mission (cProfile)")
+    args = p.parse_args(argv)
+    n_engine = 6 if args.quick else args.poses
+    n_numpy = 2 if args.quick else args.numpy_poses
+    duration = 3.0 if args.quick else None
+
+    render_rows = []
+    for width, height in RESOLUTIONS:
+        views = poses(max(n_engine, n_numpy))
+        engine = stats_ms(time_rendering(width, height, "embree", views[:n_engine]))
+        reference = stats_ms(time_rendering(width, height, "numpy", views[:n_numpy]))
+        for label, s in (("embree", engine), ("numpy", reference)):
+            render_rows.append({"resolution": f"{width}x{height}", "renderer": label, **s})
+        render_rows.append(
+            {
+                "resolution": f"{width}x{height}",
+                "renderer": "numpy / embree (p50)",
+                "p50_ms": reference["p50_ms"] / engine["p50_ms"],
+            }
+        )
+    missions = [truth_mission(duration)]
+    if not args.no_full_stack:
+        missions.append(full_stack_mission(duration))
+    profile = profile_full_stack(args.out, duration) if args.profile else None
+
+    render_table = markdown_table(render_rows, ("resolution", "renderer", "p50_ms", "p95_ms", "p99_ms", "n"))
+    mission_cols = (
+        "mission",
+        "simulated_s",
+        "startup_s",
+        "loop_s",
+        "wall_clock_s",
+        "real_time_factor",
+        "collisions",
+        "min_obstacle_distance_m",
+    )
+    mission_table = markdown_table(missions, mission_cols)
+    command = "python -m benchmarks.simulation --out runs/benchmarks" + (" --quick" if args.quick else "")
+    text = (
+        f"Stereo pair render time (wall clock, warehouse, poses along the wall and aisles):\n\n{render_table}\n\n"
+        f"Missions:\n\n{mission_table}\n\n`{command}`"
+    )
+    print(text)
+    write_json(args.out, NAME, {"command": command, "rendering": render_rows, "missions": missions})
+    write_markdown(args.out, NAME, text)
+    if profile is not None:
+        print(f"profile: {profile}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
