@@ -442,7 +442,7 @@ def rest_distances(series: dict[str, FloatArray], timestep: float, min_rest: flo
     Unlike ``stop_distances_m`` of the mission summary this counts a rest whatever the law's status
     (a law that stalls short of d_des while still "braking" is a stop too).
     """
-    from hardware.sim.runner import _episodes
+    from hardware.sim.evaluator import episodes as _episodes
 
     rest = (
         (series["avoidance_active"] > 0)

@@ -35,7 +35,7 @@ from .laws.base import FallbackKind, LawInput, Reason, SpeedDecision, Status
 from .obstacles import PathScan, PathScanner
 from .operator import OperatorInput, YawMode, sanitize
 from .params import ControllerConfig
-from .progress import advance, direction, filter_speed, reference, time_multiplier
+from .progress import advance, direction, filter_speed, path_tangent, reference, time_multiplier
 from .state import AttitudeCommand, VehicleState
 from .trajectory import Trajectory
 from .yaw import YawController
@@ -204,7 +204,7 @@ class Controller:
         except Exception as exc:  # a broken map must not break the loop: treat as no map
             scan = _blind_scan(s, index, repr(exc))
         ref_now = self.trajectory.sample(index)
-        tangent = ref_now[1] / max(float(np.linalg.norm(ref_now[1])), 1e-9)
+        tangent = path_tangent(ref_now[1])
         lag = float(s * tangent @ (ref_now[0] - position))
         path_speed = float(s * tangent @ velocity)
         law_in = LawInput(

@@ -60,6 +60,13 @@ def reference(
     return Reference(p, mu * v, mu * mu * a + dmu * v, False)
 
 
+def path_tangent(reference_velocity: FloatArray) -> FloatArray:
+    """Unit direction of increasing progress at an index, from the trajectory's velocity there
+    (``trajectory.sample(index)[1]``); zero where the trajectory is at rest (its two ends)."""
+    v = np.asarray(reference_velocity, dtype=float)
+    return v / max(float(np.linalg.norm(v)), 1e-9)
+
+
 def advance(index: float, mu: float, n: int) -> float:
     """Next reference index: i(k+1) = i(k) + mu, kept within [0, n] (one sample per t_s at mu = 1)."""
     return float(np.clip(index + mu, 0.0, float(n)))

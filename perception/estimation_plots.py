@@ -8,7 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from .estimator import VO_STATUS_CODES, EstimatedStateProvider
+from .estimator import VO_STATUS_CODES, EstimatorParams
+from .kalman import KalmanParams
 
 
 def _shade(ax: Any, t: np.ndarray, mask: np.ndarray, color: str, label: str) -> None:
@@ -20,20 +21,34 @@ def _shade(ax: Any, t: np.ndarray, mask: np.ndarray, color: str, label: str) -> 
         first = False
 
 
-def plot(provider: EstimatedStateProvider, out: Path, title: str = "") -> list[Path]:
-    """Write ``estimation_trajectory.png`` and ``estimation_error.png`` into ``out``; their paths."""
+def plot(
+    series: dict[str, np.ndarray],
+    metrics: dict[str, Any],
+    out: Path,
+    title: str = "",
+    params: EstimatorParams | None = None,
+    kalman: KalmanParams | None = None,
+) -> list[Path]:
+    """Write ``estimation_trajectory.png`` and ``estimation_error.png`` into ``out``; their paths.
+
+    ``series``: per control period, the estimate (``est_*``), the truth (``x``, ``vx``, ``yaw``...),
+    the estimator's own log (std per axis, covariance traces, VO status, Mahalanobis distances),
+    as the simulator's result gives them; ``metrics``: the summary's estimation figures; ``params``
+    and ``kalman``: the estimator's thresholds (health, outlier gate) to draw."""
+    params = params or EstimatorParams()
+    kalman = kalman or KalmanParams()
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    s = provider.series()
+    s = series
     if len(s["t"]) == 0:
         return []
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t = s["t"]
-    m = provider.metrics()
+    m = metrics
     head = f"{title} - " if title else ""
     paths = []
 
@@ -85,16 +100,14 @@ def plot(provider: EstimatedStateProvider, out: Path, title: str = "") -> list[P
     ax[2].semilogy(t, np.maximum(s["covariance_trace"], 1e-9), "k", lw=1, label="trace P_pos, absolute [m^2]")
     local = np.maximum(s["local_covariance_trace"], 1e-9)
     ax[2].semilogy(t, local, "C1", lw=1, label="trace, in the odometry's frame [m^2]")
-    ax[2].axhline(
-        provider.params.max_position_variance, color="r", ls="--", lw=1, label="unhealthy above (local)"
-    )
+    ax[2].axhline(params.max_position_variance, color="r", ls="--", lw=1, label="unhealthy above (local)")
     if np.any(lost):
         ax[2].plot(t[lost], local[lost], "rx", label="VO lost")
     d2 = s["mahalanobis2"]
     ok = np.isfinite(d2)
     ax2 = ax[2].twinx()
     ax2.semilogy(t[ok], np.maximum(d2[ok], 1e-4), "C0.", ms=2, alpha=0.5)
-    ax2.axhline(provider.kalman_params.gate, color="C0", ls=":", lw=1)
+    ax2.axhline(kalman.gate, color="C0", ls=":", lw=1)
     ax2.set_ylim(1e-4, 1e3)
     ax2.set_ylabel("innovation y'S^-1 y (dots), gate (dotted)", fontsize=8)
     ax[2].set_ylabel("covariance")

@@ -1,38 +1,35 @@
-"""The on-board state estimator of section IV-B, as the simulator's state provider.
+"""The on-board state estimator of section IV-B: IMU + stereo visual odometry + Kalman filter, on
+sensor messages (:mod:`perception.messages`) only.
 
-At every 100 Hz control step :meth:`EstimatedStateProvider.update`:
+:class:`Estimator` is a state source of the on-board runtime (``feed(message)``, ``state(now)``):
 
-1. reads the autopilot's IMU stream (specific force, roll, pitch, yaw) and predicts the
-   :class:`~perception.kalman.KalmanFilter` with it;
-2. when an image is due (``camera_rate_hz``), renders the stereo pair, runs the
-   :class:`~perception.vo.StereoOdometry` on it and queues the body pose it gives, to be delivered
-   ``vo_latency`` seconds later (the image's processing and transport time); when the odometry
-   starts a keyframe at the fused estimate (first image, after a loss), the filter is told where
-   the odometry's frame was anchored;
-3. delivers the queued poses whose time has come: the filter applies each at its image's stamp and
-   propagates again (the delay is compensated, not ignored), rejecting outliers by their
-   Mahalanobis distance; the odometry's poses are relative (its frame drifts at each keyframe
-   switch, and the filter carries that drift), so the absolute uncertainty grows with the
-   distance flown;
-4. reads the downward telemeter, when there is one, as a height above the floor (its range
-   tilt-compensated with the autopilot's attitude), gated like the poses: a crate or shelf under
-   the MAV gives an outlier, not a wrong height;
-5. returns the estimate as a :class:`~mpc_teleop.state.VehicleState` with the absolute position
-   covariance trace, and ``healthy = False`` when no pose was accepted for ``vo_timeout`` seconds
-   or the local position uncertainty (the covariance of the position in the odometry's frame,
-   which is the frame the on-board map is built in) passed ``max_position_variance``: the
-   controller then brakes the MAV to a stop.
+1. an :class:`~perception.messages.AttitudeSample` (the autopilot's roll, pitch, yaw) is kept; an
+   :class:`~perception.messages.ImuSample` (specific force) predicts the
+   :class:`~perception.kalman.KalmanFilter` with the latest attitude;
+2. a :class:`~perception.messages.StereoFrame`, when one is due at ``camera_rate_hz``, goes through
+   the :class:`~perception.vo.StereoOdometry`; the body pose it gives is queued, to be delivered
+   ``vo_latency`` seconds after the image's stamp (its processing and transport time); when the
+   odometry starts a keyframe at the fused estimate (first image, after a loss), the filter is
+   told where the odometry's frame was anchored;
+3. at :meth:`Estimator.state` the queued poses whose time has come are applied at their image's
+   stamp and the filter propagates again (the delay is compensated, not ignored), rejecting
+   outliers by their Mahalanobis distance; the odometry's poses are relative (its frame drifts
+   at each keyframe switch, and the filter carries that drift), so the absolute uncertainty grows
+   with the distance flown;
+4. a :class:`~perception.messages.RangeSample` of the downward telemeter is a height above the
+   floor (tilt-compensated with the autopilot's attitude), gated like the poses: a crate or shelf
+   under the MAV gives an outlier, not a wrong height;
+5. the estimate is a :class:`~mpc_teleop.state.VehicleState` with the absolute position covariance
+   trace, and ``healthy = False`` when no pose was accepted for ``vo_timeout`` seconds or the local
+   position uncertainty (the covariance of the position in the odometry's frame, the frame the
+   on-board map is built in) passed ``max_position_variance``: the controller then brakes the MAV
+   to a stop.
 
-The frame of the estimate is the world frame of the mission: the filter starts at the known first
-pose of the MAV (the paper's inertial frame is the IMU frame at the initial position; here the
-trajectory is given in the world frame and the MAV is placed at its start). After that the
-estimator sees the vehicle only through its sensors (the IMU and the cameras); the plant's true
-state is read only to render the images and, in :meth:`EstimatedStateProvider.metrics`, to score
-the estimate.
-
-The sensors come in through the constructor (any objects with the simulated IMU's ``measure`` and
-the stereo camera's ``render`` and ``poses``); :meth:`EstimatedStateProvider.simulated` builds the
-simulator's.
+The estimate's frame is the mission's world frame: the filter starts at the known initial pose
+(the paper's inertial frame is the IMU frame at the initial position; here the trajectory is given
+in the world frame and the vehicle's start in it is known). After that the estimator sees the
+vehicle only through the messages; it never reads a simulator. Its true error (ATE, NEES) is the
+simulator's evaluator's business (``hardware.sim.evaluator``).
 """
 
 from __future__ import annotations
@@ -40,7 +37,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, fields
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -57,25 +54,12 @@ from .kalman import (
     PoseMeasurement,
     VoAnchor,
 )
-from .sensors import StereoSource
+from .messages import AttitudeSample, FrameSchedule, ImuSample, RangeSample, StereoFrame
 from .vo import StereoOdometry, VoParams, VoResult, invert
 
 FloatArray = NDArray[np.float64]
 
 VO_STATUS_CODES = {"none": 0, "keyframe": 1, "tracking": 2, "new keyframe": 3, "lost": 4, "outage": 5}
-
-
-class InertialSensor(Protocol):
-    """The autopilot's inertial stream (``hardware.sim.imu.Imu`` in the simulator)."""
-
-    def measure(self, plant: Any) -> Any: ...
-
-
-class RangeSensor(Protocol):
-    """The downward telemeter (``hardware.sim.rangefinder.Rangefinder`` in the simulator): a reading
-    with ``time`` and ``range`` (m, along the body's -z axis), or None."""
-
-    def measure(self, plant: Any) -> Any: ...
 
 
 @dataclass(frozen=True)
@@ -109,34 +93,26 @@ def _yaw_of(r: FloatArray) -> float:
     return math.atan2(float(r[1, 0]), float(r[0, 0]))
 
 
-class EstimatedStateProvider:
-    """IMU + stereo VO + Kalman filter, behind the simulator's StateProvider protocol.
+class Estimator:
+    """IMU + stereo VO + Kalman filter on sensor messages (see the module docstring).
 
     Args:
-        imu: the inertial stream.
-        camera: the stereo camera (its ``poses`` at the body origin give the rig's mounting).
-        K: camera matrix of the rectified images, px.
-        baseline: stereo baseline, m.
+        initial: the vehicle's known initial pose (position, velocity, yaw, roll, pitch), at the
+            first message.
         params: rates, latency and health thresholds.
         kalman: the filter's noise model.
-        vo: the odometry's tuning.
-        rangefinder: the downward telemeter (None: no height reference).
+        vo: the odometry's tuning (its camera matrix and baseline come with the first frame's
+            calibration).
     """
 
     def __init__(
         self,
-        imu: InertialSensor,
-        camera: StereoSource,
-        K: FloatArray,
-        baseline: float,
+        initial: VehicleState,
         params: EstimatorParams | None = None,
         kalman: KalmanParams | None = None,
         vo: VoParams | None = None,
-        rangefinder: RangeSensor | None = None,
     ) -> None:
-        self.imu = imu
-        self.rangefinder = rangefinder
-        self.camera = camera
+        self.initial = initial
         self.params = params or EstimatorParams()
         self.kalman_params = kalman or KalmanParams()
         if self.params.vo_latency >= self.kalman_params.history:
@@ -144,63 +120,54 @@ class EstimatedStateProvider:
                 f"vo_latency {self.params.vo_latency} s must be shorter than the filter's history "
                 f"{self.kalman_params.history} s"
             )
-        self.vo = StereoOdometry(K, baseline, vo)
-        self.body_to_camera = np.asarray(camera.poses(np.zeros(3), 0.0, 0.0, 0.0)[0], dtype=float)
+        self.vo_params = vo
+        self.vo: StereoOdometry | None = None
+        self.body_to_camera = np.eye(4)
         self.filter: KalmanFilter | None = None
+        self.frames = FrameSchedule(self.params.camera_rate_hz)
         self._pending: deque[tuple[float, PoseMeasurement | KeyframeSwitch]] = deque()
         self._keyframe_position: FloatArray | None = None  # the odometry's keyframe, its frame
-        self._next_frame = 0.0
         self._last_accept = 0.0
-        self._attitude = (0.0, 0.0, 0.0)  # the autopilot's last roll, pitch, yaw
+        self._attitude = (float(initial.roll), float(initial.pitch), 0.0)  # the autopilot's last
+        self._has_attitude = False
         self._in_outage = False
+        self._status = "none"
         self._log: dict[str, list[float]] = {k: [] for k in _LOG_KEYS}
         self.last_state: VehicleState | None = None
         self.vo_results: list[VoResult] = []
         self.corrections: list[Any] = []
         self.height_corrections: list[Any] = []
 
-    @classmethod
-    def simulated(
-        cls,
-        world: Any,
-        seed: int = 0,
-        image_scale: float = 2.0,
-        params: EstimatorParams | None = None,
-        kalman: KalmanParams | None = None,
-        vo: VoParams | None = None,
-        imu_params: Any = None,
-        rangefinder: bool = True,
-    ) -> EstimatedStateProvider:
-        """The simulator's sensors over ``world``: its IMU and its stereo rig, with images
-        ``image_scale`` times smaller per side than the 640x480 rig (same field of view). The
-        default 2 (320x240) is for flying whole missions: the ray-cast renderer, not the odometry,
-        dominates the cost of a simulated frame at full size. ``rangefinder`` adds the downward
-        telemeter."""
-        from hardware.sim.camera import StereoCamera, StereoRig
-        from hardware.sim.imu import Imu
-        from hardware.sim.rangefinder import Rangefinder
+    # -- messages in ---------------------------------------------------------------------------------
+    def feed(self, message: Any) -> None:
+        """Take one sensor message; others are ignored. Never raises on sensor trouble."""
+        if isinstance(message, AttitudeSample):
+            self._attitude = (message.roll, message.pitch, message.yaw)
+            self._has_attitude = True
+        elif isinstance(message, ImuSample):
+            kf = self._filter(message.time)
+            if message.time > kf.time:
+                kf.predict(InertialInput(message.time, message.specific_force, *self._attitude))
+        elif isinstance(message, StereoFrame):
+            self._status = self._camera_step(message, self._filter(message.stamp))
+        elif isinstance(message, RangeSample):
+            self._height_step(self._filter(message.time), message)
 
-        rig = StereoRig() if image_scale == 1.0 else StereoRig().scaled(image_scale)
-        camera = StereoCamera(world, rig, seed=seed)
-        ranger = Rangefinder(world, seed=seed + 2) if rangefinder else None
-        return cls(Imu(imu_params, seed=seed + 1), camera, rig.K, rig.baseline, params, kalman, vo, ranger)
-
-    # -- the loop ------------------------------------------------------------------------------------
-    def _start(self, t: float, plant: Any, autopilot_yaw: float) -> KalmanFilter:
-        truth = plant.true_state()
-        offset = math.remainder(float(truth.yaw) - autopilot_yaw, 2 * math.pi)
-        kf = KalmanFilter(self.kalman_params, t, truth.position, truth.velocity, offset)
-        self.filter = kf
+    def _filter(self, t: float) -> KalmanFilter:
+        if self.filter is not None:
+            return self.filter
+        s = self.initial
+        offset = math.remainder(float(s.yaw) - self._attitude[2], 2 * math.pi) if self._has_attitude else 0.0
+        self.filter = KalmanFilter(self.kalman_params, t, s.position, s.velocity, offset)
         self._last_accept = t
-        self._next_frame = t
-        return kf
+        return self.filter
 
-    def _camera_prior(self, kf: KalmanFilter, first: bool, plant: Any) -> tuple[FloatArray, VoAnchor]:
-        """T_world_cam where a keyframe starts (the known start pose, later the fused estimate),
+    def _camera_prior(self, kf: KalmanFilter, first: bool) -> tuple[FloatArray, VoAnchor]:
+        """T_world_cam where a keyframe starts (the known initial pose, later the fused estimate),
         and the body pose it stands for, for the filter."""
         if first:
-            truth = plant.true_state()
-            roll, pitch, yaw, p = truth.roll, truth.pitch, truth.yaw, truth.position
+            s = self.initial
+            roll, pitch, yaw, p = s.roll, s.pitch, s.yaw, np.asarray(s.position, dtype=float)
         else:
             roll, pitch, autopilot_yaw = self._attitude
             yaw, p = kf.yaw(autopilot_yaw), kf.position
@@ -214,22 +181,27 @@ class EstimatedStateProvider:
     def _outage(self, t: float) -> bool:
         return any(a <= t < b for a, b in self.params.vo_outages)
 
-    def _camera_step(self, t: float, kf: KalmanFilter, plant: Any) -> str:
-        if t + 1e-9 < self._next_frame:
-            return "none"
-        self._next_frame += 1.0 / self.params.camera_rate_hz
+    def _camera_step(self, frame: StereoFrame, kf: KalmanFilter) -> str:
+        t = frame.stamp
+        if not self.frames.due(t):
+            return self._status
+        self.frames.take(t)
         if self._outage(t):
-            if not self._in_outage:
+            if not self._in_outage and self.vo is not None:
                 self.vo.reset()
-                self._in_outage = True
+            self._in_outage = True
             return "outage"
         self._in_outage = False
-        first = self.vo.frames == 0
-        prior, anchor = self._camera_prior(kf, first, plant) if not self.vo.has_keyframe else (None, None)
-        frame = self.camera.render(plant.position, plant.yaw, plant.pitch, plant.roll, t)
-        res = self.vo.process(frame.left, frame.right, t, prior)
+        if self.vo is None:
+            cal = frame.calibration
+            self.vo = StereoOdometry(cal.K1, cal.baseline, self.vo_params)
+            self.body_to_camera = frame.body_to_camera
+        vo = self.vo
+        first = vo.frames == 0
+        prior, anchor = self._camera_prior(kf, first) if not vo.has_keyframe else (None, None)
+        res = vo.process(frame.left, frame.right, t, prior)
         self.vo_results.append(res)
-        if anchor is not None and res.status == "keyframe" and self.vo.has_keyframe:
+        if anchor is not None and res.status == "keyframe" and vo.has_keyframe:
             kf.anchor(anchor)
             self._keyframe_position = anchor.position
         if res.pose is not None:
@@ -243,19 +215,17 @@ class EstimatedStateProvider:
                 self._keyframe_position = z.position
         return res.status
 
-    def update(self, t: float, plant: Any) -> VehicleState:
-        """The estimate at ``t`` (s): never raises on sensor trouble, reports it as ``healthy``."""
-        sample = self.imu.measure(plant)
-        if sample is not None:
-            self._attitude = (sample.roll, sample.pitch, sample.yaw)
-        kf = self.filter if self.filter is not None else self._start(t, plant, self._attitude[2])
-        if sample is not None:
-            if sample.time > kf.time:
-                kf.predict(InertialInput(sample.time, sample.specific_force, *self._attitude))
-        status = self._camera_step(t, kf, plant)
-        self._height_step(kf, plant)
+    def _height_step(self, kf: KalmanFilter, sample: RangeSample) -> None:
+        roll, pitch, _ = self._attitude
+        height = self.params.floor_height + float(sample.range) * math.cos(roll) * math.cos(pitch)
+        self.height_corrections.append(kf.correct(HeightMeasurement(float(sample.time), height)))
+
+    # -- the estimate out ----------------------------------------------------------------------------
+    def state(self, now: float) -> VehicleState:
+        """The estimate at ``now`` (s): never raises on sensor trouble, reports it as ``healthy``."""
+        kf = self._filter(now)
         d2 = math.nan
-        while self._pending and self._pending[0][0] <= t + 1e-9:
+        while self._pending and self._pending[0][0] <= now + 1e-9:
             _, z = self._pending.popleft()
             if isinstance(z, KeyframeSwitch):
                 kf.keyframe(z)
@@ -267,105 +237,51 @@ class EstimatedStateProvider:
                 self._last_accept = max(self._last_accept, z.time)
         trace = kf.position_covariance_trace
         local = kf.local_position_covariance_trace
-        lost = t - self._last_accept > self.params.vo_timeout
+        lost = now - self._last_accept > self.params.vo_timeout
         healthy = not lost and local <= self.params.max_position_variance
         roll, pitch, yaw = self._attitude
-        state = VehicleState(t, kf.position, kf.velocity, kf.yaw(yaw), roll, pitch, healthy, trace)
-        truth = plant.true_state()
-        cov = kf.position_covariance
-        err = state.position - truth.position
-        try:
-            nees = float(err @ np.linalg.solve(cov, err))
-        except np.linalg.LinAlgError:
-            nees = math.nan
-        row = (
-            t,
-            *state.position,
-            *truth.position,
-            *state.velocity,
-            *truth.velocity,
-            state.yaw,
-            truth.yaw,
-            trace,
-            local,
-            *np.sqrt(np.maximum(np.diag(cov), 0.0)),
-            nees,
-            float(healthy),
-            float(VO_STATUS_CODES.get(status, 0)),
-            d2,
-        )
+        state = VehicleState(now, kf.position, kf.velocity, kf.yaw(yaw), roll, pitch, healthy, trace)
+        std = np.sqrt(np.maximum(np.diag(kf.position_covariance), 0.0))
+        row = (now, trace, local, *std, float(healthy), float(VO_STATUS_CODES.get(self._status, 0)), d2)
         for key, value in zip(_LOG_KEYS, row, strict=True):
             self._log[key].append(float(value))
+        self._status = "none"
         self.last_state = state
         return state
 
-    def _height_step(self, kf: KalmanFilter, plant: Any) -> None:
-        if self.rangefinder is None:
-            return
-        sample = self.rangefinder.measure(plant)
-        if sample is None:
-            return
-        roll, pitch, _ = self._attitude
-        height = self.params.floor_height + float(sample.range) * math.cos(roll) * math.cos(pitch)
-        self.height_corrections.append(kf.correct(HeightMeasurement(float(sample.time), height)))
+    @property
+    def position_covariance(self) -> FloatArray:
+        """The filter's position covariance now, m^2 (3x3; identity before the first message)."""
+        return self.filter.position_covariance if self.filter is not None else np.eye(3)
 
-    def pose_at(self, t: float) -> VehicleState | None:
-        """The latest estimate (at or before ``t``): a pose source for the online mapping, which
-        places its clouds with the estimated pose as on the vehicle."""
-        return self.last_state
-
-    # -- scoring -------------------------------------------------------------------------------------
+    # -- what it did ---------------------------------------------------------------------------------
     def series(self) -> dict[str, FloatArray]:
-        """Per-step log: estimate and truth (position, velocity, yaw), absolute and local position
-        covariance traces, the position std per axis, the NEES (e^T P_pos^-1 e of the true error),
-        health, VO status code (:data:`VO_STATUS_CODES`) and the squared Mahalanobis distance of the
-        pose delivered at that step (nan: none)."""
+        """Per :meth:`state` call: time, absolute and local position covariance traces (m^2), the
+        position std per axis (m), health, the VO status code of that period (:data:`VO_STATUS_CODES`) and
+        the squared Mahalanobis distance of the pose delivered then (nan: none)."""
         return {k: np.asarray(v) for k, v in self._log.items()}
 
     def metrics(self) -> dict[str, Any]:
-        """Figures for ``summary.json``.
-
-        ``ate_rmse_m``: RMS of the position error over the flight (no alignment: the estimate is
-        in the mission's frame). ``drift_percent``: final position error over the distance flown,
-        in %. Also the largest and final errors, the distance flown, the yaw error, the VO's
-        counts and frame times, the outliers rejected and the time spent unhealthy, and how honest
-        the filter's covariance is: ``within_3sigma_percent`` (share of per-axis errors inside +-3
-        std, 99.7 for a consistent filter) and ``nees_mean`` (3 for a consistent filter; much
-        larger is overconfident).
-        """
+        """The estimator's own figures for ``summary.json``: the VO's counts and frame times, the
+        outliers rejected, the time spent unhealthy, the covariance's largest and final size, the
+        telemeter readings used and rejected. (Errors against the truth: the simulator's
+        evaluator.)"""
         s = self.series()
-        if len(s["t"]) == 0:
-            return {"ate_rmse_m": math.nan, "drift_percent": math.nan}
-        est = np.column_stack([s["est_x"], s["est_y"], s["est_z"]])
-        true = np.column_stack([s["x"], s["y"], s["z"]])
-        err = np.linalg.norm(est - true, axis=1)
-        flown = float(np.sum(np.linalg.norm(np.diff(true, axis=0), axis=1)))
-        yaw_err = np.abs(np.remainder(s["est_yaw"] - s["yaw"] + np.pi, 2 * np.pi) - np.pi)
         dt = float(np.median(np.diff(s["t"]))) if len(s["t"]) > 1 else 0.0
         times = np.array([r.frame_time for r in self.vo_results if r.status != "keyframe" or r.ok]) * 1e3
-        rejected = sum(1 for c in self.corrections if not c.accepted)
-        axes_err = np.abs(est - true)
-        std = np.column_stack([s["std_x"], s["std_y"], s["std_z"]])
         heights = self.height_corrections
+        vo = self.vo
         return {
-            "ate_rmse_m": float(np.sqrt(np.mean(err**2))),
-            "drift_percent": float(100.0 * err[-1] / flown) if flown > 1e-6 else 0.0,
-            "position_error_max_m": float(np.max(err)),
-            "position_error_final_m": float(err[-1]),
-            "distance_flown_m": flown,
-            "yaw_error_rms_deg": float(np.degrees(np.sqrt(np.mean(yaw_err**2)))),
-            "vo_frames": self.vo.frames,
-            "vo_keyframes": self.vo.keyframes,
-            "vo_lost": self.vo.lost,
+            "vo_frames": vo.frames if vo is not None else 0,
+            "vo_keyframes": vo.keyframes if vo is not None else 0,
+            "vo_lost": vo.lost if vo is not None else 0,
             "vo_frame_time_p50_ms": float(np.percentile(times, 50)) if times.size else math.nan,
             "vo_frame_time_p95_ms": float(np.percentile(times, 95)) if times.size else math.nan,
-            "vo_rejected": rejected,
+            "vo_rejected": sum(1 for c in self.corrections if not c.accepted),
             "estimate_unhealthy_s": float(np.sum(s["healthy"] < 0.5) * dt),
-            "position_covariance_trace_max_m2": float(np.max(s["covariance_trace"])),
-            "position_std_final_m": float(np.sqrt(s["covariance_trace"][-1])),
-            "local_covariance_trace_max_m2": float(np.max(s["local_covariance_trace"])),
-            "within_3sigma_percent": float(100.0 * np.mean(axes_err <= 3.0 * std)),
-            "nees_mean": float(np.nanmean(s["nees"])),
+            "position_covariance_trace_max_m2": float(np.max(s["covariance_trace"])) if dt else math.nan,
+            "position_std_final_m": float(np.sqrt(s["covariance_trace"][-1])) if len(s["t"]) else math.nan,
+            "local_covariance_trace_max_m2": float(np.max(s["local_covariance_trace"])) if dt else math.nan,
             "height_readings": len(heights),
             "height_rejected": sum(1 for c in heights if not c.accepted),
         }
@@ -373,26 +289,11 @@ class EstimatedStateProvider:
 
 _LOG_KEYS = (
     "t",
-    "est_x",
-    "est_y",
-    "est_z",
-    "x",
-    "y",
-    "z",
-    "est_vx",
-    "est_vy",
-    "est_vz",
-    "vx",
-    "vy",
-    "vz",
-    "est_yaw",
-    "yaw",
     "covariance_trace",
     "local_covariance_trace",
     "std_x",
     "std_y",
     "std_z",
-    "nees",
     "healthy",
     "vo_status",
     "mahalanobis2",

@@ -1,11 +1,12 @@
 """The on-board mapping chain in the loop: stereo pair -> point cloud -> occupancy map -> EDT.
 
-:class:`PerceivedMapProvider` is a field provider of the simulator's runner (``update(t, plant) ->
-DistanceField``): at the camera rate it takes a stereo pair from its camera, computes the disparity
-and the world point cloud with the pose at the image time (the plant's true pose, or a pose source's
-estimate), inserts it in the occupancy map and refreshes the windowed EDT. Between frames the
-controller keeps reading the last field; its ``stamp`` is the time of the newest image, so a camera
-or a mapping chain that stops makes the controller slow down and stop (``max_map_age``).
+:class:`PerceivedMap` is a map source of the on-board runtime (``feed(message, state)``,
+``field(now)``): of the :class:`~perception.messages.StereoFrame` messages it takes one per period
+of its own rate, computes the disparity and the world point cloud with the vehicle's state at the
+image time (the state the loop flies on: the autopilot's pose or the on-board estimate), inserts it
+in the occupancy map and refreshes the windowed EDT. Between frames the controller keeps reading
+the last field; its ``stamp`` is the time of the newest image, so a camera or a mapping chain that
+stops makes the controller slow down and stop (``max_map_age``).
 
 A bad frame (wrong size or type, non-finite pose, a time not after the last, an empty cloud) is
 counted as dropped with its reason; it never raises into the control loop.
@@ -16,7 +17,6 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,11 +24,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mpc_teleop.field import DistanceField
+from mpc_teleop.state import VehicleState, rotation
 
 from .errors import FrameError, PerceptionError
 from .mapping import MapDistanceField, MapDistanceTransform, MappingParams
+from .messages import FrameSchedule, StereoFrame
 from .occupancy import OccupancyMap, OccupancyParams
-from .sensors import StereoSource
 from .stereo import StereoCalibration, StereoParams, StereoProcessor
 
 FloatArray = NDArray[np.float64]
@@ -104,77 +105,69 @@ class MappingChain:
         return fld
 
 
-class PerceivedMapProvider:
-    """Field provider flying the controller on the map built online, with no prior.
+class PerceivedMap:
+    """Map source flying the controller on the map built online, with no prior.
 
     Args:
-        camera: renders stereo pairs from a body pose (``render`` and ``poses``).
-        calibration: the camera's calibration.
         region: (lo, hi) corners of the mapped volume, m.
-        params: camera rate, latency and the chain's settings.
-        pose_source: when given, ``pose_source(t)`` returns the estimated body state (an object with
-            ``position``, ``yaw``, ``pitch``, ``roll``) used to place the cloud in the world; the
-            images are always taken from the plant's true pose.
+        params: the frame rate, latency and the chain's settings (the calibration comes with the
+            first frame).
     """
 
-    def __init__(
-        self,
-        camera: StereoSource,
-        calibration: StereoCalibration,
-        region: tuple[ArrayLike, ArrayLike],
-        params: PerceptionParams | None = None,
-        pose_source: Callable[[float], Any] | None = None,
-    ) -> None:
-        self.camera = camera
+    def __init__(self, region: tuple[ArrayLike, ArrayLike], params: PerceptionParams | None = None) -> None:
         self.params = params or PerceptionParams()
-        self.chain = MappingChain(calibration, region, self.params)
-        self.pose_source = pose_source
-        self.period = 1.0 / self.params.camera_rate_hz
-        self.next_frame = 0.0
-        self.field: DistanceField = MapDistanceField(
-            np.full((1, 1, 1), np.inf, np.float32), region[0], self.chain.map.resolution, NO_MAP_STAMP
+        self.region = region
+        self.chain: MappingChain | None = None
+        self.frames = FrameSchedule(self.params.camera_rate_hz)
+        self.current: DistanceField = MapDistanceField(
+            np.full((1, 1, 1), np.inf, np.float32), region[0], self.params.occupancy.resolution, NO_MAP_STAMP
         )
         self._pending: deque[tuple[float, MapDistanceField]] = deque()
         self.dropped: list[tuple[float, str]] = []
-        self.render_time: list[float] = []
 
     @property
     def map(self) -> OccupancyMap:
+        if self.chain is None:
+            raise PerceptionError("no map yet: no stereo frame was processed")
         return self.chain.map
 
-    def update(self, t: float, plant: Any) -> DistanceField:
-        if t + 1e-9 >= self.next_frame:
-            self.next_frame += self.period * max(1, math.floor((t - self.next_frame) / self.period) + 1)
-            self._frame(t, plant)
-        while self._pending and self._pending[0][0] <= t + 1e-9:
-            self.field = self._pending.popleft()[1]
-        return self.field
-
-    def _frame(self, t: float, plant: Any) -> None:
-        try:
-            truth = plant.true_state()
-            t0 = time.perf_counter()
-            frame = self.camera.render(truth.position, truth.yaw, truth.pitch, truth.roll, time=t)
-            self.render_time.append(time.perf_counter() - t0)
-            T_wc = frame.T_world_cam
-            centre = truth.position
-            if self.pose_source is not None:
-                est = self.pose_source(t)
-                T_wc, _ = self.camera.poses(est.position, est.yaw, est.pitch, est.roll)
-                centre = est.position
-            fld = self.chain.process(frame.left, frame.right, T_wc, frame.time, centre)
-        except Exception as exc:  # a bad frame is data: counted, never raised into the loop
-            self.dropped.append((t, f"{type(exc).__name__}: {exc}"))
+    def feed(self, message: object, state: VehicleState | None) -> None:
+        """Take a stereo frame when one is due, placed with ``state`` (the pose at its stamp)."""
+        if not isinstance(message, StereoFrame) or not self.frames.due(message.stamp):
             return
-        self._pending.append((t + self.params.latency, fld))
+        self.frames.take(message.stamp)
+        try:
+            if state is None:
+                raise FrameError(f"frame at {message.stamp:.3f} s: no vehicle pose to place it with")
+            if self.chain is None:
+                self.chain = MappingChain(message.calibration, self.region, self.params)
+            r = rotation(state.roll, state.pitch, state.yaw)
+            T_wc = message.camera_pose(np.asarray(state.position, dtype=float), r)
+            fld = self.chain.process(message.left, message.right, T_wc, message.stamp, state.position)
+        except Exception as exc:  # a bad frame is data: counted, never raised into the loop
+            self.dropped.append((message.stamp, f"{type(exc).__name__}: {exc}"))
+            return
+        self._pending.append((message.stamp + self.params.latency, fld))
+
+    def field(self, now: float) -> DistanceField:
+        """The newest field whose latency has passed by ``now`` (s)."""
+        while self._pending and self._pending[0][0] <= now + 1e-9:
+            self.current = self._pending.popleft()[1]
+        return self.current
 
     def stats(self) -> dict[str, Any]:
         """Frames processed and dropped, and per-stage times (ms, p50/p95), for the run's report."""
-        out: dict[str, Any] = {"frames": self.chain.frames, "dropped": len(self.dropped)}
+        chain = self.chain
+        out: dict[str, Any] = {
+            "frames": chain.frames if chain is not None else 0,
+            "dropped": len(self.dropped),
+        }
         if self.dropped:
             out["first_drop"] = self.dropped[0][1]
+        if chain is None:
+            return out
         total = None
-        for k, v in self.chain.timings.items():
+        for k, v in chain.timings.items():
             a = np.asarray(v) * 1e3
             if a.size:
                 out[f"{k}_p50_ms"] = float(np.percentile(a, 50))
@@ -183,18 +176,20 @@ class PerceivedMapProvider:
         if total is not None:
             out["sum_p50_ms"] = float(np.percentile(total, 50))
             out["sum_p95_ms"] = float(np.percentile(total, 95))
-        out["occupied_voxels"] = int(self.map.occupied().sum())
-        out["observed_voxels"] = int(self.map.observed.sum())
+        out["occupied_voxels"] = int(chain.map.occupied().sum())
+        out["observed_voxels"] = int(chain.map.observed.sum())
         return out
 
     def plot(self, result: Any, out: Any) -> list[Any]:
         """The 3-D view of the map built, with the reference and flown trajectories (Figs. 6a, 8a)."""
         from .plots import plot_map_3d
 
+        if self.chain is None:
+            return []
         s = result.series
         flown = np.c_[s["x"], s["y"], s["z"]]
         path = plot_map_3d(
-            self.map,
+            self.chain.map,
             result.scenario.trajectory.position,
             flown,
             out / "map3d.png",

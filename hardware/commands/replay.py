@@ -91,19 +91,19 @@ def replay(
 
     scenario = dataclasses.replace(scenario, duration=duration)
     seed = int(m.get("seed") or 0)
-    perceived = field_provider
-    if (
-        perceived is None and (m.get("options") or {}).get("map") == "perceived"
-    ):  # the map built online, as in the mission
-        from hardware.sim.camera import perceived_map
-
-        perceived = perceived_map(scenario, seed=seed)
+    options = m.get("options") or {}
     sim = Simulation(
         scenario,
         cfg,
-        SimOptions(seed=seed, progress=progress),
+        SimOptions(
+            seed=seed,
+            progress=progress,
+            map="perceived" if field_provider is None and options.get("map") == "perceived" else "truth",
+            start_on_ground=options.get("start", "air") == "ground",
+            land=options.get("start", "air") == "ground",
+        ),
         operator=data.operator_source(),
-        field_provider=perceived,
+        field_provider=field_provider,
     )
     return data, sim.run()
 

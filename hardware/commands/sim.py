@@ -44,6 +44,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="truth",
         help="state: the plant's (noisy) truth, or the on-board estimator (IMU + stereo VO + Kalman filter)",
     )
+    p.add_argument(
+        "--start",
+        choices=("ground", "air"),
+        default="ground",
+        help="ground: take off from the floor under the trajectory start and land at the end, as a "
+        "real mission (default); air: start in the air at the trajectory start and end in the air",
+    )
     from hardware.gui.session import add_sim_arguments
 
     add_sim_arguments(p)  # --gui, --realtime, --duration, --log, --foxglove-port
@@ -70,50 +77,46 @@ def run(args: argparse.Namespace) -> int:
         scenario = scenarios.with_trajectory(scenario, Trajectory.load(args.trajectory))
     out = args.out or Path("runs") / f"{scenario.name}-{cfg.law}"
     out.mkdir(parents=True, exist_ok=True)
-    perceived = None
     if args.map == "perceived":
         from hardware.extras import require
 
         require("edt", "perception", "the perceived map (--map perceived)")
-        from hardware.sim.camera import perceived_map
-
-        perceived = perceived_map(scenario, seed=args.seed)
-    estimator = None
-    if args.state == "estimated":
-        from perception.estimator import EstimatedStateProvider
-
-        estimator = EstimatedStateProvider.simulated(scenario.world, seed=args.seed)
-        if perceived is not None:
-            perceived.pose_source = estimator.pose_at  # clouds placed with the estimated pose
     from hardware.gui.session import SimSession
 
     session = SimSession(args, scenario, cfg, out)
     sim = Simulation(
         session.scenario,
         cfg,
-        SimOptions(seed=args.seed, progress=not args.quiet and sys.stderr.isatty()),
+        SimOptions(
+            seed=args.seed,
+            progress=not args.quiet and sys.stderr.isatty(),
+            start_on_ground=args.start == "ground",
+            land=args.start == "ground",
+            map=args.map,
+            state="estimated" if args.state == "estimated" else "truth",
+        ),
         sinks=session.sinks,
         operator=session.operator,
-        field_provider=perceived,
-        state_provider=estimator,
     )
     result = None
     try:
         result = sim.run()
     finally:
         session.close(result)
-    if estimator is not None:
-        result.summary.update(estimator.metrics())
     report.write_summary(out / "summary.json", result.summary)
     report.write_series(out / "series.csv", result.series)
+    if "perception" in result.summary:
+        report.write_summary(out / "perception.json", result.summary["perception"])
     figures = [] if args.no_plots else report.plot(result, out)
-    if perceived is not None:
-        report.write_summary(out / "perception.json", perceived.stats())
-        figures += [] if args.no_plots else perceived.plot(result, out)
-    if estimator is not None and not args.no_plots:
+    if sim.perceived is not None and not args.no_plots:
+        figures += sim.perceived.plot(result, out)
+    if sim.estimator is not None and not args.no_plots:
         from perception import estimation_plots
 
-        figures += estimation_plots.plot(estimator, out, f"{scenario.name} ({cfg.law})")
+        est = sim.estimator
+        figures += estimation_plots.plot(
+            result.series, result.summary, out, f"{scenario.name} ({cfg.law})", est.params, est.kalman_params
+        )
     print(report.format_summary(result.summary))
     print(f"\nwrote {out / 'summary.json'}, {out / 'series.csv'}" + "".join(f", {p}" for p in figures))
     if session.log_path is not None:

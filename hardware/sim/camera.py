@@ -34,10 +34,7 @@ from mpc_teleop.state import rotation
 from .world import Box, Cylinder, World
 
 if TYPE_CHECKING:
-    from perception.pipeline import PerceivedMapProvider, PerceptionParams
     from perception.stereo import StereoCalibration
-
-    from .scenarios import Scenario
 
 FloatArray = NDArray[np.float64]
 
@@ -720,20 +717,3 @@ def write_calibration(path: str | Path, rig: StereoRig) -> Path:
     fs.write("T", np.array([[-rig.baseline], [0.0], [0.0]]))
     fs.release()
     return path
-
-
-def perceived_map(
-    scenario: Scenario,
-    rig: StereoRig | None = None,
-    params: PerceptionParams | None = None,
-    seed: int = 0,
-) -> PerceivedMapProvider:
-    """A :class:`perception.pipeline.PerceivedMapProvider` for a scenario: this rig's camera over the
-    scenario's world, mapping the mission volume with no prior."""
-    from perception.pipeline import PerceivedMapProvider
-
-    from .scenarios import field_region
-
-    camera = StereoCamera(scenario.world, rig, seed=seed)
-    region = field_region(scenario.trajectory, scenario.world)
-    return PerceivedMapProvider(camera, camera.calibration(), region, params)

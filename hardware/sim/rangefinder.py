@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from mpc_teleop.state import rotation
+from perception.messages import RangeSample
 
 from .camera import ray_box, ray_cylinder
 from .imu import SampleClock, SensorConfigError
@@ -42,19 +43,6 @@ class RangefinderParams:
             raise SensorConfigError(
                 f"RangefinderParams: min_range {self.min_range} must be below max_range {self.max_range}"
             )
-
-
-@dataclass(frozen=True)
-class RangeSample:
-    """One telemeter reading.
-
-    Attributes:
-        time: s.
-        range: distance along the beam, m.
-    """
-
-    time: float
-    range: float
 
 
 def cast(world: World, origin: np.ndarray, direction: np.ndarray) -> float:

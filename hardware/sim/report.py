@@ -10,7 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from .runner import SimResult, _episodes
+from ..mavlink.mission import STATE_CODES, State
+from .evaluator import episodes as _episodes
+from .runner import SimResult
 
 
 def write_series(path: Path, series: dict[str, np.ndarray]) -> None:
@@ -41,6 +43,16 @@ def _shade(ax, t: np.ndarray, mask: np.ndarray, color: str = "0.85", label: str 
         first = False
 
 
+def _shade_phases(axes: Any, t: np.ndarray, state: np.ndarray) -> None:
+    """Shade take-off and landing on every axis."""
+    for k, a in enumerate(axes):
+        for code, color, label in (
+            (STATE_CODES[State.TAKEOFF], "#cfe3f5", "take-off"),
+            (STATE_CODES[State.LANDING], "#f5dfc7", "landing"),
+        ):
+            _shade(a, t, state == code, color=color, label=label if k == 0 else None)
+
+
 def plot(result: SimResult, out: Path) -> list[Path]:
     """Write the mission's figures as PNG into ``out``; returns their paths."""
     import matplotlib
@@ -55,7 +67,10 @@ def plot(result: SimResult, out: Path) -> list[Path]:
     name = f"{result.scenario.name} - {result.config.law} law"
     paths = []
 
-    fig, ax = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+    phases = "mission_state" in s and bool(np.any(s["mission_state"] != STATE_CODES[State.TELEOP]))
+    fig, ax = plt.subplots(3 if phases else 2, 1, figsize=(10, 9.5 if phases else 7), sharex=True)
+    if phases:
+        _shade_phases(ax, t, s["mission_state"])
     _shade(ax[0], t, active, label="avoidance active")
     ax[0].plot(t, s["operator_speed"], "k--", lw=1, label="operator $v_{des}$")
     ax[0].plot(t, s["commanded_speed"], "C1", lw=1.2, label="filtered $v_f$")
@@ -76,9 +91,15 @@ def plot(result: SimResult, out: Path) -> list[Path]:
     top = max(av.activation_distance * 1.6, 1.0)
     ax[1].set_ylim(0, top)
     ax[1].set_ylabel("distance [m]")
-    ax[1].set_xlabel("time [s]")
+    ax[-1].set_xlabel("time [s]")
     ax[1].legend(loc="upper right", fontsize=8)
     ax[1].set_title("distance to the closest obstacle (Fig. 6c)")
+    if phases:
+        ax[2].plot(t, s["z"], "C0", lw=1.2, label="height z (true)")
+        ax[2].plot(t, s["height"], "C1", lw=1, alpha=0.8, label="height above the floor (on board)")
+        ax[2].set_ylabel("height [m]")
+        ax[2].legend(loc="upper right", fontsize=8)
+        ax[2].set_title("take-off and landing on the downward telemeter")
     fig.tight_layout()
     p = out / "speed_distance.png"
     fig.savefig(p, dpi=110)

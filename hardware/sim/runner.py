@@ -1,16 +1,17 @@
 """Flies a scenario in the simulator, faster than real time, and measures it.
 
-The loop is wired here and only here: plant -> state provider -> controller (with its distance
-field) -> command (optionally delayed) -> plant. Its parts come in through the constructor, so the
-same loop flies on the ground-truth map or the perceived one, on the noisy truth or the on-board
-estimator, and feeds any telemetry sink (GUI, logs).
+:class:`Simulation` wires the simulator's parts into the on-board runtime
+(:class:`hardware.runtime.Runtime`, the same loop ``fly`` runs): the plant behind a
+:class:`~hardware.links.PlantLink`, the simulated sensors (:mod:`hardware.sim.sensors`), a state
+source (the autopilot's pose, or the on-board estimator), a map source (the ground truth, or the
+map built online), the operator; the :class:`~hardware.sim.evaluator.Evaluator` watches every step
+with the truth. By default the MAV starts in the air at the trajectory start and the run ends with
+tele-operation (what tests, campaigns and benchmarks fly); ``SimOptions(start_on_ground=True,
+land=True)`` flies the whole mission: take-off, tele-operation, landing.
 """
 
 from __future__ import annotations
 
-import math
-import time
-from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -18,27 +19,53 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc_teleop.controller import Controller, Diagnostics
+from mpc_teleop.controller import Diagnostics
 from mpc_teleop.field import DistanceField
-from mpc_teleop.laws.base import REASON_CODES, STATUS_CODES, Status
 from mpc_teleop.params import ControllerConfig
 from mpc_teleop.state import AttitudeCommand, VehicleState
+from perception.estimator import Estimator, EstimatorParams
+from perception.pipeline import PerceivedMap, PerceptionParams
 
+from ..links import Floor, PlantLink
+from ..runtime import (
+    AutopilotState,
+    FixedMap,
+    MapSource,
+    Runtime,
+    RuntimeParams,
+    ScriptOperator,
+    StateSource,
+)
+from .camera import StereoCamera, StereoRig
+from .evaluator import Evaluator, episodes, stop_distances, summarize
+from .imu import Imu
 from .plant import PlantParams, QuadrotorPlant
+from .rangefinder import Rangefinder
 from .scenarios import Scenario, field_region
+from .sensors import SimulatedCamera, SimulatedSensors
 from .world import World
 
 FloatArray = NDArray[np.float64]
 
+__all__ = ["SimOptions", "SimResult", "Simulation", "TruthField", "episodes", "stop_distances"]
+
+
+def _aligned(log: dict[str, FloatArray], t: FloatArray) -> dict[str, FloatArray]:
+    """The rows of a per-period log (with its own ``t``) at the series' times; the log's ``t`` and
+    the columns the series has already are left out."""
+    idx = np.clip(np.searchsorted(log["t"], t - 1e-9), 0, max(len(log["t"]) - 1, 0))
+    return {k: v[idx] for k, v in log.items() if k not in ("t", "covariance_trace", "healthy")}
+
 
 class FieldProvider(Protocol):
-    """Gives the controller its distance field at each step (ground truth or perceived map)."""
+    """A simulator-only map that reads the plant (what a sensor of a given range would have
+    mapped, in the campaigns): ``update(t, plant) -> DistanceField``."""
 
     def update(self, t: float, plant: QuadrotorPlant) -> DistanceField: ...
 
 
 class StateProvider(Protocol):
-    """Gives the controller its state estimate at each step."""
+    """A simulator-only state that reads the plant: ``update(t, plant) -> VehicleState``."""
 
     def update(self, t: float, plant: QuadrotorPlant) -> VehicleState: ...
 
@@ -46,26 +73,43 @@ class StateProvider(Protocol):
 TelemetrySink = Callable[[float, VehicleState, Diagnostics, AttitudeCommand], None]
 
 
-class TruthField:
+class TruthField(FixedMap):
     """The world's voxel map and EDT, built once (the whole map known, always fresh).
 
     ``delay`` makes the map's stamp lag the clock (a map update delay, s).
     """
 
     def __init__(self, world: World, region: tuple[Any, Any], resolution: float = 0.1, delay: float = 0.0):
-        self.field = world.distance_field(resolution, region)
-        self.delay = delay
+        super().__init__(world.distance_field(resolution, region), delay)
 
-    def update(self, t: float, plant: QuadrotorPlant) -> DistanceField:
-        self.field.stamp = t - self.delay
-        return self.field
+    def update(self, t: float, plant: Any = None) -> DistanceField:
+        return self.field(t)
 
 
-class NoisyTruthState:
-    """The plant's state plus its configured white noise."""
+class _PlantMap:
+    """A :class:`FieldProvider` as the runtime's map source (simulator only: it reads the plant)."""
 
-    def update(self, t: float, plant: QuadrotorPlant) -> VehicleState:
-        return plant.measured_state()
+    def __init__(self, provider: FieldProvider, plant: QuadrotorPlant) -> None:
+        self.provider, self.plant = provider, plant
+
+    def feed(self, message: Any, state: VehicleState | None) -> None:
+        pass
+
+    def field(self, now: float) -> DistanceField:
+        return self.provider.update(now, self.plant)
+
+
+class _PlantState:
+    """A :class:`StateProvider` as the runtime's state source (simulator only: it reads the plant)."""
+
+    def __init__(self, provider: StateProvider, plant: QuadrotorPlant) -> None:
+        self.provider, self.plant = provider, plant
+
+    def feed(self, message: Any) -> None:
+        pass
+
+    def state(self, now: float) -> VehicleState | None:
+        return self.provider.update(now, self.plant)
 
 
 @dataclass
@@ -80,6 +124,22 @@ class SimOptions:
     collision_radius: float = 0.3  # the MAV's centre this close to a surface is a collision, m
     progress: bool = False  # show a progress bar
     start_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # MAV start relative to the trajectory's, m
+    start_on_ground: bool = False  # start on the floor under the trajectory start and take off
+    land: bool = False  # land when tele-operation ends
+    floor: Floor = field(default_factory=Floor)  # the ground the MAV stands on
+    map: str = "truth"  # truth: the world's geometry; perceived: the map built online from the cameras
+    state: str = "truth"  # truth: the autopilot's pose; estimated: the on-board estimator
+    perception: PerceptionParams | None = None  # the perceived map's chain
+    estimator: EstimatorParams | None = None  # the on-board estimator
+    rig: StereoRig | None = None  # the cameras (default 640x480 with the perceived map, else 320x240)
+
+    def __post_init__(self) -> None:
+        if self.map not in ("truth", "perceived"):
+            raise ValueError(f"SimOptions.map = {self.map!r}: 'truth' or 'perceived'")
+        if self.state not in ("truth", "estimated"):
+            raise ValueError(f"SimOptions.state = {self.state!r}: 'truth' or 'estimated'")
+        if self.start_on_ground and self.start_offset[2] != 0:
+            raise ValueError("SimOptions: a start on the ground takes no vertical start_offset")
 
 
 @dataclass
@@ -96,7 +156,20 @@ class SimResult:
 
 
 class Simulation:
-    """One scenario, one law, one seed."""
+    """One scenario, one law, one seed.
+
+    Args:
+        scenario: the mission.
+        config: the controller's parameters.
+        options: how to fly it.
+        field_provider: the map: a :class:`~hardware.runtime.MapSource` (the perceived map) or a
+            simulator :class:`FieldProvider`; default the ground truth.
+        state_provider: the state: a :class:`~hardware.runtime.StateSource` (the on-board
+            estimator) or a simulator :class:`StateProvider`; default the autopilot's pose (the
+            plant's state plus its configured noise).
+        sinks: telemetry sinks of every tele-operation step.
+        operator: the operator, a function of tele-operation time; default the scenario's script.
+    """
 
     def __init__(
         self,
@@ -104,250 +177,125 @@ class Simulation:
         config: ControllerConfig,
         options: SimOptions | None = None,
         *,
-        field_provider: FieldProvider | None = None,
-        state_provider: StateProvider | None = None,
+        field_provider: Any = None,
+        state_provider: Any = None,
         sinks: Sequence[TelemetrySink] = (),
         operator: Callable[[float], Any] | None = None,
     ) -> None:
         self.scenario = scenario
         self.config = config
-        self.options = options or SimOptions()
+        self.options = opts = options or SimOptions()
         tr = scenario.trajectory
+        world = scenario.world
+        start = tr.position[0] + np.asarray(opts.start_offset, dtype=float)
+        if opts.start_on_ground:
+            start = np.array([start[0], start[1], opts.floor.height + opts.floor.gear])
+        self.plant = QuadrotorPlant(opts.plant, start, scenario.start_yaw, seed=opts.seed)
+        region = field_region(tr, world)
         if field_provider is None:
-            region = field_region(tr, scenario.world)
-            field_provider = TruthField(
-                scenario.world, region, self.options.map_resolution, self.options.map_delay
+            field_provider = (
+                PerceivedMap(region, opts.perception)
+                if opts.map == "perceived"
+                else TruthField(world, region, opts.map_resolution, opts.map_delay)
             )
+        if state_provider is None and opts.state == "estimated":
+            state_provider = Estimator(self.plant.true_state(), opts.estimator)  # the known start pose
         self.field_provider = field_provider
-        self.state_provider = state_provider or NoisyTruthState()
-        self.sinks = list(sinks)
-        self.operator = operator or scenario.operator.at
-        start = tr.position[0] + np.asarray(self.options.start_offset)
-        self.plant = QuadrotorPlant(self.options.plant, start, scenario.start_yaw, seed=self.options.seed)
-        self.controller = Controller(tr, config, initial_state=self.plant.true_state())
+        self.state_provider = state_provider
+        self.estimator = state_provider if isinstance(state_provider, Estimator) else None
+        self.perceived = field_provider if isinstance(field_provider, PerceivedMap) else None
+        self.sensors = SimulatedSensors(
+            self.plant,
+            # the autopilot's IMU stream only for an on-board estimator: the autopilot's own pose
+            # (the default state) comes with the link, with the plant's attitude
+            imu=Imu(seed=opts.seed + 1) if self.estimator is not None else None,
+            rangefinder=Rangefinder(world, seed=opts.seed + 2),
+            camera=self._camera(),
+        )
+        hover = AttitudeCommand(config.vehicle.mass * config.vehicle.gravity, 0.0, 0.0, 0.0)
+        latency = int(round(opts.command_latency / config.timestep))
+        link = PlantLink(
+            self.plant, config.timestep, hover, latency, opts.floor, attitude=self.sensors.imu is None
+        )
+        self.evaluator = Evaluator(self.plant, world, tr, self.estimator)
+        self.runtime = Runtime(
+            tr,
+            config,
+            link,
+            self._state_source(state_provider),
+            self._map_source(field_provider),
+            ScriptOperator(operator or scenario.operator.at),
+            sensors=[self.sensors],
+            params=self._params(),
+            sinks=sinks,
+            observers=[self.evaluator.observe],
+        )
+        self.controller = self.runtime.controller
 
-    def _tangent(self, index: float) -> FloatArray:
-        """Unit direction of increasing progress at ``index`` (for the speed along the path)."""
-        tr = self.scenario.trajectory
-        a = tr.sample(index - 5)[0]
-        b = tr.sample(index + 5)[0]
-        d = b - a
-        n = float(np.linalg.norm(d))
-        return d / n if n > 1e-9 else np.zeros(3)
+    def _camera(self) -> SimulatedCamera | None:
+        """The stereo rig, rendering for the consumers that need images (none: no camera)."""
+        rates = []
+        if self.perceived is not None:
+            rates.append(self.perceived.params.camera_rate_hz)
+        if self.estimator is not None:
+            rates.append(self.estimator.params.camera_rate_hz)
+        if not rates:
+            return None
+        rig = self.options.rig
+        if rig is None:
+            rig = StereoRig() if self.perceived is not None else StereoRig().scaled(2.0)
+        return SimulatedCamera(StereoCamera(self.scenario.world, rig, seed=self.options.seed), rates)
+
+    def _params(self) -> RuntimeParams:
+        return RuntimeParams(
+            duration=self.scenario.duration,
+            land=self.options.land,
+            airborne_start=not self.options.start_on_ground,
+        )
+
+    def _state_source(self, provider: Any) -> StateSource:
+        if provider is None:
+            return AutopilotState()
+        if hasattr(provider, "state") and hasattr(provider, "feed"):
+            return provider
+        return _PlantState(provider, self.plant)
+
+    def _map_source(self, provider: Any) -> MapSource:
+        if hasattr(provider, "field") and callable(provider.field) and hasattr(provider, "feed"):
+            return provider
+        return _PlantMap(provider, self.plant)
 
     def run(self) -> SimResult:
         opts = self.options
         cfg = self.config
-        ts = cfg.timestep
-        steps = int(round(self.scenario.duration / ts))
-        world = self.scenario.world
-        delay_steps = int(round(opts.command_latency / ts))
-        hover = AttitudeCommand(cfg.vehicle.mass * cfg.vehicle.gravity, 0.0, 0.0, 0.0)
-        pending: deque[AttitudeCommand] = deque([hover] * delay_steps)
-        rows: dict[str, list[Any]] = {k: [] for k in _SERIES}
+        self.runtime.params = self._params()  # the scenario may have been changed since construction
         bar = None
         if opts.progress:
             from tqdm import tqdm
 
+            steps = int(round(self.scenario.duration / cfg.timestep))
             bar = tqdm(total=steps, desc=f"{self.scenario.name} ({cfg.law})", unit="step", leave=False)
-        field_now: DistanceField | None = None
-        for k in range(steps):
-            t = k * ts
-            truth = self.plant.true_state()
-            est = self.state_provider.update(t, self.plant)
-            field_now = self.field_provider.update(t, self.plant)
-            out = self.controller.step(est, self.operator(t), field_now, now=t)
-            d = out.diagnostics
-            pending.append(out.command)
-            self.plant.step(pending.popleft(), ts)
-            true_clear = float(world.signed_distance(truth.position[None, :])[0])
-            _record(rows, t, truth, est, d, out.command, true_clear, self._tangent(d.index))
-            for sink in self.sinks:
-                sink(t, est, d, out.command)
-            if bar is not None and k % 100 == 0:
-                bar.update(min(100, steps - k))
-        if bar is not None:
-            bar.close()
-        series = {k: np.asarray(v) for k, v in rows.items()}
-        assert field_now is not None or steps == 0
-        fld = field_now if field_now is not None else self.field_provider.update(0.0, self.plant)
+            self.runtime.observers.append(lambda rec: bar.update(1) if bar is not None else None)
+        try:
+            out = self.runtime.run()
+        finally:
+            if bar is not None:
+                bar.close()
+        series = {**out.series, **self.evaluator.series()}
+        fld = self.runtime.last_field
+        if fld is None:
+            fld = self.runtime.map_source.field(self.runtime.now)
         lf_index = self.controller.scanner.last_feasible_index(0.0, fld, 1)
         last_feasible = self.scenario.trajectory.sample(lf_index)[0]
-        summary = summarize(self.scenario, cfg, series, opts)
-        return SimResult(self.scenario, cfg, series, summary, last_feasible, fld)
-
-
-_SERIES = (
-    "t",
-    "x",
-    "y",
-    "z",
-    "vx",
-    "vy",
-    "vz",
-    "speed",
-    "yaw",
-    "roll",
-    "pitch",
-    "est_x",
-    "est_y",
-    "est_z",
-    "ref_x",
-    "ref_y",
-    "ref_z",
-    "operator_speed",
-    "filtered_speed",
-    "commanded_speed",
-    "path_speed",
-    "index",
-    "progress",
-    "avoidance_active",
-    "emergency",
-    "fallback",
-    "mav_distance",
-    "clearance_map",
-    "clearance_true",
-    "stopping_distance",
-    "yaw_reference",
-    "yaw_desired",
-    "yaw_relative",
-    "yaw_flipped",
-    "thrust",
-    "cmd_roll",
-    "cmd_pitch",
-    "cmd_yaw_rate",
-    "ux",
-    "uy",
-    "uz",
-    "step_time",
-    "solve_time",
-    "law_mpc",
-    "status_code",
-    "reason_code",
-)
-
-
-def _record(
-    rows: dict[str, list[Any]],
-    t: float,
-    truth: VehicleState,
-    est: VehicleState,
-    d: Diagnostics,
-    cmd: AttitudeCommand,
-    true_clear: float,
-    tangent: FloatArray,
-) -> None:
-    p, v = truth.position, truth.velocity
-    speed = float(np.linalg.norm(v))
-    path_speed = float(v @ tangent)
-    values = (
-        t,
-        p[0],
-        p[1],
-        p[2],
-        v[0],
-        v[1],
-        v[2],
-        speed,
-        truth.yaw,
-        truth.roll,
-        truth.pitch,
-        est.position[0],
-        est.position[1],
-        est.position[2],
-        d.reference_position[0],
-        d.reference_position[1],
-        d.reference_position[2],
-        d.operator_speed,
-        d.filtered_speed,
-        d.speed,
-        path_speed,
-        d.index,
-        d.progress,
-        float(d.avoidance_active),
-        float(d.emergency),
-        float(d.fallback),
-        d.mav_distance,
-        d.clearance,
-        true_clear,
-        d.stopping_distance,
-        d.yaw_reference,
-        d.yaw_desired,
-        float(d.yaw_mode == "relative"),
-        float(d.yaw_flipped),
-        cmd.thrust,
-        cmd.roll,
-        cmd.pitch,
-        cmd.yaw_rate,
-        cmd.acceleration[0],
-        cmd.acceleration[1],
-        cmd.acceleration[2],
-        d.step_time,
-        d.solve_time,
-        float(d.law == "mpc"),
-        STATUS_CODES[d.status],
-        REASON_CODES[d.reason],
-    )
-    for key, value in zip(_SERIES, values, strict=True):
-        rows[key].append(value)
-
-
-def _episodes(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
-    """(start, end) index pairs of the runs of True in ``mask`` (end exclusive)."""
-    m = np.concatenate([[False], mask, [False]]).astype(int)
-    edges = np.diff(m)
-    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
-
-
-def stop_distances(series: dict[str, FloatArray], ts: float, min_rest: float = 0.5) -> list[float]:
-    """For each time the avoidance brought the MAV to rest while the operator still pushed on:
-    the median true distance to the obstacle over that rest, m."""
-    rest = (
-        (series["avoidance_active"] > 0)
-        & (series["speed"] < 0.05)
-        & (np.abs(series["operator_speed"]) > 0.05)
-        & (series["status_code"] >= STATUS_CODES[Status.HOLD])
-    )
-    out = []
-    for a, b in _episodes(rest):
-        if (b - a) * ts >= min_rest:
-            out.append(float(np.median(series["clearance_true"][a:b])))
-    return out
-
-
-def summarize(
-    scenario: Scenario, cfg: ControllerConfig, s: dict[str, FloatArray], opts: SimOptions
-) -> dict[str, Any]:
-    """The fields of ``summary.json`` (documented in docs/missions.md)."""
-    av = cfg.avoidance
-    ts = cfg.timestep
-    clear = s["clearance_true"]
-    err = np.sqrt((s["x"] - s["ref_x"]) ** 2 + (s["y"] - s["ref_y"]) ** 2 + (s["z"] - s["ref_z"]) ** 2)
-    step_ms = s["step_time"] * 1e3
-    collisions = len(_episodes(clear < opts.collision_radius))
-    fallbacks = int(np.sum(s["fallback"] > 0))
-    return {
-        "scenario": scenario.name,
-        "law": cfg.law,
-        "seed": opts.seed,
-        "duration_s": float(len(s["t"]) * ts),
-        "d_act_m": av.activation_distance,
-        "d_des_m": av.desired_distance,
-        "d_safe_m": av.safety_distance,
-        "min_obstacle_distance_m": float(np.min(clear)) if len(clear) else math.inf,
-        "safety_breaches": int(np.sum(clear < av.safety_distance)),
-        "collisions": collisions,
-        "stop_distances_m": stop_distances(s, ts),
-        "max_speed_mps": float(np.max(s["speed"])) if len(clear) else 0.0,
-        "tracking_rmse_m": float(np.sqrt(np.mean(err**2))) if len(clear) else 0.0,
-        "avoidance_active_s": float(np.sum(s["avoidance_active"] > 0) * ts),
-        "emergency_steps": int(np.sum(s["emergency"] > 0)),
-        "fallbacks": fallbacks,
-        "final_progress": float(s["progress"][-1]) if len(clear) else 0.0,
-        "step_time_p50_ms": float(np.percentile(step_ms, 50)) if len(clear) else 0.0,
-        "step_time_p99_ms": float(np.percentile(step_ms, 99)) if len(clear) else 0.0,
-    }
-
-
-def wall_clock() -> float:
-    return time.perf_counter()
+        summary = summarize(
+            self.scenario.name, cfg, series, opts.seed, opts.collision_radius, self.scenario.world
+        )
+        summary.update({k: out.summary[k] for k in ("final_state", "takeoff_s", "landing_s")})
+        if self.estimator is not None:
+            series.update(_aligned(self.estimator.series(), series["t"]))
+            summary.update(self.evaluator.estimation_metrics(series, self.estimator))
+        if self.perceived is not None:
+            summary["perception"] = self.perceived.stats()
+        return SimResult(
+            self.scenario, cfg, series, summary, last_feasible, fld, {"events": out.summary["events"]}
+        )

@@ -11,7 +11,7 @@ from hardware.sim import scenarios
 from hardware.sim.runner import SimOptions, Simulation
 from mpc_teleop.laws.base import STATUS_CODES, Status
 from mpc_teleop.params import ControllerConfig
-from perception.estimator import VO_STATUS_CODES, EstimatedStateProvider, EstimatorParams
+from perception.estimator import VO_STATUS_CODES, EstimatorParams
 from perception.kalman import EstimationError
 
 OUTAGE = 4.0  # s: the cameras go dark
@@ -22,27 +22,24 @@ DURATION = 9.0
 def flight():
     sc = dataclasses.replace(scenarios.get("wall"), duration=DURATION)
     params = EstimatorParams(vo_outages=((OUTAGE, 1e9),))
-    provider = EstimatedStateProvider.simulated(sc.world, seed=0, image_scale=2.0, params=params)
-    result = Simulation(sc, ControllerConfig(), SimOptions(seed=0), state_provider=provider).run()
-    return provider, result
+    return Simulation(sc, ControllerConfig(), SimOptions(seed=0, state="estimated", estimator=params)).run()
 
 
 def test_estimate_tracks_truth_while_vo_runs(flight) -> None:
-    provider, _ = flight
-    s = provider.series()
+    s = flight.series
     before = s["t"] < OUTAGE
     err = np.hypot(np.hypot(s["est_x"] - s["x"], s["est_y"] - s["y"]), s["est_z"] - s["z"])
     assert np.sqrt(np.mean(err[before] ** 2)) < 0.1
     assert np.all(s["healthy"][before] == 1.0)
     assert np.sum(s["vo_status"] == VO_STATUS_CODES["tracking"]) > 40
-    m = provider.metrics()
+    m = flight.summary
     assert m["ate_rmse_m"] > 0 and m["drift_percent"] >= 0 and m["vo_frames"] > 40
 
 
 def test_vo_loss_brings_the_mav_to_a_stop(flight) -> None:
-    provider, result = flight
-    s, r = provider.series(), result.series
-    timeout = provider.params.vo_timeout
+    result = flight
+    s = r = result.series
+    timeout = EstimatorParams().vo_timeout
     moving = (r["t"] > OUTAGE - 1.0) & (r["t"] < OUTAGE)
     assert np.mean(r["speed"][moving]) > 0.5  # it was flying when the cameras went dark
     lost = s["t"] > OUTAGE + timeout
@@ -67,12 +64,11 @@ def test_vo_loss_brings_the_mav_to_a_stop(flight) -> None:
 def test_reported_uncertainty_covers_the_error(flight) -> None:
     # through VO tracking and then dead reckoning, the true error stays inside the filter's own
     # +-3 std per axis: the controller's uncertainty check reads an honest covariance
-    provider, _ = flight
-    m = provider.metrics()
+    m = flight.summary
     assert m["within_3sigma_percent"] > 97.0
     assert m["nees_mean"] < 6.0
     # the telemeter holds the height while the cameras are dark
-    s = provider.series()
+    s = flight.series
     assert m["height_readings"] > 100 and m["height_rejected"] == 0
     assert np.max(np.abs(s["est_z"] - s["z"])[s["t"] > OUTAGE]) < 0.03  # 0.04 m without it
 
@@ -87,9 +83,7 @@ def test_bad_params() -> None:
 def test_odometry_restarts_at_the_estimate_after_a_blackout() -> None:
     sc = dataclasses.replace(scenarios.get("wall"), duration=8.0)
     params = EstimatorParams(vo_outages=((3.0, 4.0),))
-    provider = EstimatedStateProvider.simulated(sc.world, seed=1, image_scale=2.0, params=params)
-    Simulation(sc, ControllerConfig(), SimOptions(seed=1), state_provider=provider).run()
-    s = provider.series()
+    s = Simulation(sc, ControllerConfig(), SimOptions(seed=1, state="estimated", estimator=params)).run().series
     # unhealthy during the blackout, healthy again once the odometry restarted at the estimate
     assert np.any(s["healthy"][(s["t"] > 3.5) & (s["t"] < 4.0)] == 0.0)
     assert np.all(s["healthy"][s["t"] > 4.5] == 1.0)

@@ -1,5 +1,5 @@
 """The mapping chain in the loop: a shortened wall-ahead mission flown on the map built online, a map
-that stops updating, bad frames counted as dropped, and the pose source."""
+that stops updating, bad frames counted as dropped, and the state that places the clouds."""
 
 from __future__ import annotations
 
@@ -15,7 +15,8 @@ from hardware.sim.world import Box, World
 from mpc_teleop.laws.base import STATUS_CODES, Status
 from mpc_teleop.params import ControllerConfig
 from mpc_teleop.state import VehicleState
-from perception.pipeline import NO_MAP_STAMP, PerceivedMapProvider, PerceptionParams
+from perception.messages import StereoFrame
+from perception.pipeline import NO_MAP_STAMP, PerceivedMap, PerceptionParams
 from perception.stereo import StereoParams
 from tests.conftest import BOUNDS, scenario, straight, wall_world
 
@@ -24,26 +25,22 @@ PARAMS = PerceptionParams(stereo=StereoParams(num_disparities=48, stride=2))
 REGION = ((-2.0, -6.0, -0.5), (30.0, 6.0, 5.0))
 
 
-def provider(world: World, params: PerceptionParams = PARAMS, camera=None, **kw) -> PerceivedMapProvider:
-    cam = camera or StereoCamera(world, RIG, seed=0)
-    return PerceivedMapProvider(cam, StereoCamera(world, RIG).calibration(), REGION, params, **kw)
+def frame(camera: StereoCamera, position, yaw: float = 0.0, t: float = 0.0) -> StereoFrame:
+    """The stereo message the simulated camera sends from a body pose."""
+    r = camera.render(np.asarray(position, dtype=float), yaw, time=t)
+    mount = camera.poses(np.zeros(3), 0.0)[0]
+    return StereoFrame(r.left, r.right, t, camera.calibration(), mount)
 
 
-class Plant:
-    """The part of the plant the provider reads."""
-
-    def __init__(self, position, yaw: float = 0.0) -> None:
-        self.state = VehicleState(0.0, np.asarray(position, dtype=float), np.zeros(3), yaw)
-
-    def true_state(self) -> VehicleState:
-        return self.state
+def at(position, yaw: float = 0.0, t: float = 0.0) -> VehicleState:
+    return VehicleState(t, np.asarray(position, dtype=float), np.zeros(3), yaw)
 
 
 @pytest.mark.slow
 def test_wall_ahead_on_the_perceived_map_stops_before_the_wall() -> None:
     sc = scenario(wall_world(8.0), straight(), [Segment(0.5, 1.0)], 11.0, "wall-ahead")
-    prov = provider(sc.world, dataclasses.replace(PARAMS, camera_rate_hz=5.0))
-    res = Simulation(sc, ControllerConfig(), SimOptions(seed=0), field_provider=prov).run()
+    prov = PerceivedMap(REGION, dataclasses.replace(PARAMS, camera_rate_hz=5.0))
+    res = Simulation(sc, ControllerConfig(), SimOptions(seed=0, rig=RIG), field_provider=prov).run()
     s = res.summary
     av = ControllerConfig().avoidance
     assert s["collisions"] == 0 and s["safety_breaches"] == 0
@@ -66,16 +63,19 @@ def test_a_map_that_stops_updating_brings_the_mav_to_rest() -> None:
 
     cam = FailingCamera(world, RIG, seed=0)
     first = cam.render(np.zeros(3), 0.0)
-    cam.broken = dataclasses.replace(first, left=first.left[:-1])
-    prov = provider(world, camera=cam)
+    cam.broken = dataclasses.replace(first, left=first.left[:-1, :-1], right=first.right[:-1, :-1])
+    prov = PerceivedMap(REGION, PARAMS)
     sc = scenario(world, straight(), [Segment(0.5, 1.0)], 9.0, "stale")
-    res = Simulation(sc, ControllerConfig(), SimOptions(seed=0), field_provider=prov).run()
+    sim = Simulation(sc, ControllerConfig(), SimOptions(seed=0, rig=RIG), field_provider=prov)
+    assert sim.sensors.camera is not None
+    sim.sensors.camera.camera = cam  # the rig starts sending images of the wrong size at 3 s
+    res = sim.run()
     s = res.series
     t = s["t"]
     moving = (t > 3.2) & (t < 4.0)
     # speeding up to the operator's 1 m/s while the map is fresh (the MPC's jerk-limited ramp is the slower one)
     assert np.all(s["speed"][moving] > 0.5)
-    assert prov.stats()["dropped"] == 60 and "expected a grey" in prov.dropped[0][1]
+    assert prov.stats()["dropped"] == 60 and "calibrated size" in prov.dropped[0][1]
     late = t > 6.5  # map older than max_map_age (1 s) since t = 4: braked at 1 m/s^2 to rest
     assert np.all(s["speed"][late] < 0.05)
     assert np.all(s["status_code"][late] == STATUS_CODES[Status.STALE_MAP_STOP])
@@ -92,34 +92,41 @@ def test_no_map_yet_is_stale_and_blank_frames_are_dropped() -> None:
                 frame, left=np.zeros_like(frame.left), right=np.zeros_like(frame.right)
             )
 
-    prov = provider(world, camera=BlankCamera(world, RIG))
-    plant = Plant([0.0, 0.0, 2.0])
-    f = prov.update(0.0, plant)
-    assert f.stamp == NO_MAP_STAMP
+    prov = PerceivedMap(REGION, PARAMS)
+    prov.feed(frame(BlankCamera(world, RIG), [0.0, 0.0, 2.0]), at([0.0, 0.0, 2.0]))
+    assert prov.field(0.0).stamp == NO_MAP_STAMP
     assert len(prov.dropped) == 1 and "empty point cloud" in prov.dropped[0][1]
+    assert prov.stats()["frames"] == 0
+    # a frame with no vehicle state to place it is dropped too
+    prov.feed(frame(StereoCamera(world, RIG), [0.0, 0.0, 2.0], t=0.2), None)
+    assert len(prov.dropped) == 2 and "no vehicle pose" in prov.dropped[1][1]
 
 
 def test_camera_rate_latency_and_the_field_stamp() -> None:
     world = wall_world(3.0)
     params = dataclasses.replace(PARAMS, camera_rate_hz=5.0, latency=0.05)
-    prov = provider(world, params)
-    plant = Plant([0.0, 0.0, 2.0])
-    stamps = [prov.update(k * 0.01, plant).stamp for k in range(50)]
+    prov = PerceivedMap(REGION, params)
+    cam = StereoCamera(world, RIG, seed=0)
+    stamps = []
+    for k in range(50):
+        t = k * 0.01
+        if k % 10 == 0:  # a 10 Hz camera: the map keeps one frame in two
+            prov.feed(frame(cam, [0.0, 0.0, 2.0], t=t), at([0.0, 0.0, 2.0], t=t))
+        stamps.append(prov.field(t).stamp)
     # frames at 0, 0.2, 0.4 s, each reaching the controller 0.05 s later
     assert stamps[0] == NO_MAP_STAMP and stamps[4] == NO_MAP_STAMP
     assert stamps[5] == pytest.approx(0.0) and stamps[24] == pytest.approx(0.0)
     assert stamps[25] == pytest.approx(0.2) and stamps[49] == pytest.approx(0.4)
-    assert prov.chain.frames == 3
-    d = prov.field.distance(np.array([[1.0, 0.0, 2.0]]))[0]
+    assert prov.chain is not None and prov.chain.frames == 3
+    d = prov.current.distance(np.array([[1.0, 0.0, 2.0]]))[0]
     assert d == pytest.approx(2.0, abs=0.2)  # the wall 2 m ahead, in the map built from 3 frames
 
 
-def test_pose_source_places_the_cloud() -> None:
+def test_the_state_places_the_cloud() -> None:
     world = wall_world(5.0)
-    shifted = VehicleState(0.0, np.array([0.0, 0.0, 2.0]) + [-1.0, 0.0, 0.0], np.zeros(3), 0.0)
-    prov = provider(world, pose_source=lambda t: shifted)
-    prov.update(0.0, Plant([0.0, 0.0, 2.0]))
+    prov = PerceivedMap(REGION, PARAMS)
+    # the state says the MAV is 1 m behind where the image was taken: the wall lands 1 m nearer, at x = 4
+    prov.feed(frame(StereoCamera(world, RIG), [0.0, 0.0, 2.0]), at([-1.0, 0.0, 2.0]))
     occ = prov.map.centres(prov.map.occupied())
     wall = occ[occ[:, 2] > 0.5]
-    # the estimate says the MAV is 1 m behind where it is: the wall lands 1 m nearer, at x = 4
     assert np.median(wall[:, 0]) == pytest.approx(4.05, abs=0.1)
