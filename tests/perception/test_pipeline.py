@@ -107,11 +107,14 @@ def test_camera_rate_latency_and_the_field_stamp() -> None:
     params = dataclasses.replace(PARAMS, camera_rate_hz=5.0, latency=0.05)
     prov = PerceivedMap(REGION, params)
     cam = StereoCamera(world, RIG, seed=0)
+    first = frame(StereoCamera(world, RIG, seed=1), [0.0, 0.0, 2.0])
     stamps = []
     for k in range(50):
         t = k * 0.01
-        if k % 10 == 0:  # a 10 Hz camera: the map keeps one frame in two
+        if k % 20 == 0:  # a 5 Hz camera
             prov.feed(frame(cam, [0.0, 0.0, 2.0], t=t), at([0.0, 0.0, 2.0], t=t))
+        elif k % 10 == 0:  # a frame between two of the map's: not taken
+            prov.feed(dataclasses.replace(first, stamp=t), at([0.0, 0.0, 2.0], t=t))
         stamps.append(prov.field(t).stamp)
     # frames at 0, 0.2, 0.4 s, each reaching the controller 0.05 s later
     assert stamps[0] == NO_MAP_STAMP and stamps[4] == NO_MAP_STAMP
