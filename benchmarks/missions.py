@@ -2,7 +2,9 @@
 
 Each mission (``wall``, ``pillar``, ``aisles`` of :mod:`hardware.sim.scenarios`) is flown by every
 available speed law with the same seed; the table holds the ``summary.json`` fields of
-``mpc-teleop sim`` (documented in docs/missions.md), one row per mission and law. Writes
+``mpc-teleop sim`` (documented in docs/missions.md), one row per mission and law, and the times at
+which the flight reached the path's turnarounds (``turnarounds_s``; the paper's aisles flight: 96 s
+and 186 s). Writes
 ``OUT/missions.json``, ``OUT/missions.md``, one overlay figure per mission (speed and distance to
 the closest obstacle against time, laws overlaid) and, per flight, the figures of ``mpc-teleop sim``
 under ``OUT/missions/MISSION-LAW/``.
@@ -36,6 +38,7 @@ TABLE_COLUMNS = (
     "avoidance_active_s",
     "emergency_steps",
     "final_progress",
+    "turnarounds_s",
     "step_time_p50_ms",
     "step_time_p99_ms",
 )
@@ -91,14 +94,14 @@ def overlay(name: str, flights: list[tuple[str, Any]], out: Path) -> Path:
 
 def _cell(value: Any) -> Any:
     if isinstance(value, list):
-        return "[" + ", ".join(f"{x:.3f}" for x in value) + "]"
+        return "[" + ", ".join(f"{x:.3f}" for x in value) + "]" if value else ""
     return value
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     from tqdm import tqdm
 
-    from hardware.sim import report
+    from hardware.sim import report, scenarios
     from hardware.sim.scenarios import SCENARIOS
 
     names = list(args.missions or SCENARIOS)
@@ -118,7 +121,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         for label, cfg in variants:
             bar.set_postfix_str(f"{name} {label}")
             result = fly(name, label, cfg, args.seed, duration)
-            summary = {**result.summary, "law": label}
+            reached = scenarios.turnaround_times(result.scenario.trajectory, result.series)
+            summary = {**result.summary, "law": label, "turnarounds_s": reached}
             rows.append(summary)
             flights.append((label, result))
             if not args.no_plots:

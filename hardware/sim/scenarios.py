@@ -12,6 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mpc_teleop.operator import YawMode
 from mpc_teleop.path import helix, polyline
@@ -101,16 +102,23 @@ def pillar(reference_speed: float = 1.0) -> Scenario:
 
 def aisles(reference_speed: float = 1.0) -> Scenario:
     """Long range through two aisles, partly beyond line of sight, with two turnarounds where the
-    path doubles back; relative yaw (the heading is kept through each turnaround)."""
+    path doubles back; relative yaw (the heading is kept through each turnaround).
+
+    Up the first aisle from beside the inspection wall, across the north end, down the second aisle
+    to its south end (first turnaround), back up it, across, and down the first aisle to its south
+    end (second turnaround), then a few metres back north. At 1 m/s the turnarounds are reached at
+    96 s and 185 s, as in the paper's flight (96 s and 186 s, section V, Fig. 8)."""
     tr = from_path(
         polyline(
             [
-                [6.75, 8.0, 1.8],
-                [6.75, 44.0, 1.8],
-                [11.25, 44.0, 1.8],
-                [11.25, 26.0, 1.8],
-                [11.25, 40.0, 1.8],
-                [11.25, 30.0, 1.8],
+                [6.75, 6.3, 1.8],
+                [6.75, 46.5, 1.8],
+                [11.25, 46.5, 1.8],
+                [11.25, 7.5, 1.8],
+                [11.25, 44.6, 1.8],
+                [6.75, 44.6, 1.8],
+                [6.75, 7.5, 1.8],
+                [6.75, 16.0, 1.8],
             ],
             corner_radius=2.5,
         ),
@@ -126,6 +134,29 @@ def aisles(reference_speed: float = 1.0) -> Scenario:
         duration=tr.duration + 4.0,
         start_yaw=math.pi / 2,
     )
+
+
+def turnarounds(trajectory: Trajectory, window: int = 5) -> list[int]:
+    """Sample indices where the trajectory doubles back (its direction turns by more than 120
+    degrees over ``2 window`` samples): the paper's turnarounds."""
+    d = np.diff(trajectory.position, axis=0)
+    d /= np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None]
+    if len(d) <= 2 * window:
+        return []
+    dots = np.einsum("ij,ij->i", d[: -2 * window], d[2 * window :])
+    back = np.flatnonzero(dots < -0.5) + window
+    runs = np.split(back, np.flatnonzero(np.diff(back) > 1) + 1) if back.size else []
+    return [int((r[0] + r[-1]) // 2) for r in runs]
+
+
+def turnaround_times(trajectory: Trajectory, series: dict[str, NDArray[np.float64]]) -> list[float]:
+    """Mission times (s) at which a flight (``series`` of a simulation) reached each turnaround."""
+    out = []
+    for i in turnarounds(trajectory):
+        k = np.flatnonzero(series["index"] >= i - 1)
+        if k.size:
+            out.append(float(series["t"][k[0]]))
+    return out
 
 
 SCENARIOS: dict[str, Callable[[], Scenario]] = {"wall": wall, "pillar": pillar, "aisles": aisles}

@@ -59,6 +59,17 @@ def test_aisles_keeps_heading_through_turnarounds(results):
     assert rate.max() <= ControllerConfig().yaw.max_rate * 1.05
 
 
+def test_aisles_turnarounds_fall_when_the_papers_did(results):
+    """Section V: the planned trajectory's two turnarounds were reached at 96 s and 186 s."""
+    r = results["aisles"]
+    reached = scenarios.turnaround_times(r.scenario.trajectory, r.series)
+    assert len(reached) == 2
+    assert reached[0] == pytest.approx(96.0, abs=3.0) and reached[1] == pytest.approx(186.0, abs=3.0)
+    # where the controller turns the heading reference around (the yaw split of Fig. 8)
+    flips = r.series["t"][np.flatnonzero(np.diff(r.series["yaw_flipped"]) != 0) + 1]
+    assert len(flips) == 2 and np.allclose(flips, reached, atol=0.5)
+
+
 def test_cli_writes_summary_series_and_plots(tmp_path, capsys):
     assert main(["sim", "wall", "--out", str(tmp_path), "--quiet"]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
