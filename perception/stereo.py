@@ -6,7 +6,10 @@ paper used ELAS; here OpenCV's semi-global matcher (``StereoSGBM``, ``MODE_SGBM_
 default and block matching (``StereoBM``) the faster alternative; ``benchmarks/perception.py``
 measures both (time, valid pixels, bad-pixel rates) on the simulator's images.
 
-Depth from disparity d (px) of a rectified pair with focal f (px) and baseline b (m): Z = f b / d.
+Depth from disparity d = x_l - x_r (px) of a rectified pair with focal f (px) and baseline b (m):
+Z = f b / (d + doffs), doffs = cx_r - cx_l the offset between the two rectified cameras' principal
+points (0 after OpenCV's rectification with ``CALIB_ZERO_DISPARITY``; public data sets and rigs
+rectified elsewhere often have one, and ignoring it there gives depths tens of percent off).
 """
 
 from __future__ import annotations
@@ -128,22 +131,28 @@ class StereoParams:
         matcher: "sgbm" (StereoSGBM, MODE_SGBM_3WAY) or "bm" (StereoBM).
         num_disparities: disparity search range, px, a multiple of 16 (96 at f = 268 px and b = 0.22 m
             resolves depths down to 0.62 m, about d_safe).
+        min_disparity: smallest disparity searched, px (negative where doffs > 0 puts far points at
+            negative d = f b / Z - doffs).
         block_size: matching window, px (odd).
         uniqueness_ratio: margin of the best match over the second, %.
         speckle_window: largest speckle removed, px (0: off).
         speckle_range: disparity range inside a speckle, px.
-        lr_max_diff: left-right consistency tolerance, px (-1: off).
+        lr_max_diff: left-right consistency tolerance, px. At least 1 with "sgbm": OpenCV's SGBM
+            replaces any value <= 0 by 1, so its check cannot be switched off (refused here rather
+            than silently kept); -1 switches StereoBM's check off.
         min_depth: points nearer than this are dropped, m.
         max_depth: points beyond this are marked invalid for hits (the map clears free space up to
             its own max range instead), m.
         stride: keep every stride-th pixel in each direction for the point cloud.
         min_texture: pixels whose mean horizontal gradient |dI/du| over the matching window is below
-            this are invalid (a flat patch, a horizontal edge or sensor noise alone matches
-            anywhere), grey levels per px (0: off).
+            this are invalid, grey levels per px (0: off, the default). Off because on top of SGBM's
+            own uniqueness and speckle filters such a mask dropped about a fifth of the valid pixels
+            on real photographs, and the dropped ones were more accurate than those kept.
     """
 
     matcher: str = "sgbm"
     num_disparities: int = 96
+    min_disparity: int = 0
     block_size: int = 5
     uniqueness_ratio: int = 15
     speckle_window: int = 100
@@ -152,7 +161,7 @@ class StereoParams:
     min_depth: float = 0.3
     max_depth: float = 20.0
     stride: int = 4
-    min_texture: float = 1.0
+    min_texture: float = 0.0
 
     def __post_init__(self) -> None:
         if self.matcher not in MATCHERS:
@@ -167,6 +176,17 @@ class StereoParams:
             raise PerceptionError(
                 f"StereoParams: need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}"
             )
+        if self.matcher == "sgbm" and self.lr_max_diff < 1:
+            raise PerceptionError(
+                f"StereoParams.lr_max_diff = {self.lr_max_diff}: SGBM's left-right check cannot be switched "
+                "off (OpenCV replaces any value <= 0 by 1); use 1 or more, or matcher 'bm' where -1 is off"
+            )
+        if self.lr_max_diff < 1 and self.lr_max_diff != -1:
+            raise PerceptionError(f"StereoParams.lr_max_diff = {self.lr_max_diff}: 1 or more, or -1 (off, bm)")
+        if not -256 <= self.min_disparity <= 256:
+            raise PerceptionError(f"StereoParams.min_disparity = {self.min_disparity}: allowed range is [-256, 256]")
+        if self.min_texture < 0:
+            raise PerceptionError(f"StereoParams.min_texture = {self.min_texture}: 0 (off) or more")
         if not 1 <= self.stride <= 32:
             raise PerceptionError(f"StereoParams.stride = {self.stride}: allowed range is [1, 32]")
 
@@ -204,24 +224,19 @@ class StereoProcessor:
         self.calibration = c = calibration
         self.params = p = params or StereoParams()
         w, h = c.image_size
-        try:
-            R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(
-                c.K1,
-                c.D1,
-                c.K2,
-                c.D2,
-                (w, h),
-                c.R,
-                c.T.reshape(3, 1),
-                flags=cv2.CALIB_ZERO_DISPARITY,
-                alpha=0,
-            )
-        except cv2.error as exc:
-            raise CalibrationError(f"OpenCV could not rectify this calibration: {exc}") from exc
+        if _already_rectified(c):
+            # rectified elsewhere, perhaps with different principal points: no resampling, the offset
+            # doffs = cx_r - cx_l goes into the depth
+            R1 = R2 = np.eye(3)
+            P1 = np.hstack([c.K1, np.zeros((3, 1))])
+            P2 = np.hstack([c.K2, np.zeros((3, 1))])
+        else:
+            R1, R2, P1, P2 = self._rectify_calibration(c)
         self.R1 = R1  # rotation of the left camera into the rectified frame
         self.P1 = P1
         self.focal = float(P1[0, 0])
         self.cx, self.cy = float(P1[0, 2]), float(P1[1, 2])
+        self.doffs = float(P2[0, 2] - P1[0, 2])  # cx_r - cx_l of the rectified cameras, px
         self.baseline = c.baseline
         self._maps = [
             cv2.initUndistortRectifyMap(K, D, Rr, P, (w, h), cv2.CV_16SC2)
@@ -240,10 +255,30 @@ class StereoProcessor:
         self._u = ((u - self.cx) / self.focal).astype(np.float32)
         self._v = ((v - self.cy) / self.focal).astype(np.float32)
 
+    @staticmethod
+    def _rectify_calibration(c: StereoCalibration) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        w, h = c.image_size
+        try:
+            R1, R2, P1, P2, _, _, _ = cv2.stereoRectify(
+                c.K1,
+                c.D1,
+                c.K2,
+                c.D2,
+                (w, h),
+                c.R,
+                c.T.reshape(3, 1),
+                flags=cv2.CALIB_ZERO_DISPARITY,
+                alpha=0,
+            )
+        except cv2.error as exc:
+            raise CalibrationError(f"OpenCV could not rectify this calibration: {exc}") from exc
+        return tuple(np.asarray(m, dtype=float) for m in (R1, R2, P1, P2))  # type: ignore[return-value]
+
     def _make_matcher(self) -> cv2.StereoMatcher:
         p = self.params
         if p.matcher == "bm":
             m = cv2.StereoBM.create(numDisparities=p.num_disparities, blockSize=max(p.block_size, 5))
+            m.setMinDisparity(p.min_disparity)
             m.setUniquenessRatio(p.uniqueness_ratio)
             m.setSpeckleWindowSize(p.speckle_window)
             m.setSpeckleRange(p.speckle_range)
@@ -252,7 +287,7 @@ class StereoProcessor:
             return m
         bs = p.block_size
         return cv2.StereoSGBM.create(
-            minDisparity=0,
+            minDisparity=p.min_disparity,
             numDisparities=p.num_disparities,
             blockSize=bs,
             P1=8 * bs * bs,
@@ -288,10 +323,17 @@ class StereoProcessor:
         return out[0], out[1]
 
     def disparity(self, left: np.ndarray, right: np.ndarray) -> NDArray[np.float32]:
-        """Disparity of a rectified pair, px (nan where the matcher found no valid match)."""
+        """Disparity d = x_l - x_r of a rectified pair, px (nan where the matcher found no valid match,
+        or where d + doffs <= 0: no finite depth).
+
+        Raises:
+            FrameError: not two uint8 grey images of the calibrated size.
+        """
+        self.check_images(left, right)
         raw = self._matcher.compute(left, right)
         d = raw.astype(np.float32) / 16.0
-        d[raw <= 0] = np.nan  # OpenCV marks invalid pixels with (minDisparity - 1) * 16
+        # OpenCV marks invalid pixels with (minDisparity - 1) * 16
+        d[(raw < self.params.min_disparity * 16) | (d + np.float32(self.doffs) <= 0)] = np.nan
         if self.params.min_texture > 0:
             # matching along the rows needs texture along the rows: a patch with no horizontal
             # gradient (flat, or a horizontal edge against a dark background) matches anywhere
@@ -301,9 +343,9 @@ class StereoProcessor:
         return d
 
     def depth(self, disparity: NDArray[np.float32]) -> NDArray[np.float32]:
-        """Z = f b / d along the rectified optical axis, m (nan where invalid)."""
+        """Z = f b / (d + doffs) along the rectified optical axis, m (nan where invalid)."""
         with np.errstate(divide="ignore", invalid="ignore"):
-            return (self.focal * self.baseline / disparity).astype(np.float32)
+            return (self.focal * self.baseline / (disparity + np.float32(self.doffs))).astype(np.float32)
 
     def process(
         self, left: np.ndarray, right: np.ndarray, T_world_cam: FloatArray, time_s: float
@@ -337,9 +379,7 @@ class StereoProcessor:
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """World points of the strided valid pixels of ``disparity``, their ranges and the origin."""
         p = self.params
-        d = disparity[:: p.stride, :: p.stride]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = self.focal * self.baseline / d
+        z = self.depth(disparity[:: p.stride, :: p.stride])
         ok = np.isfinite(z) & (z >= p.min_depth) & (z <= p.max_depth)
         z = z[ok]
         x = self._u[ok] * z
@@ -354,22 +394,38 @@ class StereoProcessor:
         return pts, ranges, o.copy()
 
 
+def _already_rectified(c: StereoCalibration) -> bool:
+    """No distortion, no rotation, a purely horizontal baseline and the same focal lengths and
+    row centre: only the principal points' columns may differ."""
+    K1, K2 = c.K1, c.K2
+    return (
+        not np.any(c.D1)
+        and not np.any(c.D2)
+        and np.allclose(c.R, np.eye(3), atol=1e-12)
+        and abs(c.T[1]) < 1e-12
+        and abs(c.T[2]) < 1e-12
+        and np.allclose([K1[0, 0], K1[1, 1], K1[1, 2], K1[0, 1]], [K2[0, 0], K2[1, 1], K2[1, 2], K2[0, 1]])
+    )
+
+
 def bad_pixel_rates(
     disparity: NDArray[np.float32],
     depth_truth: NDArray[np.float32],
     focal: float,
     baseline: float,
     thresholds: tuple[float, ...] = (1.0, 3.0),
+    doffs: float = 0.0,
 ) -> dict[str, float]:
     """Bad-pixel rates of a disparity map against ground-truth depth (Middlebury style).
 
     Over pixels with a finite true depth: the fraction whose estimate is invalid or off by more than
-    each threshold (px), and the fraction with an estimate (density). Returns ``bad_1px`` etc.
+    each threshold (px), and the fraction with an estimate (density). ``doffs`` is cx_r - cx_l, px
+    (true d = f b / Z - doffs). Returns ``bad_1px`` etc.
     """
     z = depth_truth.astype(float)
     has = np.isfinite(z) & (z > 0)
     with np.errstate(divide="ignore"):
-        d_true = focal * baseline / z
+        d_true = focal * baseline / z - doffs
     est = disparity.astype(float)[has]
     ref = d_true[has]
     valid = np.isfinite(est)

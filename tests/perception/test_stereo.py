@@ -131,3 +131,62 @@ def test_bad_pixel_rates_hand_worked() -> None:
     # over the 3 pixels with a true depth: one within 1 px, one 2 px off, one invalid
     assert r["bad_1px"] == pytest.approx(2 / 3) and r["bad_3px"] == pytest.approx(1 / 3)
     assert r["density"] == pytest.approx(2 / 3) and r["bad_1px_valid"] == pytest.approx(0.5)
+
+
+def test_disparity_checks_its_input() -> None:
+    sp = StereoProcessor(calib())
+    grey = np.zeros((240, 320), np.uint8)
+    with pytest.raises(FrameError, match="expected a grey"):
+        sp.disparity(np.zeros((240, 320, 3), np.uint8), np.zeros((240, 320, 3), np.uint8))  # RGB
+    with pytest.raises(FrameError, match="expected a grey"):
+        sp.disparity(np.zeros((120, 160), np.uint8), np.zeros((120, 160), np.uint8))  # wrong size
+    with pytest.raises(FrameError, match="dtype"):
+        sp.disparity(grey, grey.astype(np.uint16))
+    assert sp.disparity(grey, grey).shape == (240, 320)
+
+
+def test_left_right_check_cannot_be_switched_off_in_sgbm() -> None:
+    with pytest.raises(PerceptionError, match="cannot be switched off"):
+        StereoParams(matcher="sgbm", lr_max_diff=-1)
+    with pytest.raises(PerceptionError, match="lr_max_diff"):
+        StereoParams(matcher="bm", lr_max_diff=0)
+    bm = StereoProcessor(calib(), StereoParams(matcher="bm", lr_max_diff=-1))
+    assert bm._matcher.getDisp12MaxDiff() == -1  # StereoBM's check is off
+    sgbm = StereoProcessor(calib(), StereoParams(lr_max_diff=2))
+    assert sgbm._matcher.getDisp12MaxDiff() == 2
+
+
+def test_texture_mask_is_off_by_default_and_only_removes_pixels() -> None:
+    cam = StereoCamera(wall_world(3.0), RIG, seed=4)
+    f = cam.render(np.array([0.0, 0.0, 3.0]), yaw=0.0, time=0.0)
+    plain = StereoProcessor(cam.calibration(), StereoParams(num_disparities=48)).disparity(f.left, f.right)
+    masked = StereoProcessor(cam.calibration(), StereoParams(num_disparities=48, min_texture=4.0)).disparity(
+        f.left, f.right
+    )
+    assert StereoParams().min_texture == 0.0
+    assert np.isfinite(masked).sum() < np.isfinite(plain).sum()
+    assert not np.any(np.isfinite(masked) & ~np.isfinite(plain))
+
+
+def test_depth_uses_the_principal_point_offset_of_a_pair_rectified_elsewhere() -> None:
+    shift = 20  # px: the right camera's principal point is 20 px further right
+    K2 = RIG.K.copy()
+    K2[0, 2] += shift
+    sp = StereoProcessor(calib(K2=K2), StereoParams(num_disparities=48, min_disparity=-32))
+    assert sp.identity and sp.doffs == pytest.approx(shift)  # taken as it is, no resampling
+    d = np.array([[10.0, -5.0, -25.0]], dtype=np.float32)
+    z = sp.depth(d)
+    assert z[0, 0] == pytest.approx(RIG.focal * 0.22 / 30.0) and z[0, 1] == pytest.approx(RIG.focal * 0.22 / 15.0)
+    assert not z[0, 2] > 0  # d + doffs < 0: behind the cameras, no depth
+    # a rendered wall 3 m ahead, the right image as a camera with that principal point sees it
+    cam = StereoCamera(wall_world(3.0), RIG, seed=4)
+    f = cam.render(np.array([0.0, 0.0, 3.0]), yaw=0.0, time=0.0)
+    right = np.zeros_like(f.right)
+    right[:, shift:] = f.right[:, :-shift]
+    out = sp.process(f.left, right, f.T_world_cam, 0.0)
+    on_wall = out.points[out.points[:, 2] > 0.5]
+    assert len(on_wall) > 100 and np.median(np.abs(on_wall[:, 0] - 3.0)) < 0.05
+    rates = bad_pixel_rates(out.disparity, f.depth, sp.focal, sp.baseline, doffs=sp.doffs)
+    assert rates["bad_3px_valid"] < 0.02
+    # f b / d alone, ignoring the offset, is nowhere near the wall (here even behind the camera)
+    assert abs(sp.focal * sp.baseline / np.nanmedian(out.disparity[:100]) - 3.0) > 1.0
