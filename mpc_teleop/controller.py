@@ -194,7 +194,7 @@ class Controller:
         op = clean.value
         position = np.asarray(state.position, dtype=float)
         velocity = np.asarray(state.velocity, dtype=float)
-        vc = float(np.linalg.norm(velocity))
+        vc = math.sqrt(float(velocity @ velocity))
 
         vf = filter_speed(self.speed, op.speed, sp.filter_alpha)  # eq. (2)
         s = direction(vf if abs(vf) > 1e-9 else op.speed, self.direction)

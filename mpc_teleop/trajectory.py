@@ -24,7 +24,7 @@ Units: s, m, m/s, m/s^2, world frame ENU. ``t`` must equal ``k * timestep`` on r
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 
 import numpy as np
@@ -70,8 +70,14 @@ class Trajectory:
         validate(self)
         seg = np.linalg.norm(np.diff(self.position, axis=0), axis=1)
         object.__setattr__(self, "arc_length", np.concatenate([[0.0], np.cumsum(seg)]))
+        # (position, velocity, acceleration) per sample and their differences: one lerp per sample()
+        states = np.hstack([self.position, self.velocity, self.acceleration])
+        object.__setattr__(self, "_states", states)
+        object.__setattr__(self, "_slopes", np.diff(states, axis=0))
 
     arc_length: FloatArray = None  # type: ignore[assignment]  # (n+1,) path length up to each sample, m
+    _states: FloatArray = field(init=False, repr=False, compare=False)
+    _slopes: FloatArray = field(init=False, repr=False, compare=False)
 
     @property
     def n(self) -> int:
@@ -90,13 +96,11 @@ class Trajectory:
 
     def sample(self, index: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Reference (position, velocity, acceleration) at a fractional index, eq. (4)."""
-        i = min(max(float(index), 0.0), float(self.n))
-        k = min(int(i), self.n - 1)
-        w = i - k
-        p = self.position[k] + w * (self.position[k + 1] - self.position[k])
-        v = self.velocity[k] + w * (self.velocity[k + 1] - self.velocity[k])
-        a = self.acceleration[k] + w * (self.acceleration[k + 1] - self.acceleration[k])
-        return p, v, a
+        n = len(self.position) - 1
+        i = min(max(float(index), 0.0), float(n))
+        k = min(int(i), n - 1)
+        row = self._states[k] + (i - k) * self._slopes[k]
+        return row[0:3], row[3:6], row[6:9]
 
     def arc_length_at(self, index: float) -> float:
         """Path length from the start to a fractional index, m."""
