@@ -24,6 +24,11 @@ from .trajectory import Trajectory
 FloatArray = NDArray[np.float64]
 
 
+def ellipsoid_weights(desired_distance: float, vertical_ratio: float) -> FloatArray:
+    """diag(M^-1) of eq. (14): (1, 1, 1 / alpha_z^2) / d_des^2, 1/m^2; h^T M^-1 h = (h * h) @ this."""
+    return np.array([1.0, 1.0, 1.0 / vertical_ratio**2]) / desired_distance**2
+
+
 def ellipsoid_norm_sq(offset: FloatArray, desired_distance: float, vertical_ratio: float) -> FloatArray:
     """h^T M^-1 h with M = diag(d_des^2, d_des^2, (alpha_z d_des)^2), eq. (14), for (N, 3) offsets.
 
@@ -32,8 +37,7 @@ def ellipsoid_norm_sq(offset: FloatArray, desired_distance: float, vertical_rati
     h = np.asarray(offset, dtype=float)
     if h.ndim == 1:
         h = h[None, :]
-    inv = 1.0 / desired_distance**2
-    out = (h * h) @ np.array([inv, inv, inv / vertical_ratio**2])
+    out = (h * h) @ ellipsoid_weights(desired_distance, vertical_ratio)
     if math.isnan(float(out.sum())):  # a non-finite offset is never inside
         out[np.isnan(out)] = np.inf
     return out

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError
-from ..obstacles import ellipsoid_norm_sq
+from ..obstacles import ellipsoid_weights
 from ..params import ControllerConfig, check_range
 from ..stopping import stop_distance, stop_time
 from ..trajectory import Trajectory
@@ -224,6 +224,9 @@ class MpcLaw(SpeedLaw):
         self._decay = alpha ** (np.round(self.qp.times / config.timestep) - 1.0)
         self._scale = trajectory.timestep * spd.reference_speed  # progress per index, m
         self._reference = np.zeros(self.qp.n)
+        self._refine_grid = np.linspace(0.0, 1.0, p.refine_points)
+        self._path_steps = np.diff(trajectory.position, axis=0)
+        self._ellipsoid_weights = ellipsoid_weights(config.avoidance.desired_distance, config.avoidance.vertical_ratio)
         self._vectors = cycle_vectors(
             self.qp, 0.0, 0.0, np.zeros(self.qp.n), math.inf, constant_vectors(self.qp)
         )
@@ -251,14 +254,18 @@ class MpcLaw(SpeedLaw):
         scan = inp.scan
         if not scan.found:
             return math.inf
-        av = self.config.avoidance
         i_hit = float(scan.index)
         i_free = float(scan.free_index)
         i_b = i_hit
-        if math.isfinite(i_free) and abs(i_hit - i_free) > 1e-9 and np.all(np.isfinite(scan.obstacle)):
-            idx = np.linspace(i_free, i_hit, self.params.refine_points)
+        if math.isfinite(i_free) and abs(i_hit - i_free) > 1e-9 and math.isfinite(float(scan.obstacle.sum())):
+            top = float(self.trajectory.n)
+            i_free_c, i_hit_c = min(max(i_free, 0.0), top), min(max(i_hit, 0.0), top)
+            idx = self._refine_grid * (i_hit_c - i_free_c)
+            idx += i_free_c
             pts = self._positions(idx)
-            m = ellipsoid_norm_sq(scan.obstacle[None, :] - pts, av.desired_distance, av.vertical_ratio)
+            np.subtract(scan.obstacle, pts, out=pts)
+            pts *= pts
+            m = pts @ self._ellipsoid_weights  # eq. (14): ellipsoid_norm_sq, written in place
             inside = np.flatnonzero(m <= 1.0)
             if inside.size and inside[0] > 0:
                 k = int(inside[0])
@@ -273,11 +280,13 @@ class MpcLaw(SpeedLaw):
         return max(b, 0.0)
 
     def _positions(self, idx: np.ndarray) -> np.ndarray:
+        """Path points at fractional trajectory indices ``idx`` (clamped to the trajectory), (len, 3)."""
         tr = self.trajectory
         i = np.clip(idx, 0.0, float(tr.n))
-        k = np.minimum(i.astype(int), tr.n - 1)
-        w = (i - k)[:, None]
-        return tr.position[k] + w * (tr.position[k + 1] - tr.position[k])
+        k = i.astype(int)
+        np.minimum(k, tr.n - 1, out=k)
+        w = i - k
+        return tr.position[k] + w[:, None] * self._path_steps[k]
 
     def problem(self, inp: LawInput) -> tuple[QpVectors, float, float, float, np.ndarray]:
         """The QP vectors of this step and the values they came from (direction frame):
