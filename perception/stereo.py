@@ -148,6 +148,11 @@ class StereoParams:
             this are invalid, grey levels per px (0: off, the default). Off because on top of SGBM's
             own uniqueness and speckle filters such a mask dropped about a fifth of the valid pixels
             on real photographs, and the dropped ones were more accurate than those kept.
+        exposure_range: pixels whose mean grey level over the matching window lies outside
+            [lo, hi] are invalid: a window clipped at black or white carries no signal but the
+            sensor's noise, and SGBM's smoothing turns such a region (a dark sky, a lamp) into a
+            consistent, wrong disparity that passes its uniqueness and left-right checks; grey
+            levels ((0, 255): off).
     """
 
     matcher: str = "sgbm"
@@ -162,6 +167,7 @@ class StereoParams:
     max_depth: float = 20.0
     stride: int = 4
     min_texture: float = 0.0
+    exposure_range: tuple[float, float] = (4.0, 251.0)
 
     def __post_init__(self) -> None:
         if self.matcher not in MATCHERS:
@@ -185,6 +191,10 @@ class StereoParams:
             raise PerceptionError(f"StereoParams.lr_max_diff = {self.lr_max_diff}: 1 or more, or -1 (off, bm)")
         if not -256 <= self.min_disparity <= 256:
             raise PerceptionError(f"StereoParams.min_disparity = {self.min_disparity}: allowed range is [-256, 256]")
+        lo, hi = (float(x) for x in self.exposure_range)
+        if not 0.0 <= lo < hi <= 255.0:
+            raise PerceptionError(f"StereoParams.exposure_range = {self.exposure_range}: need 0 <= lo < hi <= 255")
+        object.__setattr__(self, "exposure_range", (lo, hi))
         if self.min_texture < 0:
             raise PerceptionError(f"StereoParams.min_texture = {self.min_texture}: 0 (off) or more")
         if not 1 <= self.stride <= 32:
@@ -334,11 +344,15 @@ class StereoProcessor:
         d = raw.astype(np.float32) / 16.0
         # OpenCV marks invalid pixels with (minDisparity - 1) * 16
         d[(raw < self.params.min_disparity * 16) | (d + np.float32(self.doffs) <= 0)] = np.nan
+        k = (self.params.block_size + 2,) * 2
+        lo, hi = self.params.exposure_range
+        if lo > 0.0 or hi < 255.0:
+            mean = cv2.boxFilter(left, cv2.CV_32F, k)
+            d[(mean < lo) | (mean > hi)] = np.nan
         if self.params.min_texture > 0:
             # matching along the rows needs texture along the rows: a patch with no horizontal
             # gradient (flat, or a horizontal edge against a dark background) matches anywhere
             gx = np.abs(cv2.Sobel(left, cv2.CV_32F, 1, 0, ksize=3)) * np.float32(1 / 8)
-            k = (self.params.block_size + 2,) * 2
             d[cv2.boxFilter(gx, -1, k) < self.params.min_texture] = np.nan
         return d
 

@@ -190,3 +190,20 @@ def test_depth_uses_the_principal_point_offset_of_a_pair_rectified_elsewhere() -
     assert rates["bad_3px_valid"] < 0.02
     # f b / d alone, ignoring the offset, is nowhere near the wall (here even behind the camera)
     assert abs(sp.focal * sp.baseline / np.nanmedian(out.disparity[:100]) - 3.0) > 1.0
+
+
+def test_clipped_black_sky_gives_no_phantom_points() -> None:
+    """A sky clipped at black is only sensor noise; SGBM's smoothing matches it into consistent,
+    wrong near disparities unless the exposure check drops windows clipped at black."""
+    cam = StereoCamera(wall_world(8.0), RIG, seed=0)
+    f = cam.render(np.array([0.0, 0.0, 2.0]), yaw=0.0, time=0.0)
+    sky = ~np.isfinite(f.depth)
+    assert sky[:10].all()  # the top rows see no geometry
+
+    def phantoms(**kw) -> int:
+        sp = StereoProcessor(cam.calibration(), StereoParams(num_disparities=48, **kw))
+        z = sp.depth(sp.disparity(f.left, f.right))
+        return int((sky & (z < 5.0)).sum())
+
+    assert phantoms(exposure_range=(0.0, 255.0)) > 500
+    assert phantoms() == 0
