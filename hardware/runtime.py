@@ -36,13 +36,14 @@ from mpc_teleop.field import DistanceField
 from mpc_teleop.guidance import acceleration_to_attitude, pd_feedforward
 from mpc_teleop.laws.base import REASON_CODES, STATUS_CODES
 from mpc_teleop.operator import OperatorInput
-from mpc_teleop.params import ControllerConfig
+from mpc_teleop.params import ControllerConfig, VehicleParams
 from mpc_teleop.state import AttitudeCommand, VehicleState, wrap_angle
 from mpc_teleop.trajectory import Trajectory
 from perception.distance_field import GridDistanceField
 from perception.messages import AttitudeSample, PoseSample, RangeSample
 
 from .links import VehicleLink, VehicleStatus
+from .mavlink.dead_reckoning import DeadReckoning
 from .mavlink.mission import STATE_CODES, Event, Mission, State
 
 FloatArray = NDArray[np.float64]
@@ -132,27 +133,56 @@ Observer = Callable[[StepRecord], None]
 
 # -- simple sources ------------------------------------------------------------------------------
 class AutopilotState:
-    """The autopilot's own estimate: the last :class:`~perception.messages.PoseSample` and
-    :class:`~perception.messages.AttitudeSample`, the position extrapolated with the velocity over
-    the pose's age (at most ``timeout``); None when the pose is older than ``timeout`` (s)."""
+    """The autopilot's own estimate: its last :class:`~perception.messages.PoseSample` and
+    :class:`~perception.messages.AttitudeSample`.
 
-    def __init__(self, timeout: float = 0.3) -> None:
+    Between two position samples, and through a gap in them, the position is predicted from the
+    last sample: with ``vehicle`` by eq. (7) of the controller's model under the commanded thrust
+    and the reported attitude (:class:`~hardware.mavlink.dead_reckoning.DeadReckoning`; the
+    runtime feeds every command it sends), else along the last velocity. A prediction older than
+    ``timeout`` is flagged unhealthy (the runtime holds); older than ``max_gap`` there is no state.
+
+    Args:
+        vehicle: the controller's vehicle model, for the prediction (None: constant velocity).
+        timeout: age of the last position sample beyond which the state is unhealthy, s.
+        max_gap: age beyond which there is no state at all, s.
+    """
+
+    def __init__(
+        self, vehicle: VehicleParams | None = None, timeout: float = 0.3, max_gap: float = 1.0
+    ) -> None:
+        if not 0 < timeout <= max_gap:
+            raise ValueError(f"AutopilotState: need 0 < timeout ({timeout}) <= max_gap ({max_gap}) s")
         self.timeout = timeout
+        self.max_gap = max_gap
+        self.reckoning = DeadReckoning(vehicle.mass, vehicle.gravity) if vehicle is not None else None
         self.pose: PoseSample | None = None
         self.attitude: AttitudeSample | None = None
+        self.thrust = vehicle.mass * vehicle.gravity if vehicle is not None else 0.0
 
     def feed(self, message: Any) -> None:
         if isinstance(message, PoseSample):
             self.pose = message
+            if self.reckoning is not None:
+                self.reckoning.reset(message.time, message.position, message.velocity)
         elif isinstance(message, AttitudeSample):
             self.attitude = message
+        elif isinstance(message, AttitudeCommand):
+            self.thrust = float(message.thrust)
 
     def state(self, now: float) -> VehicleState | None:
         p, a = self.pose, self.attitude
-        if p is None or a is None or now - p.time > self.timeout:
+        if p is None or a is None:
             return None
         age = max(now - p.time, 0.0)
-        return VehicleState(now, p.position + age * p.velocity, p.velocity, a.yaw, a.roll, a.pitch)
+        if age > self.max_gap:
+            return None
+        position, velocity = p.position + age * p.velocity, p.velocity
+        if self.reckoning is not None and age > 0:
+            pred = self.reckoning.predict(now, self.thrust, a.roll, a.pitch, a.yaw)
+            if pred is not None:
+                position, velocity = pred.position.copy(), pred.velocity.copy()
+        return VehicleState(now, position, velocity, a.yaw, a.roll, a.pitch, healthy=age <= self.timeout)
 
 
 class FixedMap:
@@ -332,6 +362,7 @@ class Runtime:
         self._range: RangeSample | None = None
         self._landed_since: float | None = None
         self._lost_since = math.nan
+        self._hold_ref: FloatArray | None = None
         self._resume = State.TELEOP
         self._stale = False
         self._last_op = OperatorInput()
@@ -391,8 +422,10 @@ class Runtime:
             self._begin_landing(state, "stop requested")
         diag: Diagnostics | None = None
         st = self.mission.state
-        if st is State.POSE_HOLD or state is None:
+        if state is None:  # nothing to control on: level at hover thrust
             cmd = self._hover
+        elif st is State.POSE_HOLD:
+            cmd, diag = self._hold_step(state)
         elif st is State.TAKEOFF:
             cmd, diag = self._takeoff_step(state)
         elif st is State.TELEOP:
@@ -406,6 +439,7 @@ class Runtime:
         self._record(state, diag, cmd)
         yaw = state.yaw if state is not None else 0.0
         self.link.send(cmd, yaw)
+        self.state_source.feed(cmd)  # the command flown: a state source may predict with it
 
     def _take_messages(self, status: VehicleStatus, now: float) -> VehicleState | None:
         """Hand this period's messages to their consumers; returns the state."""
@@ -423,24 +457,46 @@ class Runtime:
         return state
 
     def _failsafes(self, state: VehicleState | None, now: float) -> None:
+        """The state estimate lost (none, or unhealthy: a position gap, the odometry lost) while
+        airborne: hold (see :meth:`_hold_step`); back: resume from where the MAV is; lost for
+        ``pose_hold_time``: land, on the state if there is one, else through the autopilot."""
         st = self.mission.state
-        if st in (State.TAKEOFF, State.TELEOP, State.LANDING) and state is None:
+        lost = state is None or not state.healthy
+        if lost and (st in (State.TAKEOFF, State.TELEOP) or (st is State.LANDING and state is None)):
             self._resume = st
             self._lost_since = now
-            self.mission.request(State.POSE_HOLD, now, "no state estimate: level hover")
-        elif st is State.POSE_HOLD and state is not None:
+            self._hold_ref = None if state is None else np.asarray(state.position, dtype=float).copy()
+            why = "no state estimate" if state is None else "state estimate unhealthy"
+            self.mission.request(State.POSE_HOLD, now, f"{why}: holding")
+        elif st is State.POSE_HOLD and not lost and state is not None:
+            if self._resume is State.TELEOP:
+                self.controller.reanchor(state.position)
             if self.mission.request(self._resume, now, "state estimate back"):
-                if self._resume is State.TELEOP:
-                    self.controller.reanchor(state.position)
-                elif self._resume is State.TAKEOFF:
+                if self._resume is State.TAKEOFF:
                     self._begin_takeoff(state)
-                else:
+                elif self._resume is State.LANDING:
                     self._land = None
         elif st is State.POSE_HOLD and now - self._lost_since > self.params.pose_hold_time:
-            self.mission.request(State.FAILSAFE_LAND, now, "no state estimate: the autopilot lands")
-            self.link.land()
+            if state is not None:
+                self._begin_landing(
+                    state, f"state estimate lost for {self.params.pose_hold_time:g} s: landing"
+                )
+            else:
+                self.mission.request(State.FAILSAFE_LAND, now, "no state estimate: the autopilot lands")
+                self.link.land()
         if self.mission.state is State.POSE_HOLD:
             self.counts["pose_lost_steps"] += 1
+
+    def _hold_step(self, state: VehicleState) -> tuple[AttitudeCommand, Diagnostics | None]:
+        """Position control through a loss of the estimate, on the state there is (the autopilot's
+        prediction, the estimator's dead reckoning). In tele-operation the controller brakes along
+        the path whatever the operator asks (it stops on an unhealthy state); in take-off the MAV
+        holds where the loss began."""
+        if self._resume is State.TELEOP:
+            return self._teleop_step(state)
+        ref = self._hold_ref if self._hold_ref is not None else np.asarray(state.position, dtype=float)
+        yaw = self._takeoff[2] if self._takeoff is not None else float(state.yaw)
+        return self._track(ref, np.zeros(3), state, yaw), None
 
     # -- height on the telemeter ---------------------------------------------------------------
     def _measured_height(self, state: VehicleState) -> float:
@@ -574,7 +630,7 @@ class Runtime:
     # -- records -------------------------------------------------------------------------------
     def _record(self, state: VehicleState | None, d: Diagnostics | None, cmd: AttitudeCommand) -> None:
         nan = math.nan
-        teleop_t = self.now - self._teleop_t0 if d is not None else nan
+        teleop_t = self.now - self._teleop_t0 if math.isfinite(self._teleop_t0) and d is not None else nan
         height = self._height(state) if state is not None else nan
         if state is not None:
             p, v = state.position, state.velocity

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from mpc_teleop.state import rotation, wrap_angle
+from perception.messages import AttitudeSample, ImuSample
 
 from .plant import QuadrotorPlant
 
@@ -75,24 +76,18 @@ class ImuParams:
 
 
 @dataclass(frozen=True)
-class ImuSample:
-    """One reading of the autopilot's inertial stream.
+class ImuReading(ImuSample):
+    """One reading of the autopilot's inertial stream: the IMU's message
+    (:class:`perception.messages.ImuSample`: time, specific force, angular rate) with the
+    autopilot's attitude estimate of the same instant (rad; world ENU, Z-Y-X), which
+    :meth:`attitude` gives as its own message."""
 
-    Attributes:
-        time: s.
-        specific_force: accelerometer f_b, body FLU, m/s^2 (about +g on z at hover).
-        angular_rate: gyro omega_b, body FLU, rad/s.
-        roll: the autopilot's roll estimate, rad.
-        pitch: the autopilot's pitch estimate, rad.
-        yaw: the autopilot's yaw estimate, rad (world ENU, from east, counter-clockwise).
-    """
+    roll: float = 0.0
+    pitch: float = 0.0
+    yaw: float = 0.0
 
-    time: float
-    specific_force: FloatArray
-    angular_rate: FloatArray
-    roll: float
-    pitch: float
-    yaw: float
+    def attitude(self) -> AttitudeSample:
+        return AttitudeSample(self.time, self.roll, self.pitch, self.yaw)
 
 
 class SampleClock:
@@ -158,7 +153,7 @@ class Imu:
             self.rng.standard_normal()
         )
 
-    def read(self, plant: QuadrotorPlant) -> ImuSample:
+    def read(self, plant: QuadrotorPlant) -> ImuReading:
         """One reading of the plant's current state, whatever the time since the last one."""
         p = self.params
         t = float(plant.time)
@@ -169,7 +164,7 @@ class Imu:
         force = r.T @ (np.asarray(plant.acceleration, dtype=float) + np.array([0.0, 0.0, p.gravity]))
         n = self.rng.standard_normal(9)
         omega = body_rates(plant.roll, plant.pitch, plant.roll_rate, plant.pitch_rate, plant.yaw_rate)
-        return ImuSample(
+        return ImuReading(
             time=t,
             specific_force=force + self.accel_bias + p.accel_noise * n[0:3],
             angular_rate=omega + self.gyro_bias + p.gyro_noise * n[3:6],
@@ -178,7 +173,7 @@ class Imu:
             yaw=float(wrap_angle(plant.yaw + self.yaw_error + p.yaw_noise * n[8])),
         )
 
-    def measure(self, plant: QuadrotorPlant) -> ImuSample | None:
+    def measure(self, plant: QuadrotorPlant) -> ImuReading | None:
         """The reading due at the plant's time, or None between two samples of the stream.
 
         Samples are due every ``1 / rate_hz`` seconds from the first call (:class:`SampleClock`).

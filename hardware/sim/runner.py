@@ -255,7 +255,7 @@ class Simulation:
 
     def _state_source(self, provider: Any) -> StateSource:
         if provider is None:
-            return AutopilotState()
+            return AutopilotState(self.config.vehicle)
         if hasattr(provider, "state") and hasattr(provider, "feed"):
             return provider
         return _PlantState(provider, self.plant)

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from perception.messages import AttitudeSample, FrameSchedule, ImuSample, SensorMessage, StereoFrame
+from perception.messages import FrameSchedule, SensorMessage, StereoFrame
 
 from .camera import StereoCamera
 from .imu import Imu
@@ -90,8 +90,8 @@ class SimulatedSensors:
         if self.imu is not None:
             s = self.imu.measure(self.plant)
             if s is not None:
-                out.append(AttitudeSample(s.time, s.roll, s.pitch, s.yaw))
-                out.append(ImuSample(s.time, s.specific_force, s.angular_rate))
+                out.append(s.attitude())
+                out.append(s)
         if self.camera is not None:
             frame = self.camera.poll(self.plant, now)
             if frame is not None:

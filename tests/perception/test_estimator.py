@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from hardware.runtime import RuntimeParams
 from hardware.sim import scenarios
 from hardware.sim.runner import SimOptions, Simulation
 from mpc_teleop.laws.base import STATUS_CODES, Status
@@ -42,19 +43,24 @@ def test_vo_loss_brings_the_mav_to_a_stop(flight) -> None:
     timeout = EstimatorParams().vo_timeout
     moving = (r["t"] > OUTAGE - 1.0) & (r["t"] < OUTAGE)
     assert np.mean(r["speed"][moving]) > 0.5  # it was flying when the cameras went dark
-    lost = s["t"] > OUTAGE + timeout
+    # held while lost, then a landing (on the telemeter) after pose_hold_time without a healthy estimate
+    events = [(e["to"], e["t"]) for e in result.extras["events"] if e["accepted"]]
+    assert [x for x, _ in events] == ["waiting", "takeoff", "teleop", "pose_hold", "landing", "landed"]
+    landing = events[4][1]
+    assert landing == pytest.approx(OUTAGE + timeout + RuntimeParams().pose_hold_time, abs=0.05)
+    lost = (s["t"] > OUTAGE + timeout) & (s["t"] < landing)
     assert np.all(s["healthy"][lost] == 0.0)
     assert np.all(s["healthy"][(s["t"] > 1.0) & (s["t"] < OUTAGE)] == 1.0)
     # the controller is told and brakes: estimate-lost stop, then at rest while the operator pushes on
     assert np.all(
-        r["status_code"][r["t"] > OUTAGE + timeout + 0.05] == STATUS_CODES[Status.ESTIMATE_LOST_STOP]
+        r["status_code"][lost & (r["t"] > OUTAGE + timeout + 0.05)] == STATUS_CODES[Status.ESTIMATE_LOST_STOP]
     )
-    assert np.all(r["operator_speed"][r["t"] > OUTAGE] > 0.5)
+    assert np.all(r["operator_speed"][(r["t"] > OUTAGE) & (r["t"] < landing)] > 0.5)
     # at rest within 2 s of being told (then only the inertial drift of dead reckoning remains)
     told = OUTAGE + timeout
     assert np.min(r["speed"][(r["t"] > told) & (r["t"] < told + 2.0)]) < 0.1
-    travelled = np.sum(r["speed"][r["t"] > told]) * 0.01
-    v0 = r["speed"][r["t"] > told][0]
+    travelled = np.sum(r["speed"][lost]) * 0.01
+    v0 = r["speed"][lost][0]
     assert travelled < v0**2 / 2 + 1.0  # braking at a_stop = 1 m/s^2, plus the drift
     # and the reported uncertainty grew while dead-reckoning
     assert s["covariance_trace"][-1] > 5 * s["covariance_trace"][r["t"] < OUTAGE][-1]
@@ -70,7 +76,8 @@ def test_reported_uncertainty_covers_the_error(flight) -> None:
     # the telemeter holds the height while the cameras are dark
     s = flight.series
     assert m["height_readings"] > 100 and m["height_rejected"] == 0
-    assert np.max(np.abs(s["est_z"] - s["z"])[s["t"] > OUTAGE]) < 0.03  # 0.04 m without it
+    dark = (s["t"] > OUTAGE) & np.isfinite(s["teleop_time"])  # until the landing
+    assert np.max(np.abs(s["est_z"] - s["z"])[dark]) < 0.03  # 0.04 m without it
 
 
 def test_bad_params() -> None:
@@ -83,7 +90,11 @@ def test_bad_params() -> None:
 def test_odometry_restarts_at_the_estimate_after_a_blackout() -> None:
     sc = dataclasses.replace(scenarios.get("wall"), duration=8.0)
     params = EstimatorParams(vo_outages=((3.0, 4.0),))
-    s = Simulation(sc, ControllerConfig(), SimOptions(seed=1, state="estimated", estimator=params)).run().series
+    s = (
+        Simulation(sc, ControllerConfig(), SimOptions(seed=1, state="estimated", estimator=params))
+        .run()
+        .series
+    )
     # unhealthy during the blackout, healthy again once the odometry restarted at the estimate
     assert np.any(s["healthy"][(s["t"] > 3.5) & (s["t"] < 4.0)] == 0.0)
     assert np.all(s["healthy"][s["t"] > 4.5] == 1.0)
