@@ -10,7 +10,7 @@ epoch plus the mission time, and every message also carries ``t``, the mission t
 ``/map``            at start and on each map change: the simulator world's obstacles, or the map's
                     description (kind, resolution, bounds)
 ``/telemetry``      every step: the ground station's telemetry fields plus mu, obstacle index,
-                    solve time (see ``hardware.gui.telemetry.TELEMETRY_FIELDS``)
+                    solve time (see ``hardware.telemetry.TELEMETRY_FIELDS``)
 ``/operator``       every step: the operator's raw input {speed, yaw_rate, yaw_mode}, before any
                     sanitising (replay re-flies these)
 ``/command``        every step: thrust (N), roll, pitch (rad), yaw rate (rad/s), acceleration u_k
@@ -46,6 +46,8 @@ from mpc_teleop.errors import MpcTeleopError
 from mpc_teleop.operator import OperatorInput, YawMode
 from mpc_teleop.state import AttitudeCommand, VehicleState, quaternion
 from mpc_teleop.trajectory import Trajectory
+
+from .telemetry import footprints, telemetry_message
 
 FloatArray = NDArray[np.float64]
 
@@ -184,8 +186,6 @@ class MissionLog:
                 "acceleration": trajectory.acceleration.tolist(),
             },
         )
-        from hardware.gui.telemetry import footprints
-
         map_msg = {"t": 0.0, "kind": "world" if world is not None else "map", "obstacles": footprints(world)}
         map_msg.update(_jsonable(map_info or {}))
         self._log("/map", 0.0, map_msg)
@@ -241,8 +241,6 @@ class MissionLog:
 
     def _write(self, record: tuple[Any, ...]) -> None:
         from foxglove.messages import Pose, PoseInFrame, Quaternion, Timestamp, Vector3
-
-        from hardware.gui.telemetry import telemetry_message
 
         kind, t = record[0], float(record[1])
         if kind == "operator":

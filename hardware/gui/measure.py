@@ -23,11 +23,11 @@ def main(argv: list[str] | None = None) -> int:
     from websockets.sync.client import connect
 
     from hardware.gui import GroundStation, GroundStationConfig
-    from hardware.gui.telemetry import TELEMETRY_TOPIC
     from hardware.logs import MissionLog
     from hardware.sim import scenarios
     from hardware.sim.runner import Simulation, TruthField
     from hardware.sim.scenarios import field_region
+    from hardware.telemetry import TELEMETRY_TOPIC
     from mpc_teleop.params import ControllerConfig
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -13,10 +13,7 @@ from mpc_teleop.params import ControllerConfig
 from mpc_teleop.state import AttitudeCommand, VehicleState
 from mpc_teleop.trajectory import Trajectory
 
-from .config import GroundStationConfig
-from .live import LiveOperator
-from .rosbridge import ClientInfo, RosbridgeServer
-from .telemetry import (
+from ..telemetry import (
     MISSION_SERVICE,
     MISSION_TOPIC,
     MISSION_TYPE,
@@ -29,6 +26,9 @@ from .telemetry import (
     mission_message,
     telemetry_message,
 )
+from .config import GroundStationConfig
+from .live import LiveOperator
+from .rosbridge import ClientInfo, RosbridgeServer
 from .webpage import PageServer
 
 

@@ -14,10 +14,10 @@ import roslibpy
 from websockets.sync.client import connect
 
 from hardware.gui import GroundStation, GroundStationConfig, LiveOperator, RealtimePacer
-from hardware.gui.telemetry import TELEMETRY_FIELDS, TELEMETRY_TOPIC
 from hardware.sim import scenarios
 from hardware.sim.runner import Simulation, TruthField
 from hardware.sim.scenarios import field_region
+from hardware.telemetry import TELEMETRY_FIELDS, TELEMETRY_TOPIC
 from mpc_teleop.params import ControllerConfig
 
 RATE = 20.0

@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 
 from hardware.gui import GroundStationConfig, GroundStationError, LiveOperator, RealtimePacer, is_loopback
 from hardware.gui.rosbridge import encode
-from hardware.gui.telemetry import TELEMETRY_FIELDS, footprints, mission_message, telemetry_message
 from hardware.sim import scenarios
+from hardware.telemetry import TELEMETRY_FIELDS, footprints, mission_message, telemetry_message
 from mpc_teleop.controller import Controller
 from mpc_teleop.field import EmptyField
 from mpc_teleop.operator import OperatorInput, YawMode

@@ -1,4 +1,5 @@
-"""The ground station's topics and the content of their messages.
+"""The telemetry of a mission step as a message: the ground station's topics and the content of
+their messages, also written to the mission log's ``/telemetry`` (:mod:`hardware.logs`).
 
 Topics (rosbridge names and types):
 
