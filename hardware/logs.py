@@ -14,7 +14,11 @@ epoch plus the mission time, and every message also carries ``t``, the mission t
 ``/operator``       every step: the operator's raw input {speed, yaw_rate, yaw_mode}, before any
                     sanitising (replay re-flies these)
 ``/command``        every step: thrust (N), roll, pitch (rad), yaw rate (rad/s), acceleration u_k
-``/mav/pose``       every step, ``foxglove.PoseInFrame`` (protobuf), frame ``world``
+``/mav/pose``       every step, ``foxglove.PoseInFrame`` (protobuf), frame ``world``; also every
+                    control period of take-off and landing (:meth:`MissionLog.observe`)
+``/phase``          every control period outside tele-operation: the mission state, the state
+                    the loop used, the height above the floor and the command
+``/events``         every mission event, taken or refused: from, to, reason, accepted
 ``/scene``          once, ``foxglove.SceneUpdate``: reference path and obstacles
 ``/summary``        once at the end: the mission summary (summary.json's fields) and log counters
 ==================  ==========================================================================
@@ -47,6 +51,8 @@ from mpc_teleop.operator import OperatorInput, YawMode
 from mpc_teleop.state import AttitudeCommand, VehicleState, quaternion
 from mpc_teleop.trajectory import Trajectory
 
+from .mavlink.mission import Event
+from .runtime import StepRecord
 from .telemetry import footprints, telemetry_message
 
 FloatArray = NDArray[np.float64]
@@ -59,6 +65,8 @@ CHANNELS = (
     "/operator",
     "/command",
     "/mav/pose",
+    "/phase",
+    "/events",
     "/scene",
     "/summary",
 )
@@ -86,6 +94,13 @@ _SCHEMAS = {
     "/command": _schema(
         "mpc_teleop.AttitudeCommand",
         {"t": "number", "thrust": "number", "roll": "number", "pitch": "number", "yaw_rate": "number"},
+    ),
+    "/phase": _schema(
+        "mpc_teleop.Phase", {"t": "number", "state": "string", "position": "array", "height": "number"}
+    ),
+    "/events": _schema(
+        "mpc_teleop.MissionEvent",
+        {"t": "number", "from": "string", "to": "string", "reason": "string", "accepted": "boolean"},
     ),
     "/summary": _schema("mpc_teleop.Summary", {"t": "number"}),
 }
@@ -208,6 +223,16 @@ class MissionLog:
 
         return operator
 
+    def observe(self, record: StepRecord) -> None:
+        """Runtime observer: a control period outside tele-operation (those of tele-operation come
+        through :meth:`sink`) goes to ``/phase``, ``/command`` and ``/mav/pose``; never waits."""
+        if record.diagnostics is None:
+            self._put(("phase", record.time, record))
+
+    def event(self, ev: Event) -> None:
+        """Mission listener: every event, taken or refused, to ``/events``; never waits."""
+        self._put(("event", ev.time, ev))
+
     def map_update(self, t: float, description: dict[str, Any]) -> None:
         """Log a change of the map (kind, resolution, bounds, obstacles...)."""
         self._put(("map", t, description))
@@ -240,8 +265,6 @@ class MissionLog:
                     self.errors.append(repr(exc)[:200])
 
     def _write(self, record: tuple[Any, ...]) -> None:
-        from foxglove.messages import Pose, PoseInFrame, Quaternion, Timestamp, Vector3
-
         kind, t = record[0], float(record[1])
         if kind == "operator":
             op: OperatorInput = record[2]
@@ -255,6 +278,39 @@ class MissionLog:
             )
         elif kind == "map":
             self._log("/map", t, {"t": t, **_jsonable(record[2])})
+        elif kind == "event":
+            ev: Event = record[2]
+            self._log(
+                "/events",
+                t,
+                {
+                    "t": t,
+                    "from": ev.source.value,
+                    "to": ev.target.value,
+                    "reason": ev.reason,
+                    "accepted": ev.accepted,
+                },
+            )
+        elif kind == "phase":
+            rec: StepRecord = record[2]
+            v = rec.vehicle
+            self._log(
+                "/phase",
+                t,
+                _jsonable(
+                    {
+                        "t": t,
+                        "state": rec.state.value,
+                        "position": None if v is None else v.position,
+                        "velocity": None if v is None else v.velocity,
+                        "yaw": None if v is None else v.yaw,
+                        "height": rec.height,
+                    }
+                ),
+            )
+            self._log_command(t, rec.command)
+            if v is not None:
+                self._log_pose(t, v)
         elif kind == "step":
             state, d, cmd = record[2], record[3], record[4]
             if d.fallback:
@@ -272,34 +328,37 @@ class MissionLog:
                 }
             )
             self._log("/telemetry", t, _jsonable(msg))
-            self._log(
-                "/command",
-                t,
-                _jsonable(
-                    {
-                        "t": t,
-                        "thrust": cmd.thrust,
-                        "roll": cmd.roll,
-                        "pitch": cmd.pitch,
-                        "yaw_rate": cmd.yaw_rate,
-                        "acceleration": cmd.acceleration,
-                    }
+            self._log_command(t, cmd)
+            self._log_pose(t, state)
+
+    def _log_command(self, t: float, cmd: AttitudeCommand) -> None:
+        msg = {
+            "t": t,
+            "thrust": cmd.thrust,
+            "roll": cmd.roll,
+            "pitch": cmd.pitch,
+            "yaw_rate": cmd.yaw_rate,
+            "acceleration": cmd.acceleration,
+        }
+        self._log("/command", t, _jsonable(msg))
+
+    def _log_pose(self, t: float, state: VehicleState) -> None:
+        from foxglove.messages import Pose, PoseInFrame, Quaternion, Timestamp, Vector3
+
+        p = np.asarray(state.position, dtype=float)
+        qw, qx, qy, qz = quaternion(state.roll, state.pitch, state.yaw)
+        ns = self._ns(t)
+        self._pose.log(
+            PoseInFrame(
+                timestamp=Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000),
+                frame_id="world",
+                pose=Pose(
+                    position=Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                    orientation=Quaternion(x=float(qx), y=float(qy), z=float(qz), w=float(qw)),
                 ),
-            )
-            p = np.asarray(state.position, dtype=float)
-            qw, qx, qy, qz = quaternion(state.roll, state.pitch, state.yaw)
-            ns = self._ns(t)
-            self._pose.log(
-                PoseInFrame(
-                    timestamp=Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000),
-                    frame_id="world",
-                    pose=Pose(
-                        position=Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                        orientation=Quaternion(x=float(qx), y=float(qy), z=float(qz), w=float(qw)),
-                    ),
-                ),
-                log_time=ns,
-            )
+            ),
+            log_time=ns,
+        )
 
     def _log_scene(self, world: Any) -> None:
         from foxglove.messages import (
@@ -402,6 +461,8 @@ class LogData:
     operator: list[dict[str, Any]]
     commands: list[dict[str, Any]]
     summary: dict[str, Any] | None
+    events: list[dict[str, Any]] = field(default_factory=list)
+    phases: list[dict[str, Any]] = field(default_factory=list)
     channels: dict[str, int] = field(default_factory=dict)  # topic -> message count
 
     def series(self, key: str, source: str = "telemetry") -> FloatArray:
@@ -484,6 +545,8 @@ def read_log(path: str | Path) -> LogData:
         operator=out.get("/operator", []),
         commands=out.get("/command", []),
         summary=summary[-1] if summary else None,
+        events=out.get("/events", []),
+        phases=out.get("/phase", []),
         channels=counts,
     )
 

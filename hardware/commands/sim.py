@@ -97,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
         ),
         sinks=session.sinks,
         operator=session.operator,
+        listeners=[session.log.event] if session.log is not None else [],
+        observers=[session.log.observe] if session.log is not None else [],
     )
     result = None
     try:

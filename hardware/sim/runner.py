@@ -27,10 +27,12 @@ from perception.estimator import Estimator, EstimatorParams
 from perception.pipeline import PerceivedMap, PerceptionParams
 
 from ..links import Floor, PlantLink
+from ..mavlink.mission import Event
 from ..runtime import (
     AutopilotState,
     FixedMap,
     MapSource,
+    Observer,
     Runtime,
     RuntimeParams,
     ScriptOperator,
@@ -169,6 +171,8 @@ class Simulation:
             plant's state plus its configured noise).
         sinks: telemetry sinks of every tele-operation step.
         operator: the operator, a function of tele-operation time; default the scenario's script.
+        listeners: called with every mission event.
+        observers: called with every control period (:class:`~hardware.runtime.StepRecord`).
     """
 
     def __init__(
@@ -181,6 +185,8 @@ class Simulation:
         state_provider: Any = None,
         sinks: Sequence[TelemetrySink] = (),
         operator: Callable[[float], Any] | None = None,
+        listeners: Sequence[Callable[[Event], None]] = (),
+        observers: Sequence[Observer] = (),
     ) -> None:
         self.scenario = scenario
         self.config = config
@@ -228,7 +234,8 @@ class Simulation:
             sensors=[self.sensors],
             params=self._params(),
             sinks=sinks,
-            observers=[self.evaluator.observe],
+            listeners=listeners,
+            observers=[self.evaluator.observe, *observers],
         )
         self.controller = self.runtime.controller
 

@@ -14,13 +14,13 @@ from mcap.reader import make_reader
 
 from hardware.logs import CHANNELS, LogError, MissionLog, read_log
 from hardware.sim import scenarios
-from hardware.sim.runner import Simulation, TruthField
+from hardware.sim.runner import SimOptions, Simulation, TruthField
 from hardware.sim.scenarios import field_region
 from mpc_teleop.operator import OperatorInput, YawMode
 from mpc_teleop.params import ControllerConfig
 
 
-def _fly_logged(path: Path, duration: float = 3.0, **log_kw):
+def _fly_logged(path: Path, duration: float = 3.0, options: SimOptions | None = None, **log_kw):
     sc = dataclasses.replace(scenarios.get("wall"), duration=duration)
     cfg = ControllerConfig()
     log = MissionLog(
@@ -42,9 +42,12 @@ def _fly_logged(path: Path, duration: float = 3.0, **log_kw):
     sim = Simulation(
         sc,
         cfg,
+        options,
         field_provider=TruthField(sc.world, field_region(sc.trajectory, sc.world), resolution=0.3),
         sinks=[log.sink],
         operator=log.record_operator(script),
+        listeners=[log.event],
+        observers=[log.observe],
     )
     result = sim.run()
     log.close(result.summary, t=duration)
@@ -59,13 +62,14 @@ def test_log_has_the_documented_channels_and_opens_with_mcap(tmp_path: Path) -> 
         reader = make_reader(f)
         summary = reader.get_summary()
         topics = {c.topic: c for c in summary.channels.values()}
-        assert set(topics) == set(CHANNELS)
+        assert set(topics) == set(CHANNELS) - {"/phase"}  # an airborne start: nothing outside tele-operation
         counts = summary.statistics.channel_message_counts
         by_topic = {summary.channels[cid].topic: n for cid, n in counts.items()}
         for topic in ("/telemetry", "/operator", "/command", "/mav/pose"):
             assert by_topic[topic] == steps == 300
         for topic in ("/mission", "/trajectory", "/map", "/scene", "/summary"):
             assert by_topic[topic] == 1
+        assert by_topic["/events"] == 3  # waiting, takeoff, teleop
         # Foxglove reads JSON with a JSON schema, and its own protobuf types
         assert topics["/telemetry"].message_encoding == "json"
         assert summary.schemas[topics["/telemetry"].schema_id].encoding == "jsonschema"
@@ -148,3 +152,17 @@ def test_live_foxglove_server(tmp_path: Path) -> None:
             assert "serverInfo" in seen and "advertise" in seen
     finally:
         log.close()
+
+
+def test_log_records_take_off_landing_and_every_event(tmp_path: Path) -> None:
+    path = tmp_path / "mission.mcap"
+    _, result = _fly_logged(path, 1.0, SimOptions(start_on_ground=True, land=True))
+    data = read_log(path)
+    assert [e["to"] for e in data.events] == ["waiting", "takeoff", "teleop", "landing", "landed"]
+    assert data.events[2]["t"] == pytest.approx(result.summary["takeoff_s"])
+    phases = {p["state"] for p in data.phases}
+    assert phases == {"takeoff", "landing", "landed"}
+    teleop = int(np.sum(np.isfinite(result.series["teleop_time"])))
+    assert len(data.phases) + teleop == len(result.series["t"])
+    assert data.channels["/mav/pose"] == data.channels["/command"] == len(result.series["t"])
+    assert data.phases[0]["height"] == pytest.approx(0.1, abs=0.03)  # on its gear, on the telemeter
