@@ -81,6 +81,23 @@ def wall(reference_speed: float = 1.0) -> Scenario:
     return Scenario("wall", wall.__doc__ or "", warehouse(), tr, ops, duration=58.0, start_yaw=-math.pi / 2)
 
 
+def wall_approach(start_x: float = 9.0, reference_speed: float = 1.0) -> Scenario:
+    """The wall mission's first approach to the unforeseen crates, from ``start_x`` (m) along the
+    wall leg: the operator pushes at full speed until the end, the avoidance must stop the MAV
+    before the crates (their face at x = 16 m). A short full-stack flight for tests."""
+    if not 5.0 <= start_x <= 13.0:
+        raise ValueError(f"wall_approach: start_x = {start_x} m: allowed range is [5, 13] m")
+    tr = from_path(
+        polyline([[start_x, 6.3, 1.8], [20.0, 6.3, 1.8], [20.0, 14.0, 1.8]], corner_radius=3.0),
+        reference_speed=reference_speed,
+    )
+    ops = ScriptedOperator([Segment(1.0, reference_speed)])
+    duration = 1.0 + (16.0 - start_x) / reference_speed + 3.0
+    return Scenario(
+        "wall-approach", wall_approach.__doc__ or "", warehouse(), tr, ops, duration, start_yaw=-math.pi / 2
+    )
+
+
 def pillar(reference_speed: float = 1.0) -> Scenario:
     """Helix of radius 3 m around the pillar, two turns climbing 1 m each; relative yaw with a
     constant +90 degree offset so the camera faces the pillar."""

@@ -1,0 +1,41 @@
+"""The full stack in the simulator: the map built online from the rendered stereo pairs and the
+on-board estimator (IMU, stereo odometry, telemeter, Kalman filter), on the wall mission's first
+approach to the unforeseen crates, seen only at the edge of the cameras' field of view."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hardware.sim import scenarios
+from hardware.sim.runner import SimOptions, Simulation
+from mpc_teleop.params import ControllerConfig
+from perception.estimator import EstimatorParams
+
+
+@pytest.mark.slow
+def test_first_wall_approach_on_the_perceived_map_and_the_estimator_is_safe() -> None:
+    sc = scenarios.wall_approach(start_x=9.0)
+    cfg = ControllerConfig()
+    # the odometry at the mapping's 10 Hz: one 640x480 pair per 0.1 s serves both (half the renders)
+    opts = SimOptions(map="perceived", state="estimated", estimator=EstimatorParams(camera_rate_hz=10.0))
+    res = Simulation(sc, cfg, opts).run()
+    s, av = res.summary, cfg.avoidance
+    assert s["collisions"] == 0
+    assert s["safety_breaches"] == 0 and s["min_obstacle_distance_m"] > av.safety_distance
+    x = res.series["x"]
+    assert x.max() < 16.0 - av.safety_distance  # stopped before the crates' face
+    assert x[-1] > 16.0 - av.activation_distance  # ... after flying the approach, not short of it
+    assert abs(res.series["speed"][-1]) < 0.1
+    p = s["perception"]
+    assert p["dropped"] == 0 and p["frames"] >= 10 * (sc.duration - 1) and p["occupied_voxels"] > 1000
+    assert s["position_error_max_m"] < 0.2  # the estimator kept its pose
+
+
+def test_wall_approach_is_a_prefix_of_the_wall_mission() -> None:
+    a, w = scenarios.wall_approach(9.0), scenarios.wall()
+    assert a.world == w.world and a.start_yaw == w.start_yaw
+    assert abs(a.trajectory.position[0][0] - 9.0) < 1e-9 and np.allclose(
+        a.trajectory.position[-1], w.trajectory.position[-1]
+    )
+    assert a.duration == 1.0 + (16.0 - 9.0) + 3.0  # to the crates at 1 m/s, then 3 s pushing on
