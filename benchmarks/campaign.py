@@ -5,6 +5,11 @@ it, inside d_act or d_safe at the start, a random operator and random disturbanc
 function of its seed, and is flown by every speed law. ``--missions N`` is the number of flights:
 ``ceil(N / number of laws)`` cases, seeds ``--seed`` onwards.
 
+One case in ``k = round(1 / --full-stack-share)`` (default 20; seeds k - 1, 2k - 1, ...) flies on
+the full stack instead: the map built online from the rendered stereo pairs and the on-board
+estimator, the case's world on a floor (``campaign_worlds.fly(..., full_stack=True)``); the table
+has a ``full stack`` row.
+
 Runs on a Dask LocalCluster by default (``--workers`` processes of one thread each), on an existing
 cluster with ``--scheduler tcp://HOST:PORT``, or in this process with ``--scheduler sync``. Each
 finished flight is appended as one JSON line to ``OUT/campaign/flights.jsonl``; a run started again
@@ -37,8 +42,16 @@ from .common import base_parser, law_variants, markdown_table, percentiles, writ
 NAME = "campaign"
 
 
-def fly_case(seed: int, variants: list[tuple[str, Any]]) -> list[dict[str, Any]]:
-    """Fly the case of ``seed`` with every (label, config); never raises (an error is a record)."""
+def full_stack_case(seed: int, share: float) -> bool:
+    """Whether the case of ``seed`` flies on the full stack: one case in ``k = round(1 / share)``,
+    the seeds ``k - 1, 2 k - 1, ...``."""
+    k = max(1, round(1.0 / share)) if share > 0 else 0
+    return k > 0 and seed % k == k - 1
+
+
+def fly_case(seed: int, variants: list[tuple[str, Any]], full_stack: bool = False) -> list[dict[str, Any]]:
+    """Fly the case of ``seed`` with every (label, config); never raises (an error is a record).
+    ``full_stack``: on the perceived map and the on-board estimator (``campaign_worlds.fly``)."""
     from .campaign_worlds import fly, make_case, prepare
 
     # every fallback is counted in the records; a warning per fallback would flood the workers' logs
@@ -48,7 +61,7 @@ def fly_case(seed: int, variants: list[tuple[str, Any]]) -> list[dict[str, Any]]
     out = []
     for label, cfg in variants:
         try:
-            record, _ = fly(spec, cfg, label, prepared)
+            record, _ = fly(spec, cfg, label, prepared, full_stack=full_stack)
         except Exception as exc:  # a crash is a finding, reported with its seed
             record = {"seed": seed, "law": label, **spec.describe(), "failed": True, "error": repr(exc)}
         out.append(record)
@@ -94,6 +107,7 @@ def run_flights(
     scheduler: str,
     workers: int,
     progress: bool,
+    full_stack_share: float = 0.0,
 ) -> None:
     """Fly every case of ``seeds`` not yet in ``store`` and append the records as they finish."""
     from tqdm import tqdm
@@ -128,13 +142,16 @@ def run_flights(
 
         if scheduler == "sync":
             for s, missing in todo:
-                keep(fly_case(s, missing))
+                keep(fly_case(s, missing, full_stack_case(s, full_stack_share)))
         elif todo:
             from dask.distributed import as_completed
 
             client = _client(scheduler, workers)
             try:
-                futures = [client.submit(fly_case, s, missing, pure=False) for s, missing in todo]
+                futures = [
+                    client.submit(fly_case, s, missing, full_stack_case(s, full_stack_share), pure=False)
+                    for s, missing in todo
+                ]
                 for fut in as_completed(futures):
                     keep(fut.result())
                     fut.release()
@@ -168,8 +185,11 @@ def aggregate(
             "error": sorted(r["seed"] for r in mine if "error" in r),
             "nominal_failures": sorted(r["seed"] for r in mine if r.get("failed") and r.get("nominal")),
         }
-        for cond in ("nominal", "disturbed", "all"):
-            sel = [r for r in mine if cond == "all" or bool(r.get("nominal")) == (cond == "nominal")]
+        for cond in ("nominal", "disturbed", "full stack", "all"):
+            if cond == "full stack":
+                sel = [r for r in mine if r.get("stack") == "full"]
+            else:
+                sel = [r for r in mine if cond == "all" or bool(r.get("nominal")) == (cond == "nominal")]
             if not sel:
                 continue
             err = np.array([e for r in sel for e in r.get("standoff_errors_m", [])], dtype=float)
@@ -299,6 +319,13 @@ def main(argv: list[str] | None = None) -> int:
         help="override the MPC's step deadline, s (e.g. 1.0: no deadline fallbacks, results independent of "
         "the machine's load; default: the law's own)",
     )
+    p.add_argument(
+        "--full-stack-share",
+        type=float,
+        default=0.05,
+        help="share of the cases flown on the perceived map and the on-board estimator, one case in "
+        "round(1 / share) (default 0.05; 0: none)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
@@ -322,7 +349,9 @@ def main(argv: list[str] | None = None) -> int:
     seeds = list(range(args.seed, args.seed + cases))
     store = args.out / NAME / "flights.jsonl"
     t0 = time.perf_counter()
-    run_flights(seeds, variants, store, args.scheduler, args.workers, not args.no_progress)
+    run_flights(
+        seeds, variants, store, args.scheduler, args.workers, not args.no_progress, args.full_stack_share
+    )
     wall = time.perf_counter() - t0
     done = load_done(store)
     records = [done[(s, lab)] for s in seeds for lab in labels if (s, lab) in done]
@@ -342,6 +371,7 @@ def main(argv: list[str] | None = None) -> int:
             "scheduler": args.scheduler,
             "workers": args.workers if args.scheduler == "local" else None,
             "mpc_time_budget_s": args.mpc_time_budget,
+            "full_stack_share": args.full_stack_share,
         },
         "wall_time_s": wall,
         "flight_wall_time_s": percentiles(flight_wall),

@@ -397,9 +397,18 @@ def prepare(spec: CaseSpec) -> Prepared:
 
 
 def fly(
-    spec: CaseSpec, config: Any, label: str | None = None, prepared: Prepared | None = None
+    spec: CaseSpec,
+    config: Any,
+    label: str | None = None,
+    prepared: Prepared | None = None,
+    full_stack: bool = False,
 ) -> tuple[dict[str, Any], Any]:
-    """Fly one case with one law; returns (the campaign record, the :class:`SimResult`)."""
+    """Fly one case with one law; returns (the campaign record, the :class:`SimResult`).
+
+    ``full_stack`` flies it on the full stack instead: the map built online from the rendered
+    stereo pairs and the on-board estimator, over the case's world on a floor (something for the
+    cameras to see under the obstacles); the case's map reveal and delay do not apply.
+    """
     from hardware.sim.plant import PlantParams
     from hardware.sim.runner import SimOptions, Simulation
 
@@ -428,10 +437,23 @@ def fly(
         start = spec.operator_segments[0][0]
         rev = ReverseDuringBraking(start, spec.reverse_after, spec.reverse_speed, spec.reverse_for)
         operator, sinks = rev, [rev.observe]
-    sim = Simulation(scenario, config, options, field_provider=fields, sinks=sinks, operator=operator)
+    if full_stack:
+        import dataclasses
+
+        from hardware.sim.world import Box, World
+
+        (x0, y0, _), (x1, y1, _) = prep.world.bounds
+        floor = Box((x0, y0, -0.5), (x1, y1, 0.0), "floor")
+        world = World((*prep.world.obstacles, floor), prep.world.bounds, prep.world.name)
+        scenario = dataclasses.replace(scenario, world=world)
+        options = dataclasses.replace(options, map="perceived", state="estimated")
+        sim = Simulation(scenario, config, options, sinks=sinks, operator=operator)
+    else:
+        sim = Simulation(scenario, config, options, field_provider=fields, sinks=sinks, operator=operator)
     result = sim.run()
     record = assess(spec, config, result.series, result.summary)
     record.update(law=label or config.law, wall_s=time.perf_counter() - t0, map_rebuilds=fields.rebuilds)
+    record["stack"] = "full" if full_stack else "map"
     return record, result
 
 
