@@ -106,7 +106,7 @@ class SitlParams:
         return_altitude: height above home at which RTL flies home (PX4 RTL_RETURN_ALT), m.
         cruise_speed: horizontal speed of RTL, m/s.
         lockstep: step once per setpoint (see the module docstring).
-        lockstep_timeout: free-run after this long without a setpoint in lockstep, wall s.
+        lockstep_timeout: in lockstep, free-run in real time after this long without a setpoint, wall s.
         collision_radius: the centre this close to an obstacle is a crash, m.
         crash_speed: touching the floor faster than this is a crash, m/s.
         system_id: our MAVLink system id (MAV_SYS_ID).
@@ -955,7 +955,7 @@ class SimulatedAutopilot:
         """Fly until ``stop`` is set, ``duration`` (simulated s) passes, or after landing."""
         ts = self.p.timestep
         next_tick = self.wall()
-        last_step_wall = self.wall()
+        last_step_wall = last_setpoint_wall = self.wall()
         self.telemetry()
         while not self.stop:
             if duration is not None and self.time >= duration:
@@ -963,8 +963,15 @@ class SimulatedAutopilot:
             if exit_after_landing and self.flew and self.landed and not self.armed:
                 break
             if self.p.lockstep:
-                got = self._drain(self.p.lockstep_timeout / 4)
-                if got or self.wall() - last_step_wall > self.p.lockstep_timeout:
+                idle = self.wall() - last_setpoint_wall > self.p.lockstep_timeout
+                got = self._drain(
+                    min(ts, self.p.lockstep_timeout / 4) if idle else self.p.lockstep_timeout / 4
+                )
+                if got:
+                    last_setpoint_wall = self.wall()
+                # no setpoint for lockstep_timeout: free-run at the wall clock's pace, so that the
+                # heartbeat and telemetry go on (a client connecting late, through a router, hears it)
+                if got or (idle and self.wall() - last_step_wall >= ts):
                     self.step()
                     self.telemetry()
                     last_step_wall = self.wall()
