@@ -12,9 +12,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
-import socket
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -23,18 +21,9 @@ import pytest
 from hardware.sim import scenarios
 from hardware.sim.runner import SimOptions, Simulation, stop_distances
 from mpc_teleop.params import ControllerConfig
+from tests.hardware.net import cli, free_port
 
 TELEOP = 22.0
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "hardware", *args]
 
 
 def read_series(path) -> dict[str, np.ndarray]:

@@ -13,12 +13,7 @@ from hardware.mavlink.frames import mavlink_attitude
 from hardware.mavlink.sitl import SimulatedAutopilot
 from hardware.sim.scenarios import warehouse
 from mpc_teleop.state import AttitudeCommand
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.hardware.net import free_port
 
 
 def test_malformed_frames_are_counted_and_skipped():

@@ -10,12 +10,7 @@ import pytest
 from hardware.mavlink.connection import Link
 from hardware.mavlink.errors import SigningError
 from hardware.mavlink.signing import SigningConfig, key_from_passphrase, load_key, signing_counts, write_key
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.hardware.net import free_port
 
 
 def heartbeat(mav):

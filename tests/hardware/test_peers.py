@@ -36,6 +36,7 @@ from hardware.mavlink.signing import SigningConfig, key_from_passphrase, write_k
 from hardware.sim import scenarios
 from hardware.sim.runner import stop_distances
 from mpc_teleop.params import ControllerConfig
+from tests.hardware.net import cli, free_port
 
 TELEOP = 16.0  # into the crates, the stop in front of them, the hold
 
@@ -50,16 +51,6 @@ def need(found: bool, what: str) -> None:
 def mavproxy() -> str | None:
     exe = Path(sys.executable).parent / "mavproxy.py"
     return str(exe) if exe.exists() else shutil.which("mavproxy.py")
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "hardware", *args]
 
 
 def fly_args(connect: str, out: Path, *extra: str) -> list[str]:

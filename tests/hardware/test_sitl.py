@@ -25,15 +25,10 @@ from hardware.mavlink.signing import SigningConfig, key_from_passphrase
 from hardware.mavlink.sitl import SimulatedAutopilot, SitlParams
 from hardware.sim import scenarios
 from mpc_teleop.state import AttitudeCommand
+from tests.hardware.net import free_port
 
 START = np.array([5.0, 6.3, 0.0])  # the wall world's start, on the floor; the inspection wall is 1.75 m south
 AIR = START + np.array([0.0, 0.0, 1.5])  # spawned flying there
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Client:
