@@ -14,7 +14,11 @@ HELP = "send MANUAL_CONTROL from a gamepad, USB radio or the keyboard to the veh
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect", default="udpout:127.0.0.1:14550", help="link to the vehicle (pymavlink URL)")
+    p.add_argument(
+        "--connect",
+        default="udpin:127.0.0.1:14550",
+        help="link to the vehicle (pymavlink URL; default %(default)s: a ground station listens where PX4 sends)",
+    )
     p.add_argument("--rate", type=float, default=25.0, help="MANUAL_CONTROL rate, Hz, 20-50 (default 25)")
     p.add_argument("--device", type=int, default=0, help="SDL joystick index (default 0)")
     p.add_argument("--speed-axis", type=int, default=1, help="SDL axis of the speed stick (default 1)")
