@@ -7,7 +7,8 @@ centred on the MAV, large enough for the path scanned ahead (``lookahead_length`
 ``mpc_teleop.obstacles``: about 6 m at the default speeds) plus the avoidance ellipsoid. Points outside
 the window read as obstacle-free (inf), like the unknown space under the default policy below.
 
-The EDT (the ``edt`` package, two threads) gives distances only; the closest obstacle point is found
+The EDT (the ``edt`` package of the ``perception`` extra, two threads; scipy's exact EDT, slower,
+on the core install) gives distances only; the closest obstacle point is found
 by following the field's steepest descent from the query point, h_obs = xi + d_obs * g, where g is
 the unit descent direction of the voxel distances. One-sided differences toward the smaller
 neighbour keep g defined on the ridges half-way between two obstacles (the middle of an aisle).
@@ -29,9 +30,14 @@ import math
 import time
 from dataclasses import dataclass
 
-import edt
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.ndimage import distance_transform_edt
+
+try:  # the fast multi-threaded EDT of the "perception" extra
+    import edt as fast_edt
+except ImportError:  # the core install: scipy's, the same exact distances
+    fast_edt = None
 
 from mpc_teleop.field import DistanceField
 
@@ -191,7 +197,10 @@ class MapDistanceTransform:
         res = self.map.resolution
         if occ.any():
             free = np.ascontiguousarray((~occ).astype(np.uint8))
-            dist = edt.edt(free, anisotropy=(res, res, res), black_border=False, parallel=self.params.threads)
+            if fast_edt is not None:
+                dist = fast_edt.edt(free, anisotropy=(res, res, res), black_border=False, parallel=self.params.threads)
+            else:
+                dist = distance_transform_edt(free, sampling=(res, res, res))
             dist = np.asarray(dist, dtype=np.float32)
         else:
             dist = np.full(occ.shape, np.inf, dtype=np.float32)

@@ -103,3 +103,21 @@ def test_distance_error_against_the_exact_geometry_is_within_a_voxel() -> None:
     assert np.median(np.abs(err)) < 0.05
     # the nearest points lie on the obstacles (within a voxel)
     assert np.percentile(np.abs(world.signed_distance(near)), 95) < 0.1
+
+
+def test_without_the_edt_package_scipy_gives_the_same_field(monkeypatch) -> None:
+    """The core install has no ``edt``: the map's distance field is then scipy's, identical."""
+    import perception.mapping as mapping
+
+    m = map_with([(2.05, 2.05, 1.05), (1.05, 0.45, 0.35), (3.55, 3.15, 1.85)])
+    pts = np.random.default_rng(3).uniform([0, 0, 0], [4, 4, 2], (500, 3))
+    fast, _ = MapDistanceTransform(m, MappingParams(window_half_extent=(3, 3, 2))).refresh((2, 2, 1), 0.0)
+    monkeypatch.setattr(mapping, "fast_edt", None)
+    core, _ = MapDistanceTransform(m, MappingParams(window_half_extent=(3, 3, 2))).refresh((2, 2, 1), 0.0)
+    d_fast, near_fast = fast.query(pts)
+    d_core, near_core = core.query(pts)
+    assert np.allclose(d_fast, d_core, atol=1e-5)
+    # where two obstacles are (nearly) equidistant either may be named: both at the distance d
+    reach = np.linalg.norm(near_core - pts, axis=1)
+    assert np.allclose(reach, d_core, atol=1e-3)
+    assert np.mean(np.all(np.abs(near_fast - near_core) < 1e-4, axis=1)) > 0.95
