@@ -337,7 +337,7 @@ def main(argv: list[str] | None = None) -> int:
         variants = [
             (
                 lab,
-                cfg.replace(mpc={**cfg.mpc, "time_budget": args.mpc_time_budget})
+                cfg.replace(mpc=cfg.mpc.replace(time_budget=args.mpc_time_budget))
                 if cfg.law == "mpc"
                 else cfg,
             )

@@ -182,7 +182,7 @@ def law_variants(
     for name in names:
         if name == "mpc" and every_solver:
             for solver in mpc_solvers():
-                out.append((f"mpc/{solver}", cfg.replace(law="mpc", mpc={**cfg.mpc, "solver": solver})))
+                out.append((f"mpc/{solver}", cfg.replace(law="mpc", mpc=cfg.mpc.replace(solver=solver))))
             continue
         out.append((name, cfg.replace(law=name)))
         if name == "analytic" and literal_eq16:

@@ -91,7 +91,7 @@ def _worker(cpus: int, quick: bool) -> dict[str, Any]:
     from mpc_teleop.laws.analytic import AnalyticLaw
     from mpc_teleop.laws.mpc import MpcLaw
     from mpc_teleop.laws.solvers import installed_solvers
-    from mpc_teleop.params import ControllerConfig
+    from mpc_teleop.params import ControllerConfig, MpcParams
 
     base = scenarios.get("wall")
     duration = 16.0 if quick else base.duration
@@ -119,14 +119,14 @@ def _worker(cpus: int, quick: bool) -> dict[str, Any]:
     for horizon in QUICK_HORIZONS if quick else HORIZONS:
         interval = 2.4 / (horizon - 1)  # the same 2.41 s horizon, finer or coarser
         for solver in solvers:
-            mpc = {"solver": solver, "horizon": horizon, "interval": interval, "time_budget": 1.0}
+            mpc = MpcParams(solver=solver, horizon=horizon, interval=interval, time_budget=1.0)
             cfg = ControllerConfig(law="mpc", mpc=mpc)
             t0 = time.perf_counter()
             law = MpcLaw(cfg, scenario.trajectory)
             build = time.perf_counter() - t0
             flown = _fly(scenario, cfg, law)
             # the exact solution of the same problems: the same law inputs, in the same order
-            exact = MpcLaw(cfg.replace(mpc={**mpc, "solver": exact_name}), scenario.trajectory)
+            exact = MpcLaw(cfg.replace(mpc=mpc.replace(solver=exact_name)), scenario.trajectory)
             errors = []
             for inp, d in zip(flown["inputs"], flown["decisions"], strict=True):
                 e = exact.step(inp)

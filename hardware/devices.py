@@ -79,9 +79,14 @@ class Keyboard:
         import termios
         import tty
 
+        if not sys.stdin.isatty():
+            raise RuntimeError("--keyboard needs a terminal on standard input (it is redirected)")
         self.fd = sys.stdin.fileno()
-        self._saved = termios.tcgetattr(self.fd)
-        tty.setcbreak(self.fd)
+        try:
+            self._saved = termios.tcgetattr(self.fd)
+            tty.setcbreak(self.fd)
+        except termios.error as exc:
+            raise RuntimeError(f"--keyboard cannot use this terminal: {exc}") from None
         self.step = step
         self.speed = 0.0
         self.relative = False

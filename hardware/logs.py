@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from hardware.arguments import integer
 from mpc_teleop.controller import Diagnostics
 from mpc_teleop.errors import MpcTeleopError
 from mpc_teleop.operator import OperatorInput, YawMode
@@ -466,22 +467,26 @@ class LogData:
     channels: dict[str, int] = field(default_factory=dict)  # topic -> message count
 
     def series(self, key: str, source: str = "telemetry") -> FloatArray:
-        """One numeric field over time (None -> nan)."""
+        """One numeric field over time (None, or a value that is not a number -> nan)."""
         rows = getattr(self, source)
-        return np.array([np.nan if r.get(key) is None else float(r[key]) for r in rows], dtype=float)
+        return np.array([_number(r.get(key)) for r in rows], dtype=float)
 
     def positions(self) -> FloatArray:
-        """MAV positions from ``/telemetry``, (N, 3), m."""
-        return np.array([r["position"] or [np.nan] * 3 for r in self.telemetry], dtype=float).reshape(-1, 3)
+        """MAV positions from ``/telemetry``, (N, 3), m (nan where a record has none)."""
+        return np.array([_vector(r.get("position")) for r in self.telemetry], dtype=float).reshape(-1, 3)
 
     def operator_source(self) -> Callable[[float], OperatorInput]:
         """The recorded operator as ``operator(t)``: the last input recorded at or before ``t``
-        (zero input before the first)."""
-        ts = np.array([r["t"] for r in self.operator], dtype=float)
+        (zero input before the first). A record without a finite time raises :class:`LogError`;
+        a missing or non-numeric speed or yaw rate is replayed as NaN, which the controller's
+        input sanitising turns into zero."""
+        ts = np.array([_number(r.get("t")) for r in self.operator], dtype=float)
+        if not np.all(np.isfinite(ts)) or np.any(np.diff(ts) < 0):
+            raise LogError(f"{self.path}: /operator records need finite times in order")
         values = [
             OperatorInput(
-                float("nan") if r["speed"] is None else float(r["speed"]),
-                float("nan") if r["yaw_rate"] is None else float(r["yaw_rate"]),
+                _number(r.get("speed")),
+                _number(r.get("yaw_rate")),
                 YawMode(r["yaw_mode"]) if r.get("yaw_mode") in ("absolute", "relative") else YawMode.ABSOLUTE,
             )
             for r in self.operator
@@ -498,27 +503,32 @@ class LogData:
         tr = self.trajectory
         if not all(k in tr for k in ("timestep", "position", "velocity", "acceleration")):
             return None
-        return Trajectory(
-            timestep=float(tr["timestep"]),
-            position=np.asarray(tr["position"], dtype=float),
-            velocity=np.asarray(tr["velocity"], dtype=float),
-            acceleration=np.asarray(tr["acceleration"], dtype=float),
-            reference_speed=float(tr["reference_speed"]),
-            max_acceleration=float(tr["max_acceleration"]),
-            max_jerk=float(tr["max_jerk"]),
-        )
+        try:
+            return Trajectory(
+                timestep=float(tr["timestep"]),
+                position=np.asarray(tr["position"], dtype=float),
+                velocity=np.asarray(tr["velocity"], dtype=float),
+                acceleration=np.asarray(tr["acceleration"], dtype=float),
+                reference_speed=float(tr["reference_speed"]),
+                max_acceleration=float(tr["max_acceleration"]),
+                max_jerk=float(tr["max_jerk"]),
+            )
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
+            raise LogError(f"{self.path}: /trajectory is malformed: {type(exc).__name__}: {exc}") from None
 
 
 def read_log(path: str | Path) -> LogData:
-    """Read a mission log (raises :class:`LogError` when it is missing, not MCAP, or lacks
-    ``/mission``)."""
+    """Read a mission log. Raises :class:`LogError` (and nothing else, but a missing extra's
+    error) when it is missing, not a regular file, not MCAP or corrupted (truncated, bad chunks or
+    compression, bad JSON), lacks ``/mission``, or holds a record that is not a JSON object."""
     from hardware.extras import require
 
     require("mcap", "gui", "reading a mission log")
-    from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
     path = Path(path)
+    if path.is_dir():
+        raise LogError(f"{path}: is a directory, expected a mission log")
     if not path.is_file():
         raise LogError(f"no mission log at {path}")
     out: dict[str, list[dict[str, Any]]] = {}
@@ -530,9 +540,16 @@ def read_log(path: str | Path) -> LogData:
                 counts[channel.topic] = counts.get(channel.topic, 0) + 1
                 if channel.message_encoding != "json":
                     continue
-                out.setdefault(channel.topic, []).append(json.loads(message.data))
-    except (McapError, ValueError, OSError) as exc:
-        raise LogError(f"{path} is not a readable MCAP mission log: {exc}") from exc
+                record = json.loads(message.data)
+                if not isinstance(record, dict):
+                    raise LogError(f"{path}: a {channel.topic} record is not a JSON object")
+                out.setdefault(channel.topic, []).append(record)
+    except LogError:
+        raise
+    except Exception as exc:  # the MCAP reader and its decompressors raise many kinds on corrupt data
+        raise LogError(
+            f"{path} is not a readable MCAP mission log: {type(exc).__name__}: {str(exc)[:120]}"
+        ) from exc
     if not out.get("/mission"):
         raise LogError(f"{path} has no /mission channel: not a mission log")
     summary = out.get("/summary")
@@ -551,6 +568,23 @@ def read_log(path: str | Path) -> LogData:
     )
 
 
+def _number(x: Any) -> float:
+    """A recorded number, or nan when absent or not a finite-able number."""
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        return float("nan")
+    try:
+        return float(x)
+    except OverflowError:
+        return float("nan")
+
+
+def _vector(x: Any) -> list[float]:
+    """A recorded 3-vector, or three nans."""
+    if isinstance(x, list) and len(x) == 3:
+        return [_number(v) for v in x]
+    return [float("nan")] * 3
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The log options of a flying command."""
     g = p.add_argument_group("mission log (MCAP)")
@@ -558,7 +592,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-log", action="store_true", help="write no MCAP log")
     g.add_argument(
         "--foxglove-port",
-        type=int,
+        type=integer(1, 65535),
         default=None,
         help="also stream the log's channels live to Foxglove on this port",
     )

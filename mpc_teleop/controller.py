@@ -27,7 +27,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ConfigError
 from .field import DistanceField
 from .guidance import acceleration_to_attitude, pd_feedforward
 from .laws import SpeedLaw, make_law
@@ -37,7 +36,8 @@ from .operator import OperatorInput, YawMode, sanitize
 from .params import ControllerConfig
 from .progress import advance, direction, filter_speed, path_tangent, reference, time_multiplier
 from .state import AttitudeCommand, VehicleState
-from .trajectory import Trajectory
+from .step_inputs import InputScreen, hover_command
+from .trajectory import Trajectory, check_flyable
 from .yaw import YawController
 
 FloatArray = NDArray[np.float64]
@@ -92,7 +92,8 @@ class Controller:
     """Assisted tele-operation along one reference trajectory.
 
     Args:
-        trajectory: the reference T of eq. (1); its timestep must equal ``config.timestep``.
+        trajectory: the reference T of eq. (1); its timestep must equal ``config.timestep`` and it
+            must be flyable within the configuration's limits (:func:`~mpc_teleop.trajectory.check_flyable`).
         config: parameters (validated).
         law: the speed law; by default built from ``config.law``.
         initial_state: the MAV's state when tele-operation begins; its yaw is psi_des(0) of the
@@ -109,15 +110,12 @@ class Controller:
         initial_state: VehicleState | None = None,
     ) -> None:
         self.config = config or ControllerConfig()
-        if abs(trajectory.timestep - self.config.timestep) > 1e-9:
-            raise ConfigError(
-                f"trajectory timestep {trajectory.timestep} s differs from the control timestep "
-                f"{self.config.timestep} s"
-            )
+        check_flyable(trajectory, self.config)
         self.trajectory = trajectory
         self.law = law or make_law(self.config.law, self.config, trajectory)
         self.scanner = PathScanner(trajectory, self.config.avoidance, self.config.speed.max_speed)
         self.yaw = YawController(self.config.yaw, self.config.timestep)
+        self.inputs = InputScreen(self.config.timestep)
         self.reset(initial_state)
 
     def reset(self, state: VehicleState | None = None, index: float = 0.0) -> None:
@@ -131,8 +129,10 @@ class Controller:
         self._late_stop = False
         self._late_stop_until = -math.inf
         self.law.reset()
-        self._started = state is not None
-        self.yaw.reset(state.yaw if state is not None else 0.0, YawMode.ABSOLUTE)
+        self.inputs.reset(state)
+        start = self.inputs.last_state  # None unless ``state`` passed the input checks
+        self._started = start is not None
+        self.yaw.reset(start.yaw if start is not None else 0.0, YawMode.ABSOLUTE)
 
     def set_law(self, law: SpeedLaw) -> None:
         """Switch law mid-flight. Bumpless: the speed being flown carries over as the new law's
@@ -186,9 +186,12 @@ class Controller:
         cfg = self.config
         sp, av = cfg.speed, cfg.avoidance
         ts = cfg.timestep
-        now = state.time if now is None else now
-        if not self._started:  # psi_des(0) = psi_c(0) when tele-operation begins (section II-C)
-            self.yaw.reset(float(state.yaw) if math.isfinite(state.yaw) else 0.0, YawMode.ABSOLUTE)
+        # the inputs checked at the boundary: what follows sees finite, well-shaped values only
+        screened = self.inputs.screen(state, operator, field, now)
+        state, operator, field, now = screened.state, screened.operator, screened.field, screened.now
+        if not self._started and screened.state_fault is None:
+            # psi_des(0) = psi_c(0) when tele-operation begins (section II-C)
+            self.yaw.reset(state.yaw, YawMode.ABSOLUTE)
             self._started = True
         clean = sanitize(operator, sp.max_speed, sp.max_yaw_rate)
         op = clean.value
@@ -228,7 +231,7 @@ class Controller:
                 self.speed, av.braking_acceleration, ts, Status.LAW_FAILED_STOP, Reason.LAW_ERROR, repr(exc)
             )
 
-        map_age = float(now - field.stamp) if math.isfinite(field.stamp) else 0.0
+        map_age = screened.map_age
         emergency = bool(scan.found and scan.mav_distance < av.safety_distance)
         late = not emergency and self._late_stopping(scan, path_speed, vc, now)
         if late or emergency:
@@ -252,13 +255,13 @@ class Controller:
                 status, reason, detail = (
                     Status.STALE_MAP_STOP,
                     Reason.MAP_TOO_OLD,
-                    f"map is {map_age:.1f} s old",
+                    screened.map_fault or f"map is {map_age:.1f} s old",
                 )
             elif not state.healthy:
                 status, reason, detail = (
                     Status.ESTIMATE_LOST_STOP,
                     Reason.ESTIMATE_LOST,
-                    "state estimate lost",
+                    screened.state_fault or "state estimate lost",
                 )
             else:
                 status, reason, detail = Status.STALE_MAP_STOP, Reason.MAP_UNREADABLE, scan.reason_blind
@@ -319,6 +322,8 @@ class Controller:
         if not emergency and not stabilizing:
             self.index = advance(index, mu, self.trajectory.n)
         command = AttitudeCommand(thrust=thrust, roll=roll, pitch=pitch, yaw_rate=yaw.rate, acceleration=u)
+        if screened.state_fault:
+            command = hover_command(cfg.vehicle)
         diag = Diagnostics(
             time=now,
             index=index,
@@ -349,7 +354,7 @@ class Controller:
             reference_position=np.array(ref_pos),
             reference_velocity=ref.velocity,
             input_clamped=clean.clamped,
-            input_rejected=clean.rejected,
+            input_rejected=clean.rejected or screened.operator_rejected,
             map_age=map_age,
             solve_time=decision.solve_time,
             step_time=time.perf_counter() - t0,

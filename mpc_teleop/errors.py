@@ -10,7 +10,16 @@ class MpcTeleopError(Exception):
 
 
 class ConfigError(MpcTeleopError, ValueError):
-    """A parameter is missing, of the wrong type or out of its allowed range."""
+    """A parameter is missing, of the wrong type or out of its allowed range.
+
+    Attributes:
+        field: the parameter at fault as ``section.name`` (``None`` when not one field), so that a
+            loader can point at its line.
+    """
+
+    def __init__(self, message: str, *, field: str | None = None) -> None:
+        super().__init__(message)
+        self.field = field
 
 
 class TrajectoryError(MpcTeleopError, ValueError):

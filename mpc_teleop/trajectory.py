@@ -24,6 +24,7 @@ Units: s, m, m/s, m/s^2, world frame ENU. ``t`` must equal ``k * timestep`` on r
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 
@@ -32,7 +33,8 @@ from numpy.typing import NDArray
 from ruckig import InputParameter, Result, Ruckig
 from ruckig import Trajectory as RuckigTrajectory
 
-from .errors import TrajectoryError
+from .errors import ConfigError, TrajectoryError
+from .params import ControllerConfig, horizontal_authority, read_text_file
 from .path import Path
 
 FloatArray = NDArray[np.float64]
@@ -146,14 +148,10 @@ class Trajectory:
     @classmethod
     def load(cls, path: str | FsPath) -> Trajectory:
         """Read the documented CSV format; anything malformed raises :class:`TrajectoryError`
-        naming the line or field."""
+        naming the file, the line and the field (cells are echoed shortened). The file must be a
+        regular file of at most :data:`MAX_FILE_BYTES`."""
         p = FsPath(path)
-        try:
-            lines = p.read_text().splitlines()
-        except FileNotFoundError:
-            raise TrajectoryError(f"trajectory file not found: {p}") from None
-        except UnicodeDecodeError:
-            raise TrajectoryError(f"{p}: not a text file") from None
+        lines = read_text_file(p, "trajectory file", MAX_FILE_BYTES, TrajectoryError).splitlines()
         if not lines or lines[0].strip() != FORMAT_HEADER:
             raise TrajectoryError(f"{p}:1: expected first line '{FORMAT_HEADER}'")
         meta: dict[str, float] = {}
@@ -161,14 +159,22 @@ class Trajectory:
         while row < len(lines) and lines[row].startswith("#"):
             body = lines[row][1:].strip()
             if "=" not in body:
-                raise TrajectoryError(f"{p}:{row + 1}: expected 'name = value', got '{body}'")
+                raise TrajectoryError(f"{p}:{row + 1}: expected 'name = value', got '{_cell(body)}'")
             key, _, value = (x.strip() for x in body.partition("="))
-            try:
-                meta[key] = float(value)
-            except ValueError:
-                raise TrajectoryError(f"{p}:{row + 1}: {key} = '{value}' is not a number") from None
+            if key not in HEADER_LIMITS:
+                raise TrajectoryError(
+                    f"{p}:{row + 1}: unknown header field '{_cell(key)}' (known: {', '.join(HEADER_LIMITS)})"
+                )
+            if key in meta:
+                raise TrajectoryError(f"{p}:{row + 1}: header field '{key}' given twice")
+            if len(value) > _MAX_CELL or not _NUMBER.fullmatch(value):
+                raise TrajectoryError(f"{p}:{row + 1}: {key} = '{_cell(value)}' is not a number")
+            meta[key] = float(value)
+            lo, hi = HEADER_LIMITS[key]
+            if not lo <= meta[key] <= hi:
+                raise TrajectoryError(f"{p}:{row + 1}: {key} = {meta[key]!r}: allowed range is [{lo}, {hi}]")
             row += 1
-        for key in ("timestep", "reference_speed", "max_acceleration", "max_jerk"):
+        for key in HEADER_LIMITS:
             if key not in meta:
                 raise TrajectoryError(f"{p}: missing header field '# {key} = ...'")
         if row >= len(lines) or [c.strip() for c in lines[row].split(",")] != list(COLUMNS):
@@ -181,20 +187,22 @@ class Trajectory:
             cells = text.split(",")
             if len(cells) != len(COLUMNS):
                 raise TrajectoryError(f"{p}:{lineno + 1}: expected {len(COLUMNS)} values, got {len(cells)}")
-            try:
-                nums = [float(c) for c in cells]
-            except ValueError:
-                raise TrajectoryError(f"{p}:{lineno + 1}: not a number in '{text}'") from None
-            for name, x in zip(COLUMNS, nums, strict=True):
+            nums = []
+            for name, c in zip(COLUMNS, cells, strict=True):
+                if len(c) > _MAX_CELL or not _NUMBER.fullmatch(c.strip()):
+                    raise TrajectoryError(f"{p}:{lineno + 1}: {name} = '{_cell(c)}' is not a number")
+                x = float(c)
                 if not np.isfinite(x):
                     raise TrajectoryError(f"{p}:{lineno + 1}: {name} is not finite ({x})")
+                nums.append(x)
             values.append(nums)
         if len(values) < 2:
             raise TrajectoryError(f"{p}: needs at least 2 samples, got {len(values)}")
         data = np.array(values)
         ts = meta["timestep"]
         expected = np.arange(len(data)) * ts
-        bad = np.flatnonzero(np.abs(data[:, 0] - expected) > max(1e-6, 1e-3 * ts))
+        # the times must step by t_s to within a thousandth of it (plus the file's 9 digits)
+        bad = np.flatnonzero(np.abs(data[:, 0] - expected) > 1e-3 * ts + 1e-8 * np.abs(expected))
         if bad.size:
             k = int(bad[0])
             raise TrajectoryError(
@@ -215,19 +223,56 @@ class Trajectory:
             raise TrajectoryError(f"{p}: {exc}") from None
 
 
+#: the largest trajectory file read, bytes (a million samples at about 100 bytes each)
+MAX_FILE_BYTES = 150_000_000
+#: allowed range of each declared value, in the units of :class:`Trajectory`
+HEADER_LIMITS: dict[str, tuple[float, float]] = {
+    "timestep": (1e-4, 1.0),
+    "reference_speed": (1e-3, 10.0),
+    "max_acceleration": (1e-3, 30.0),
+    "max_jerk": (1e-3, 1000.0),
+}
+_CELL = 40  # characters of a cell echoed in an error
+#: a number as the format writes it: ASCII decimal, optional exponent (and nan/inf, refused later as
+#: not finite); Python's float() also takes "1_0" and non-ASCII digits, which the format does not
+_NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf|infinity)", re.IGNORECASE)
+_MAX_CELL = 40  # characters of a number: a longer cell is not one the format writes (%.9g)
+
+
+def _cell(text: str) -> str:
+    """A cell of the file for an error message: on one line, cut to a few dozen characters."""
+    s = " ".join(text.split())
+    return s if len(s) <= _CELL else s[: _CELL - 3] + f"... ({len(text)} chars)"
+
+
 def validate(tr: Trajectory) -> None:
     """Raise :class:`TrajectoryError` if ``tr`` is malformed; the message names the sample and field.
 
-    Checked: shapes, finite values, at least 2 samples, positive limits, speeds within v_ref,
-    accelerations within the limit, and no jumps (each step consistent with the velocities).
+    Checked, each declared limit against the samples themselves, with tolerances that scale with
+    the timestep:
+
+    * the declared values are numbers within :data:`HEADER_LIMITS`;
+    * shapes (n+1, 3), finite values, at least 2 samples;
+    * |v_i| <= v_ref and |a_i| <= a_max (the columns);
+    * |v_{i+1} - v_i| / t_s <= a_max (the velocities change no faster than the limit);
+    * xi_{i+1} = xi_i + (v_i + v_{i+1}) t_s / 2 to within a_max t_s^2 / 4 + v_ref t_s / 100 (the
+      positions agree with the velocities: no jumps, no speed hidden in the positions), and
+      |xi_{i+1} - xi_i| / t_s <= v_ref;
+    * the positions stay within 1 mm + 1e-4 of the path length of the integrated velocities (no
+      slow drift made of steps each under the tolerance).
     """
-    for name in ("timestep", "reference_speed", "max_acceleration", "max_jerk"):
+    for name, (lo, hi) in HEADER_LIMITS.items():
         x = getattr(tr, name)
-        if not (isinstance(x, int | float) and np.isfinite(x) and x > 0):
-            raise TrajectoryError(f"{name} must be a positive number, got {x!r}")
+        if isinstance(x, bool) or not isinstance(x, int | float) or not np.isfinite(x) or x <= 0:
+            raise TrajectoryError(f"{name} must be a positive number, got {_cell(repr(x))}")
+        if not lo <= x <= hi:
+            raise TrajectoryError(f"{name} = {x!r}: allowed range is [{lo}, {hi}]")
     arrays = {}
     for name in ("position", "velocity", "acceleration"):
-        a = np.asarray(getattr(tr, name), dtype=float)
+        try:
+            a = np.asarray(getattr(tr, name), dtype=float)
+        except (TypeError, ValueError):
+            raise TrajectoryError(f"{name}: expected an (n+1, 3) array of numbers") from None
         if a.ndim != 2 or a.shape[1] != 3:
             raise TrajectoryError(f"{name}: expected shape (n+1, 3), got {a.shape}")
         bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
@@ -240,32 +285,87 @@ def validate(tr: Trajectory) -> None:
         raise TrajectoryError(f"needs at least 2 samples, got {n}")
     if any(len(a) != n for a in arrays.values()):
         raise TrajectoryError("position, velocity and acceleration must have the same number of samples")
-    speed = np.linalg.norm(arrays["velocity"], axis=1)
-    over = np.flatnonzero(speed > tr.reference_speed * 1.001 + 1e-6)
-    if over.size:
-        k = int(over[0])
-        raise TrajectoryError(
-            f"sample {k}: speed {speed[k]:.4g} m/s exceeds reference_speed {tr.reference_speed} m/s"
-        )
-    acc = np.linalg.norm(arrays["acceleration"], axis=1)
-    over = np.flatnonzero(acc > tr.max_acceleration * 1.02 + 1e-3)
-    if over.size:
-        k = int(over[0])
-        raise TrajectoryError(
-            f"sample {k}: acceleration {acc[k]:.4g} m/s^2 exceeds max_acceleration "
-            f"{tr.max_acceleration} m/s^2"
-        )
-    ts = tr.timestep
+    ts, v_ref, a_max = float(tr.timestep), float(tr.reference_speed), float(tr.max_acceleration)
     p, v = arrays["position"], arrays["velocity"]
+    speed = np.linalg.norm(v, axis=1)
+    _first_over(speed, v_ref * _REL, "speed {x:.4g} m/s exceeds reference_speed " + f"{v_ref} m/s")
+    acc = np.linalg.norm(arrays["acceleration"], axis=1)
+    _first_over(
+        acc, a_max * _REL_ACC, "acceleration {x:.4g} m/s^2 exceeds max_acceleration " + f"{a_max} m/s^2"
+    )
+    dv = np.linalg.norm(np.diff(v, axis=0), axis=1) / ts
+    _first_over(
+        dv,
+        a_max * _REL_ACC,
+        "velocity changes at {x:.4g} m/s^2 from the sample before, over max_acceleration " + f"{a_max} m/s^2",
+        offset=1,
+    )
+    scale = float(np.max(np.abs(p))) + 1.0
+    tol = 0.25 * a_max * ts**2 + 0.01 * v_ref * ts + 1e-8 * scale  # the last term: the file's 9 digits
     predicted = p[:-1] + 0.5 * (v[:-1] + v[1:]) * ts
     err = np.linalg.norm(p[1:] - predicted, axis=1)
-    tol = 0.25 * tr.reference_speed * ts + 1e-3
-    jump = np.flatnonzero(err > tol)
-    if jump.size:
-        k = int(jump[0])
-        raise TrajectoryError(
-            f"sample {k + 1}: position jumps {err[k]:.4g} m from what the velocities allow (tolerance "
-            f"{tol:.3g} m)"
+    _first_over(
+        err, tol, "position jumps {x:.4g} m from what the velocities allow " + f"(tolerance {tol:.3g} m)", 1
+    )
+    # and over the whole trajectory: per-step errors under the tolerance must not add up to a drift
+    integrated = np.cumsum(0.5 * (v[:-1] + v[1:]) * ts, axis=0)
+    drift = np.linalg.norm(p[1:] - p[0] - integrated, axis=1)
+    length = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
+    drift_tol = 1e-3 + 1e-4 * length + 1e-8 * scale * np.sqrt(n)
+    _first_over(
+        drift,
+        drift_tol,
+        "positions drift {x:.3g} m from the integrated velocities " + f"(tolerance {drift_tol:.3g} m)",
+        1,
+    )
+    moved = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    _first_over(
+        (moved - 1e-8 * scale) / ts,
+        v_ref * _REL,
+        "positions move at {x:.4g} m/s from the sample before, over reference_speed " + f"{v_ref} m/s",
+        offset=1,
+    )
+
+
+_REL = 1.001  # relative tolerance on the speed bound
+_REL_ACC = 1.02  # on the acceleration bound (sampling a jerk-limited profile)
+
+
+def _first_over(values: FloatArray, bound: float, message: str, offset: int = 0) -> None:
+    over = np.flatnonzero(values > bound)
+    if over.size:
+        k = int(over[0])
+        raise TrajectoryError(f"sample {k + offset}: " + message.format(x=float(values[k])))
+
+
+def check_flyable(trajectory: Trajectory, config: ControllerConfig) -> None:
+    """Raise :class:`ConfigError` unless the controller can fly ``trajectory`` within its limits:
+    the same timestep, a reference speed no higher than the configuration's (the time multiplier
+    of eq. (3) scales the trajectory's velocities by v_f / v_ref, so a faster trajectory would be
+    flown faster than ``max_speed``), and a feedforward acceleration at ``max_speed`` within what
+    the vehicle can give."""
+    sp = config.speed
+    if abs(trajectory.timestep - config.timestep) > 1e-9:
+        raise ConfigError(
+            f"trajectory timestep {trajectory.timestep} s differs from the control timestep "
+            f"{config.timestep} s",
+            field="timestep",
+        )
+    if trajectory.reference_speed > sp.reference_speed * (1.0 + 1e-9):
+        fastest = sp.max_speed * trajectory.reference_speed / sp.reference_speed
+        raise ConfigError(
+            f"trajectory reference_speed {trajectory.reference_speed} m/s is above speed.reference_speed "
+            f"{sp.reference_speed} m/s: it would be flown at up to {fastest:.3g} m/s, over speed.max_speed "
+            f"{sp.max_speed} m/s (re-time the trajectory or raise speed.reference_speed)",
+            field="speed.reference_speed",
+        )
+    authority, bound = horizontal_authority(config.guidance, config.vehicle)
+    feedforward = trajectory.max_acceleration * (sp.max_speed / sp.reference_speed) ** 2
+    if feedforward > authority:
+        raise ConfigError(
+            f"trajectory max_acceleration {trajectory.max_acceleration} m/s^2 becomes {feedforward:.3g} m/s^2 "
+            f"at speed.max_speed {sp.max_speed} m/s, more than {bound} allows ({authority:.3g} m/s^2)",
+            field="speed.max_speed",
         )
 
 

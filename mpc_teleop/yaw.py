@@ -73,8 +73,16 @@ class YawController:
         self.reset(0.0)
 
     def reset(self, current_yaw: float, mode: YawMode = YawMode.ABSOLUTE) -> None:
+        """Enter ``mode``: psi_des = psi_c (absolute) or 0 (relative). A non-finite ``current_yaw``
+        keeps the previous psi_des (0 at first), so one bad sample cannot poison the integrator."""
         self.mode = mode
-        self.desired = current_yaw if mode is YawMode.ABSOLUTE else 0.0
+        previous = getattr(self, "desired", 0.0)
+        if mode is not YawMode.ABSOLUTE:
+            self.desired = 0.0
+        elif math.isfinite(current_yaw):
+            self.desired = float(current_yaw)
+        else:
+            self.desired = previous if math.isfinite(previous) else 0.0
         self.flipped = False
         self._heading: float | None = None
         self._slow_time = 0.0
@@ -91,9 +99,12 @@ class YawController:
         mav_speed: float,
     ) -> YawOutput:
         p = self.params
+        if not math.isfinite(current_yaw):  # no yaw measured: command no rate, keep every state
+            return YawOutput(reference=self.desired, desired=self.desired, rate=0.0, flipped=self.flipped)
         if mode is not self.mode:
             self.reset(current_yaw, mode)
-        self.desired = integrate_desired(self.desired, yaw_rate, self.timestep)
+        rate_in = yaw_rate if math.isfinite(yaw_rate) else 0.0
+        self.desired = integrate_desired(self.desired, rate_in, self.timestep)
         if mode is YawMode.ABSOLUTE:
             ref = self.desired
         else:

@@ -39,8 +39,12 @@ the later inputs are propagated again, which gives exactly the estimate an on-ti
 would have given. Innovations whose squared Mahalanobis distance y^T S^-1 y exceeds the gate (a
 chi-square quantile) are rejected as outliers.
 
-``predict`` and ``correct`` never raise on bad data: a non-finite input is skipped and counted, a
-rejected measurement is returned as a :class:`Correction` with its reason.
+``predict`` and ``correct`` never raise on bad data: a non-finite or absurd input (a value that is not
+a number, a prediction over more than :data:`MAX_PREDICT_GAP`, a specific force beyond
+:data:`MAX_SPECIFIC_FORCE`) is skipped and counted, a rejected measurement (non-finite, a standard
+deviation outside (0, :data:`MAX_STD`]) is returned as a :class:`Correction` with its reason, and a
+step whose result would not be finite is not taken: the state stays finite and the covariance
+positive semi-definite.
 """
 
 from __future__ import annotations
@@ -57,6 +61,29 @@ from mpc_teleop.state import rotation, wrap_angle
 from .errors import PerceptionError
 
 FloatArray = NDArray[np.float64]
+
+#: a prediction over a longer gap is skipped (the estimate is lost; the filter must be started again), s
+MAX_PREDICT_GAP = 10.0
+#: an accelerometer reading beyond this is a corrupted sample, m/s^2
+MAX_SPECIFIC_FORCE = 1e3
+#: a measurement standard deviation beyond this is refused (m for positions, rad for yaws)
+MAX_STD = 1e3
+_MAX_ANGLE = 1e4  # rad
+_MAX_POSITION = 1e7  # m: a measured position beyond this is a corrupted sample
+
+
+def _finite(*values: object) -> bool:
+    """Every value a finite real number (arrays element-wise); never raises."""
+    try:
+        arr = np.concatenate([np.asarray(v, dtype=float).reshape(-1) for v in values])
+    except Exception:  # not numbers at all
+        return False
+    return bool(np.all(np.isfinite(arr)))
+
+
+def _std_ok(std: object) -> bool:
+    return std is None or (_finite(std) and 0.0 < float(std) <= MAX_STD)  # type: ignore[arg-type]
+
 
 STATE_SIZE = 14
 P, V, B, PSI, D, CHI = slice(0, 3), slice(3, 6), slice(6, 9), 9, slice(10, 13), 13
@@ -395,12 +422,20 @@ class KalmanFilter:
         """Propagate to ``u.time`` with the IMU sample ``u``; False (and nothing done) when the
         sample is not finite or not after the current estimate."""
         last = self._history[-1]
-        dt = float(u.time) - last.time
-        finite = np.all(np.isfinite(u.specific_force)) and math.isfinite(u.roll + u.pitch + u.yaw + u.time)
-        if not finite or dt <= 0.0:
+        usable = (
+            _finite(u.specific_force, u.roll, u.pitch, u.yaw, u.time)
+            and np.asarray(u.specific_force, dtype=float).shape == (3,)
+            and float(np.max(np.abs(u.specific_force))) <= MAX_SPECIFIC_FORCE
+            and max(abs(float(u.roll)), abs(float(u.pitch)), abs(float(u.yaw))) <= _MAX_ANGLE
+        )
+        dt = float(u.time) - last.time if usable else math.nan
+        if not usable or not 0.0 < dt <= MAX_PREDICT_GAP:
             self.skipped_inputs += 1
             return False
         x, pm = self._propagate(last.x, last.P, u, dt)
+        if not _finite(x, pm):
+            self.skipped_inputs += 1
+            return False
         self._history.append(_Step(float(u.time), u, x, pm))
         horizon = self._history[-1].time - self.params.history
         while len(self._history) > 2 and self._history[1].time < horizon:
@@ -478,16 +513,23 @@ class KalmanFilter:
         """The history step of ``z``'s stamp, or why there is none."""
         hist = self._history
         now = hist[-1].time
-        delay = now - float(z.time)
+        delay = now - float(z.time) if _finite(z.time) else math.nan
         tol = self.params.time_tolerance
         if isinstance(z, HeightMeasurement):
-            values = [z.height, z.time]
+            ok, stds = _finite(z.height, z.time) and abs(float(z.height)) <= _MAX_POSITION, [z.std]
         elif isinstance(z, KeyframeSwitch):
-            values = [z.distance, z.time]
+            ok, stds = _finite(z.distance, z.time), []
         else:
-            values = [*np.asarray(z.position, dtype=float).reshape(-1), z.yaw, z.autopilot_yaw, z.time]
-        if not np.all(np.isfinite(values)):
+            ok = (
+                _finite(z.position, z.yaw, z.autopilot_yaw, z.time)
+                and np.size(z.position) == 3
+                and float(np.max(np.abs(np.asarray(z.position, dtype=float)))) <= _MAX_POSITION
+            )
+            stds = [z.position_std, z.yaw_std] if isinstance(z, PoseMeasurement) else []
+        if not ok:
             return -1, Correction(False, "non-finite", delay=delay)
+        if not all(_std_ok(s) for s in stds):
+            return -1, Correction(False, "bad std", delay=delay)
         if z.time > now + tol:
             return -1, Correction(False, "in the future", delay=delay)
         if z.time < hist[0].time - tol:
@@ -517,7 +559,11 @@ class KalmanFilter:
         if not d2 <= gate:
             self.rejected += 1
             return Correction(False, "outlier", d2, delay)
-        step.x, step.P = self._update(step.x, step.P, y, h, rm)
+        x, pm = self._update(step.x, step.P, y, h, rm)
+        if not _finite(x, pm):
+            self.rejected += 1
+            return Correction(False, "non-finite", d2, delay)
+        step.x, step.P = x, pm
         step.measurements.append(z)
         replayed = self._replay(j)
         self.accepted += 1

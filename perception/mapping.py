@@ -97,6 +97,8 @@ class MapDistanceField(DistanceField):
         self.origin = np.asarray(origin, dtype=float).reshape(3)
         self.resolution = float(resolution)
         self._stamp = float(stamp)
+        if math.isnan(self._stamp) or self._stamp == -math.inf:
+            raise MapError(f"a distance field's stamp must be a time or inf, got {stamp!r}")
         self._has_obstacle = bool(np.isfinite(d).any())
 
     @property
@@ -183,7 +185,13 @@ class MapDistanceTransform:
         return occ
 
     def refresh(self, centre: ArrayLike, stamp: float) -> tuple[MapDistanceField, RefreshStats]:
-        """The EDT of the window around ``centre`` (world, m), stamped ``stamp`` (s)."""
+        """The EDT of the window around ``centre`` (world, m), stamped ``stamp`` (s, finite).
+
+        Raises:
+            MapError: a non-finite centre or stamp.
+        """
+        if not (isinstance(stamp, int | float) and math.isfinite(stamp)):
+            raise MapError(f"refresh stamp must be a finite time, got {stamp!r}")
         t0 = time.perf_counter()
         c = np.asarray(centre, dtype=float).reshape(3)
         if not np.all(np.isfinite(c)):

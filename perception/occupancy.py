@@ -141,6 +141,25 @@ class OccupancyMap:
             flat += i * self._strides[k]
         return flat, inside
 
+    def _span(self, o: FloatArray, unit: FloatArray, length: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Where each ray ``o + t unit``, 0 <= t <= length, lies inside the map's box: [start, stop]
+        along the ray (start is 0 when ``o`` is inside), m; stop <= start when the ray misses it."""
+        lo, hi = self.origin, self.hi
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / unit
+            a = (lo - o) * inv
+            b = (hi - o) * inv
+        near = np.where(np.isnan(a), -np.inf, np.minimum(a, b))
+        far = np.where(np.isnan(a), np.inf, np.maximum(a, b))
+        # an axis the ray is parallel to: inside the slab for ever, or never
+        parallel = unit == 0.0
+        outside = parallel & ((o < lo) | (o > hi))
+        near = np.where(parallel, -np.inf, near)
+        far = np.where(parallel, np.where(outside, -np.inf, np.inf), far)
+        start = np.maximum(np.max(near, axis=1), 0.0)
+        stop = np.minimum(np.min(far, axis=1), length)
+        return start, stop
+
     def _unique(self, flat: NDArray[np.int64]) -> NDArray[np.int64]:
         """Positions of one occurrence of each distinct value of ``flat``, in O(n) (no sort)."""
         pos = np.arange(flat.size, dtype=np.int64)
@@ -188,12 +207,17 @@ class OccupancyMap:
         rep = np.concatenate([inner[self._unique(end_flat[inner])], np.flatnonzero(~end_in)])
         unit, length, end_flat = unit[rep], length[rep], end_flat[rep]
         step = p.ray_step * res
-        n = np.maximum(np.floor(length / step).astype(np.int64), 0)
+        # sample each ray only where it crosses the mapped volume: a far point (or no max_range)
+        # costs what the map's size allows, not what the ray's length asks
+        start, stop = self._span(o, unit, length)
+        n = np.maximum(np.floor((stop - start) / step).astype(np.int64), 0)
         total = int(n.sum())
         if total:
             ray = np.repeat(np.arange(len(n)), n)
             first = np.cumsum(n) - n
-            s = ((np.arange(total, dtype=np.int64) - np.repeat(first, n)) * step).astype(np.float32)
+            s = (start[ray] + (np.arange(total, dtype=np.int64) - np.repeat(first, n)) * step).astype(
+                np.float32
+            )
             u32 = unit.astype(np.float32)
             samples = np.empty((total, 3), dtype=np.float32)
             for k in range(3):

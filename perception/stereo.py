@@ -98,10 +98,12 @@ class StereoCalibration:
         path = Path(path)
         if not path.is_file():
             raise CalibrationError(f"no calibration file at {path}")
+        if path.stat().st_size == 0:
+            raise CalibrationError(f"{path}: empty, not an OpenCV FileStorage file")
         try:
             fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-        except cv2.error as exc:
-            raise CalibrationError(f"{path}: not an OpenCV FileStorage file ({exc})") from exc
+        except Exception as exc:  # cv2.error, and SystemError on some garbage
+            raise CalibrationError(f"{path}: not an OpenCV FileStorage file ({type(exc).__name__})") from None
         if not fs.isOpened():
             raise CalibrationError(f"{path}: not an OpenCV FileStorage file")
         try:
@@ -110,17 +112,31 @@ class StereoCalibration:
                 node = fs.getNode(name)
                 m = None if node.empty() else node.mat()
                 if m is None:
-                    raise CalibrationError(f"{path}: calibration node '{name}' is missing")
+                    raise CalibrationError(f"{path}: calibration node '{name}' is missing or not a matrix")
                 mats[name] = np.asarray(m, dtype=np.float64)  # as __post_init__ would make it
             size = []
             for name in ("image_width", "image_height"):
                 node = fs.getNode(name)
-                if node.empty():
-                    raise CalibrationError(f"{path}: calibration node '{name}' is missing")
-                size.append(int(node.real()))
+                if node.empty() or not node.isReal() and not node.isInt():
+                    raise CalibrationError(f"{path}: calibration node '{name}' is missing or not a number")
+                value = node.real()
+                if not (np.isfinite(value) and 1 <= value <= 100_000):
+                    raise CalibrationError(f"{path}: {name} = {value!r}: allowed range is [1, 100000]")
+                size.append(int(value))
+        except CalibrationError:
+            raise
+        except Exception as exc:  # a node of the wrong kind makes OpenCV raise
+            raise CalibrationError(
+                f"{path}: malformed calibration (a node OpenCV cannot read: {type(exc).__name__})"
+            ) from None
         finally:
             fs.release()
-        return cls(image_size=(size[0], size[1]), **mats)
+        try:
+            return cls(image_size=(size[0], size[1]), **mats)
+        except CalibrationError:
+            raise
+        except (ValueError, TypeError) as exc:
+            raise CalibrationError(f"{path}: {exc}") from None
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ GROUPS = {
     "guidance": params.GuidanceParams,
     "yaw": params.YawParams,
     "vehicle": params.VehicleParams,
+    "mpc": params.MpcParams,
 }
 
 

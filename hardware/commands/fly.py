@@ -16,6 +16,10 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from hardware.arguments import duration, input_file, integer, number, output_dir
+
+_TIMEOUT = number(0.0, 60.0, lo_open=True, unit=" s")
+
 NAME = "fly"
 HELP = "fly the trajectory through a PX4/ArduPilot autopilot over MAVLink (onboard runner)"
 
@@ -34,34 +38,44 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--map", default=None, help="distance field: scenario:NAME (default: the trajectory's scenario)"
     )
     p.add_argument("--law", default=None, help="speed law (default: the configuration's)")
-    p.add_argument("--config", type=Path, default=None, help="controller configuration (TOML)")
+    p.add_argument("--config", type=input_file, default=None, help="controller configuration (TOML)")
     p.add_argument(
         "--operator", default="manual", help="manual (MANUAL_CONTROL), rc (RC_CHANNELS) or script:NAME"
     )
     p.add_argument("--operator-link", default=None, help="extra link for the ground station's MANUAL_CONTROL")
     p.add_argument(
-        "--channel-map", type=Path, default=None, help="TOML with ChannelMap fields (deadband, expo...)"
+        "--channel-map", type=input_file, default=None, help="TOML with ChannelMap fields (deadband, expo...)"
     )
-    p.add_argument("--hover-thrust", type=float, default=0.5, help="normalised hover thrust (default 0.5)")
+    p.add_argument(
+        "--hover-thrust",
+        type=number(0.0, 1.0, lo_open=True),
+        default=0.5,
+        help="normalised hover thrust (default 0.5)",
+    )
     p.add_argument("--ardupilot-rates", action="store_true", help="ArduPilot type_mask 0 instead of 7")
     p.add_argument("--request-mode", action="store_true", help="switch mode and arm from here (bench, SITL)")
     p.add_argument(
-        "--mode-timeout", type=float, default=10.0, help="wait for arming and mode, s (default 10)"
+        "--mode-timeout",
+        type=number(0.0, 600.0, lo_open=True, unit=" s"),
+        default=10.0,
+        help="wait for arming and mode, s (default 10)",
     )
-    p.add_argument("--duration", type=float, default=None, help="tele-operation time before landing, s")
+    p.add_argument("--duration", type=duration, default=None, help="tele-operation time before landing, s")
     p.add_argument("--lockstep", action="store_true", help="step on the autopilot's clock (lockstep SITL)")
     p.add_argument(
-        "--signing-key", type=Path, default=None, help="MAVLink 2 signing key file (64 hex digits)"
+        "--signing-key", type=input_file, default=None, help="MAVLink 2 signing key file (64 hex digits)"
     )
     p.add_argument(
-        "--operator-timeout", type=float, default=0.5, help="stale operator input, s (default 0.5)"
+        "--operator-timeout", type=_TIMEOUT, default=0.5, help="stale operator input, s (default 0.5)"
     )
     p.add_argument(
-        "--heartbeat-timeout", type=float, default=2.0, help="autopilot heartbeat lost, s (default 2)"
+        "--heartbeat-timeout", type=_TIMEOUT, default=2.0, help="autopilot heartbeat lost, s (default 2)"
     )
-    p.add_argument("--pose-timeout", type=float, default=0.3, help="pose lost: hold, s (default 0.3)")
-    p.add_argument("--pose-hold-time", type=float, default=2.0, help="then land after, s (default 2)")
-    p.add_argument("--system", type=int, default=1, help="the vehicle's MAVLink system id (default 1)")
+    p.add_argument("--pose-timeout", type=_TIMEOUT, default=0.3, help="pose lost: hold, s (default 0.3)")
+    p.add_argument("--pose-hold-time", type=_TIMEOUT, default=2.0, help="then land after, s (default 2)")
+    p.add_argument(
+        "--system", type=integer(1, 255), default=1, help="the vehicle's MAVLink system id (default 1)"
+    )
     p.add_argument("--out", type=Path, default=None, help="write fly_summary.json and fly_series.csv here")
     from hardware import gui
 
@@ -114,10 +128,13 @@ def load_channel_map(path: Path | None) -> Any:
 
     if path is None:
         return ChannelMap()
+    from mpc_teleop.params import MAX_CONFIG_BYTES, read_text_file
+
+    text = read_text_file(path, "channel map", MAX_CONFIG_BYTES, ConfigError)
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"channel map not found: {path}") from None
+        data = tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
     try:
         return ChannelMap(**data)
     except TypeError as exc:
@@ -133,6 +150,8 @@ def run(args: argparse.Namespace) -> int:
     from hardware.mavlink.signing import SigningConfig, load_key
     from hardware.sim import scenarios
 
+    if args.out is not None:
+        output_dir(args.out)  # before the flight, not after it
     cfg = load_config(args.config, args.law)
     trajectory, scenario = load_trajectory(args.trajectory)
     cmap = load_channel_map(args.channel_map)

@@ -7,7 +7,8 @@ import argparse
 import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
+
+from hardware.arguments import MAX_DURATION, input_file, integer, number
 
 NAME = "joystick"
 HELP = "send MANUAL_CONTROL from a gamepad, USB radio or the keyboard to the vehicle"
@@ -19,14 +20,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="udpin:127.0.0.1:14550",
         help="link to the vehicle (pymavlink URL; default %(default)s: a ground station listens where PX4 sends)",
     )
-    p.add_argument("--rate", type=float, default=25.0, help="MANUAL_CONTROL rate, Hz, 20-50 (default 25)")
-    p.add_argument("--device", type=int, default=0, help="SDL joystick index (default 0)")
-    p.add_argument("--speed-axis", type=int, default=1, help="SDL axis of the speed stick (default 1)")
-    p.add_argument("--yaw-axis", type=int, default=3, help="SDL axis of the yaw stick (default 3)")
+    p.add_argument(
+        "--rate",
+        type=number(20.0, 50.0, unit=" Hz"),
+        default=25.0,
+        help="MANUAL_CONTROL rate, Hz, 20-50 (default 25)",
+    )
+    p.add_argument("--device", type=integer(0, 255), default=0, help="SDL joystick index (default 0)")
+    p.add_argument(
+        "--speed-axis", type=integer(0, 255), default=1, help="SDL axis of the speed stick (default 1)"
+    )
+    p.add_argument(
+        "--yaw-axis", type=integer(0, 255), default=3, help="SDL axis of the yaw stick (default 3)"
+    )
     p.add_argument("--keyboard", action="store_true", help="use the terminal keyboard instead")
-    p.add_argument("--target", type=int, default=1, help="the vehicle's system id (default 1)")
-    p.add_argument("--signing-key", type=Path, default=None, help="MAVLink 2 signing key file")
-    p.add_argument("--duration", type=float, default=None, help="stop after this long, s")
+    p.add_argument("--target", type=integer(1, 255), default=1, help="the vehicle's system id (default 1)")
+    p.add_argument("--signing-key", type=input_file, default=None, help="MAVLink 2 signing key file")
+    p.add_argument(
+        "--duration",
+        type=number(0.0, MAX_DURATION, lo_open=True, unit=" s"),
+        default=None,
+        help="stop after this long, s",
+    )
 
 
 def _encoded(msg: object) -> Callable[[object], object]:

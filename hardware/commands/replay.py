@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from hardware.arguments import MAX_DURATION, MIN_DURATION, input_file, output_dir
+
 NAME = "replay"
 HELP = "re-fly the operator inputs of a mission log (MCAP) with another law and compare both flights"
 
@@ -30,7 +32,7 @@ _COMPARED = (
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", type=Path, help="mission log written by 'mpc-teleop sim' (OUT/mission.mcap)")
+    p.add_argument("log", type=input_file, help="mission log written by 'mpc-teleop sim' (OUT/mission.mcap)")
     p.add_argument("--law", required=True, help="speed law to re-fly with (analytic, mpc when installed)")
     p.add_argument("--scenario", default=None, help="world to fly in (default: the log's scenario)")
     p.add_argument("--out", type=Path, default=None, help="output directory (default: next to the log)")
@@ -77,6 +79,10 @@ def replay(
     name = scenario_name or m.get("scenario")
     if not name:
         raise LogError(f"{log_path}: the log names no simulated world; pass --scenario NAME")
+    if not isinstance(name, str):
+        raise LogError(f"{log_path}: /mission scenario is not a name")
+    if not isinstance(m.get("options", {}), dict):
+        raise LogError(f"{log_path}: /mission options is not a table")
     if not data.operator:
         raise LogError(f"{log_path}: no operator input recorded (/operator is empty)")
     if law not in available_laws():
@@ -86,11 +92,18 @@ def replay(
     trajectory = data.rebuild_trajectory()
     if trajectory is not None:
         scenario = scenarios.with_trajectory(scenario, trajectory)
-    duration = float(m.get("duration") or scenario.duration)
+    duration = _recorded_number(log_path, m, "duration", scenario.duration)
+    if not MIN_DURATION <= duration <= MAX_DURATION:
+        raise LogError(
+            f"{log_path}: /mission duration = {duration!r} s: allowed range is [{MIN_DURATION}, {MAX_DURATION}]"
+        )
     import dataclasses
 
     scenario = dataclasses.replace(scenario, duration=duration)
-    seed = int(m.get("seed") or 0)
+    recorded_seed = _recorded_number(log_path, m, "seed", 0)
+    if recorded_seed != int(recorded_seed) or not 0 <= recorded_seed < 2**32:
+        raise LogError(f"{log_path}: /mission seed = {recorded_seed!r}: expected an integer in [0, 2^32)")
+    seed = int(recorded_seed)
     options = m.get("options") or {}
     sim = Simulation(
         scenario,
@@ -106,6 +119,20 @@ def replay(
         field_provider=field_provider,
     )
     return data, sim.run()
+
+
+def _recorded_number(log_path: Path, mission: dict[str, Any], key: str, default: float) -> float:
+    """A number of the /mission record (``default`` when absent); anything else is a LogError."""
+    from hardware.logs import LogError
+
+    value = mission.get(key)
+    if value is None:
+        return float(default)
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
+        value = float("inf")
+    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(float(value)):
+        raise LogError(f"{log_path}: /mission {key} = {str(value)[:40]!r}: expected a finite number")
+    return float(value)
 
 
 def plot(data: Any, result: Any, out: Path) -> Path:
@@ -199,8 +226,8 @@ def run(args: argparse.Namespace) -> int:
 
     from hardware.sim import report
 
+    out = output_dir(args.out or args.log.parent / f"replay-{args.law}")  # before the flight
     data, result = replay(args.log, args.law, args.scenario, progress=not args.quiet and sys.stderr.isatty())
-    out = args.out or args.log.parent / f"replay-{result.config.law}"
     out.mkdir(parents=True, exist_ok=True)
     recorded = (data.summary or {}).get("summary") or {}
     both = {"log": str(args.log), "recorded": recorded, "replayed": result.summary}

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from hardware.arguments import input_file, integer, output_dir, output_file
 from mpc_teleop.laws import available_laws
 from mpc_teleop.params import ControllerConfig
 from mpc_teleop.trajectory import Trajectory
@@ -22,11 +23,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--law", default=None, help="speed law: mpc or analytic (default: the configuration's, 'mpc')"
     )
     p.add_argument("--out", type=Path, default=None, help="output directory (default: runs/SCENARIO-LAW)")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
-    p.add_argument("--config", type=Path, default=None, help="controller configuration (TOML)")
+    p.add_argument(
+        "--seed", type=integer(0, 2**32 - 1), default=0, help="seed of every random draw (default 0)"
+    )
+    p.add_argument("--config", type=input_file, default=None, help="controller configuration (TOML)")
     p.add_argument(
         "--trajectory",
-        type=Path,
+        type=input_file,
         default=None,
         help="fly this trajectory file (CSV, see mpc_teleop.trajectory) instead of the mission's own",
     )
@@ -75,7 +78,9 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, args.law)
     if args.trajectory is not None:
         scenario = scenarios.with_trajectory(scenario, Trajectory.load(args.trajectory))
-    out = args.out or Path("runs") / f"{scenario.name}-{cfg.law}"
+    out = output_dir(args.out or Path("runs") / f"{scenario.name}-{cfg.law}")
+    if getattr(args, "log", None) is not None:
+        output_file(args.log, "--log")
     out.mkdir(parents=True, exist_ok=True)
     if args.map == "perceived":
         from hardware.extras import require

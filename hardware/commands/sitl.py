@@ -8,6 +8,8 @@ import signal
 import sys
 from pathlib import Path
 
+from hardware.arguments import duration, input_file, integer, number, output_dir
+
 NAME = "sitl"
 HELP = "run a PX4-style simulated autopilot (the simulator's plant) behind MAVLink on UDP"
 
@@ -31,21 +33,41 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--lockstep", action="store_true", help="one plant step per setpoint (faster than real time)"
     )
-    p.add_argument("--hover-thrust", type=float, default=0.5, help="normalised hover thrust (default 0.5)")
-    p.add_argument("--attitude-hz", type=float, default=100.0, help="ATTITUDE_QUATERNION rate (default 100)")
-    p.add_argument("--position-hz", type=float, default=50.0, help="LOCAL_POSITION_NED rate (default 50)")
+    p.add_argument(
+        "--hover-thrust",
+        type=number(0.0, 1.0, lo_open=True),
+        default=0.5,
+        help="normalised hover thrust (default 0.5)",
+    )
+    p.add_argument(
+        "--attitude-hz",
+        type=number(1.0, 1000.0, unit=" Hz"),
+        default=100.0,
+        help="ATTITUDE_QUATERNION rate (default 100)",
+    )
+    p.add_argument(
+        "--position-hz",
+        type=number(1.0, 1000.0, unit=" Hz"),
+        default=50.0,
+        help="LOCAL_POSITION_NED rate (default 50)",
+    )
     p.add_argument(
         "--offboard-loss", choices=("hold", "land", "rtl"), default="hold", help="after COM_OF_LOSS_T"
     )
-    p.add_argument("--offboard-loss-timeout", type=float, default=1.0, help="COM_OF_LOSS_T, s (default 1)")
-    p.add_argument("--duration", type=float, default=None, help="stop after this simulated time, s")
+    p.add_argument(
+        "--offboard-loss-timeout",
+        type=number(0.0, 60.0, lo_open=True, unit=" s"),
+        default=1.0,
+        help="COM_OF_LOSS_T, s (default 1)",
+    )
+    p.add_argument("--duration", type=duration, default=None, help="stop after this simulated time, s")
     p.add_argument(
         "--exit-after-landing", action="store_true", help="stop once landed and disarmed after a flight"
     )
     p.add_argument(
-        "--signing-key", type=Path, default=None, help="MAVLink 2 signing key file (64 hex digits)"
+        "--signing-key", type=input_file, default=None, help="MAVLink 2 signing key file (64 hex digits)"
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the plant (default 0)")
+    p.add_argument("--seed", type=integer(0, 2**32 - 1), default=0, help="seed of the plant (default 0)")
     p.add_argument("--out", type=Path, default=None, help="write sitl_summary.json and sitl_series.csv here")
 
 
@@ -56,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
     from hardware.mavlink.sitl import SimulatedAutopilot, SitlParams
     from hardware.sim import scenarios
 
+    if args.out is not None:
+        output_dir(args.out)
     scenario = scenarios.get(args.world)
     try:
         signing = SigningConfig(load_key(args.signing_key)) if args.signing_key else None

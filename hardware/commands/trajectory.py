@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hardware.arguments import output_file
+
 NAME = "trajectory"
 HELP = "export a mission's reference trajectory (CSV) or check a trajectory file"
 
@@ -27,6 +29,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.action == "export":
         tr = scenarios.get(args.scenario).trajectory
+        output_file(args.file, "FILE")
         tr.save(args.file)
         print(f"wrote {args.file}: {tr.n + 1} samples, {tr.duration:.2f} s, {tr.length:.2f} m")
         return 0

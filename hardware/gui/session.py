@@ -29,7 +29,7 @@ from .live import LiveOperator, RealtimePacer
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
     """``--gui`` and its options, ``--realtime``, ``--duration``, ``--log``, ``--no-log``,
     ``--foxglove-port``."""
-    from hardware import logs
+    from hardware import arguments, logs
 
     add_gui_arguments(p)
     p.add_argument(
@@ -38,7 +38,7 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
         help="pace the loop at 100 Hz of wall clock; with --gui the page's controls (or a keyboard or "
         "gamepad on the page) fly the MAV instead of the scripted operator",
     )
-    p.add_argument("--duration", type=float, default=None, help="mission length, s (default: the scenario's)")
+    p.add_argument("--duration", type=arguments.duration, default=None, help="mission length, s (default: the scenario's)")
     logs.add_arguments(p)
 
 

@@ -30,15 +30,13 @@ import logging
 import math
 import time
 from collections import Counter
-from dataclasses import dataclass, fields
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError
 from ..obstacles import ellipsoid_weights
-from ..params import ControllerConfig, check_range
-from ..stopping import stop_distance, stop_time
+from ..params import ControllerConfig, MpcParams
+from ..stopping import stop_distance
 from ..trajectory import Trajectory
 from .analytic import AnalyticLaw, stopping_distance
 from .base import FallbackKind, LawInput, Reason, SpeedDecision, SpeedLaw, Status
@@ -56,92 +54,6 @@ from .qp import (
 from .solvers import OsqpSettings, QpSolver, make_solver
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class MpcParams:
-    """Options of the MPC law (``ControllerConfig.mpc``).
-
-    Attributes:
-        solver: QP solver name: "daqp" (dual active set, set up once, started from the previous
-            active set), "osqp" (set up once, warm-started) or any installed qpsolvers name.
-        horizon: N, number of intervals of the horizon grid.
-        interval: length of every interval but the first (which is the control period t_s), s.
-        max_acceleration: a_max on the path acceleration, m/s^2 (None: a_stop of eq. 15).
-        max_jerk: j_max on the path jerk, m/s^3.
-        speed_weight: w_v, tracking of the filtered operator speed (eq. 2), per s per (m/s)^2.
-        acceleration_weight: w_a, per s per (m/s^2)^2.
-        jerk_weight: w_j, per s per (m/s^3)^2.
-        discount_time: tau_d, the tracking term at horizon time t weighs exp(-t / tau_d), s (see
-            :class:`~mpc_teleop.laws.qp.QpWeights`: without it the plan creeps to the boundary).
-        slack_price: M, linear price of the boundary and speed slacks (per m, per m/s).
-        horizon_margin: the horizon must last this many times the quickest stop from v_max.
-        terminal_margin: factor on the terminal coefficient c = D(v_max) / v_max.
-        position_tolerance: slack on the boundary accepted before the QP counts as infeasible, m.
-        speed_tolerance: slack on |v| <= v_max accepted before the QP counts as infeasible, m/s.
-        time_budget: a step whose computation takes longer falls back to the analytic law, s. It is
-            measured as the thread's CPU time, so that a CPU shared with other processes (a
-            simulation on a busy machine) does not count as overrun; onboard, the loop has its core.
-        eps_abs: OSQP absolute tolerance (with ``solver = "osqp"``).
-        eps_rel: OSQP relative tolerance (with ``solver = "osqp"``).
-        polish: OSQP solution polishing (with ``solver = "osqp"``).
-        lag_compensation: shorten the boundary by how far the MAV runs ahead of its reference.
-        refine_points: points used to refine the admissible-region boundary between two scan points.
-    """
-
-    solver: str = "daqp"
-    horizon: int = 25
-    interval: float = 0.1
-    max_acceleration: float | None = None
-    max_jerk: float = 5.0
-    speed_weight: float = 10.0
-    acceleration_weight: float = 0.1
-    jerk_weight: float = 0.005
-    discount_time: float = 0.3
-    slack_price: float = 100.0
-    horizon_margin: float = 1.5
-    terminal_margin: float = 1.05
-    position_tolerance: float = 0.02
-    speed_tolerance: float = 0.02
-    time_budget: float = 0.008
-    eps_abs: float = 1e-3
-    eps_rel: float = 1e-3
-    polish: bool = True
-    lag_compensation: bool = True
-    refine_points: int = 11
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.solver, str):
-            raise ConfigError(f"MpcParams.solver = {self.solver!r}: expected a string")
-        for name in ("horizon", "refine_points"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or not 2 <= value <= 500:
-                raise ConfigError(f"MpcParams.{name} = {value!r}: expected an integer in [2, 500]")
-        check_range(self, "interval", 0.0, 2.0, lo_open=True, convert=False)
-        if self.max_acceleration is not None:
-            check_range(self, "max_acceleration", 0.0, 50.0, lo_open=True, convert=False)
-        check_range(self, "max_jerk", 0.0, 1000.0, lo_open=True, convert=False)
-        for name in ("speed_weight", "acceleration_weight", "jerk_weight", "discount_time", "slack_price"):
-            check_range(self, name, 0.0, 1e6, lo_open=True, convert=False)
-        check_range(self, "horizon_margin", 1.0, 10.0, convert=False)
-        check_range(self, "terminal_margin", 1.0, 10.0, convert=False)
-        check_range(self, "position_tolerance", 0.0, 1.0, convert=False)
-        check_range(self, "speed_tolerance", 0.0, 1.0, convert=False)
-        check_range(self, "time_budget", 0.0, 1.0, lo_open=True, convert=False)
-        check_range(self, "eps_abs", 1e-10, 1.0, convert=False)
-        check_range(self, "eps_rel", 0.0, 1.0, convert=False)
-        for name in ("polish", "lag_compensation"):
-            if not isinstance(getattr(self, name), bool):
-                raise ConfigError(f"MpcParams.{name} = {getattr(self, name)!r}: expected true or false")
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> MpcParams:
-        """From the ``[mpc]`` table; unknown keys are errors."""
-        known = {f.name for f in fields(cls)}
-        for key in data:
-            if key not in known:
-                raise ConfigError(f"unknown key 'mpc.{key}' (known: {', '.join(sorted(known))})")
-        return cls(**data)
 
 
 @dataclass(frozen=True)
@@ -187,18 +99,12 @@ class MpcLaw(SpeedLaw):
         self, config: ControllerConfig, trajectory: Trajectory, solver: QpSolver | None = None
     ) -> None:
         super().__init__(config, trajectory)
-        self.params = MpcParams.from_dict(dict(config.mpc))
+        config.check_mpc_horizon()
+        self.params: MpcParams = config.mpc
         p = self.params
         av, spd = config.avoidance, config.speed
         a_max = p.max_acceleration if p.max_acceleration is not None else av.braking_acceleration
         self.steps = horizon_steps(config.timestep, p.interval, p.horizon)
-        needed = p.horizon_margin * stop_time(spd.max_speed, a_max, p.max_jerk)
-        if float(np.sum(self.steps)) + 1e-9 < needed:
-            raise ConfigError(
-                f"MPC horizon {float(np.sum(self.steps)):.2f} s (mpc.horizon = {p.horizon} x mpc.interval = "
-                f"{p.interval} s) is shorter than {p.horizon_margin} x the quickest stop from v_max "
-                f"({needed:.2f} s): raise mpc.horizon or mpc.interval"
-            )
         self.limits = QpLimits(
             max_speed=spd.max_speed,
             max_acceleration=a_max,

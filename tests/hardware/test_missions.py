@@ -112,8 +112,8 @@ def test_cli_writes_summary_series_and_plots(tmp_path, capsys):
     [
         (["sim", "nowhere"], "unknown scenario 'nowhere'"),
         (["sim", "wall", "--law", "fuzzy"], "unknown speed law 'fuzzy'"),
-        (["sim", "wall", "--config", "/nonexistent.toml"], "configuration file not found"),
-        (["sim", "wall", "--trajectory", "/nonexistent.csv"], "trajectory file not found"),
+        (["sim", "wall", "--config", "/nonexistent.toml"], "--config: /nonexistent.toml: no such file"),
+        (["sim", "wall", "--trajectory", "/nonexistent.csv"], "--trajectory: /nonexistent.csv: no such file"),
     ],
 )
 def test_user_errors_are_one_line_and_exit_2(tmp_path, capsys, argv, message):
@@ -126,4 +126,4 @@ def test_bad_config_value_is_one_line(tmp_path, capsys):
     cfg = tmp_path / "c.toml"
     cfg.write_text("[avoidance]\nsafety_distance = -1\n")
     assert main(["sim", "wall", "--config", str(cfg), "--out", str(tmp_path)]) == 2
-    assert "AvoidanceParams.safety_distance = -1" in capsys.readouterr().err
+    assert "c.toml:2: avoidance.safety_distance = -1" in capsys.readouterr().err

@@ -90,7 +90,7 @@ def _corrupt(tmp_path, tr, line_no, text):
         (10, "0.03,0,0,nan,0,0,0,0,0,0", ":10: z is not finite"),
         (10, "0.05,0,0,2,0,0,0,0,0,0", ":10: t = 0.05 but timestep"),
         (10, "0.03,0,0,2,0,0", ":10: expected 10 values"),
-        (10, "0.03,0,0,two,0,0,0,0,0,0", ":10: not a number"),
+        (10, "0.03,0,0,two,0,0,0,0,0,0", ":10: z = 'two' is not a number"),
         (1, "# some other format", ":1: expected first line"),
         (2, "# timestep = fast", ":2: timestep = 'fast' is not a number"),
     ],

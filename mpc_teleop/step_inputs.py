@@ -1,0 +1,300 @@
+"""The control step's inputs, checked at its boundary before anything uses them.
+
+:meth:`InputScreen.screen` runs first in :meth:`mpc_teleop.controller.Controller.step`. Whatever the
+caller hands over, it returns inputs the rest of the step can use without a check of its own, and
+says what was wrong:
+
+* **state** (:class:`~mpc_teleop.state.VehicleState`): every field must be a finite real number (or
+  a 3-vector of them), within physical bounds (:data:`MAX_POSITION`, :data:`MAX_SPEED`,
+  :data:`MAX_ANGLE`), ``healthy`` a boolean. Otherwise the state is a fault: the last good state
+  stands in for it (marked unhealthy), so that no filter, no yaw integrator and no law sees the bad
+  sample, the supervisor brakes the speed to rest, and the command is the level hover of
+  :func:`hover_command` (an attitude computed from a state that is not known is not flown);
+* **clock** (``now``, default ``state.time``): a finite real number that does not go backwards.
+  Otherwise the last good time plus one timestep stands in for it, and the step brakes as for a
+  state fault (the map's age cannot be known);
+* **distance field**: its ``stamp`` must be a real number, not NaN, not -inf (+inf is the interface's
+  "always fresh") and not in the future; otherwise the map's age is infinite and the step brakes
+  with the reason. Its queries go through :class:`CheckedField`, which refuses answers of the wrong
+  shape, NaN or negative distances, and finite distances without a finite nearest point: the scan
+  then reads the map as unreadable (a braking stop), never as free space;
+* **operator**: anything but an :class:`~mpc_teleop.operator.OperatorInput` is the zero input,
+  flagged as rejected; booleans are not speeds.
+
+Nothing here raises: a property that raises, a value whose conversion raises, all become faults.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import MpcTeleopError
+from .field import DistanceField
+from .operator import OperatorInput
+from .params import VehicleParams
+from .state import AttitudeCommand, VehicleState
+
+FloatArray = NDArray[np.float64]
+
+#: bounds of a plausible state; beyond them a value is taken for a corrupted sample
+MAX_POSITION = 1e5  # m from the world origin
+MAX_SPEED = 100.0  # m/s
+MAX_ANGLE = 1e4  # rad (a yaw may be left unwrapped for a while; roll and pitch are far below)
+MAX_COVARIANCE = 1e8  # m^2
+#: a map stamped more than this after the controller's clock is taken for a clock mismatch, s
+MAX_MAP_LEAD = 1.0
+#: the fault texts are cut to this many characters
+_DETAIL = 120
+
+
+class FieldOutputError(MpcTeleopError):
+    """A distance field answered a query with something that is not a distance field's answer."""
+
+
+def _real(x: object) -> float | None:
+    """``x`` as a float if it is a real number (not a boolean), else None; never raises."""
+    if isinstance(x, bool) or not isinstance(x, numbers.Real):
+        return None
+    try:
+        return float(x)
+    except (OverflowError, ValueError, TypeError):
+        return None
+
+
+def _vector(x: object) -> FloatArray | None:
+    """``x`` as a finite float 3-vector, else None; never raises."""
+    if isinstance(x, str | bytes):
+        return None
+    try:
+        v = np.asarray(x, dtype=float)
+    except Exception:  # any object: its __array__ or __float__ may raise anything
+        return None
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        return None
+    return np.array(v, dtype=float)
+
+
+def _attribute(obj: object, name: str) -> tuple[object, str | None]:
+    try:
+        return getattr(obj, name), None
+    except Exception as exc:  # a property that raises is a bad input, not a crash
+        return None, f"{name} raised {type(exc).__name__}"
+
+
+def hover_command(vehicle: VehicleParams) -> AttitudeCommand:
+    """Level attitude, the thrust that holds the vehicle's weight, no yaw rate: what is flown while
+    the state cannot be trusted (the autopilot keeps the attitude level)."""
+    return AttitudeCommand(
+        thrust=vehicle.mass * vehicle.gravity, roll=0.0, pitch=0.0, yaw_rate=0.0, acceleration=np.zeros(3)
+    )
+
+
+@dataclass(frozen=True)
+class ScreenedInputs:
+    """The step's inputs after :meth:`InputScreen.screen`.
+
+    Attributes:
+        state: finite and well-shaped; on a state or clock fault, the last good state, unhealthy.
+        operator: an :class:`OperatorInput` (the zero input if the caller's was not one).
+        operator_rejected: the caller's operator input was not an :class:`OperatorInput`.
+        field: the caller's field behind :class:`CheckedField`.
+        now: the step's time, s (finite, never decreasing).
+        map_age: age of the field's data, s (0 for an always-fresh field, inf for an unusable stamp).
+        state_fault: what was wrong with the state or the clock (None: nothing).
+        map_fault: what was wrong with the field's stamp (None: nothing).
+    """
+
+    state: VehicleState
+    operator: OperatorInput
+    operator_rejected: bool
+    field: DistanceField
+    now: float
+    map_age: float
+    state_fault: str | None
+    map_fault: str | None
+
+
+class CheckedField(DistanceField):
+    """A distance field whose answers are checked: a malformed answer raises
+    :class:`FieldOutputError` (which the path scan reads as an unreadable map)."""
+
+    def __init__(self, inner: object, stamp: float) -> None:
+        self.inner = inner
+        self._stamp = stamp
+
+    @property
+    def stamp(self) -> float:
+        """The inner field's stamp as screened (-inf when it was unusable), s."""
+        return self._stamp
+
+    def query(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        answer = self.inner.query(pts)  # type: ignore[attr-defined]
+        try:
+            dist_raw, nearest_raw = answer
+            dist = np.asarray(dist_raw, dtype=float)
+            nearest = np.asarray(nearest_raw, dtype=float)
+        except Exception as exc:
+            raise FieldOutputError(f"query answered {type(answer).__name__}: {type(exc).__name__}") from None
+        n = len(pts)
+        if dist.shape != (n,) or nearest.shape != (n, 3):
+            raise FieldOutputError(
+                f"query of {n} points answered shapes {dist.shape} and {nearest.shape}, expected ({n},), ({n}, 3)"
+            )
+        if np.any(np.isnan(dist)) or np.any(dist < 0.0):
+            raise FieldOutputError("query answered NaN or negative distances")
+        known = np.isfinite(dist)
+        if not np.all(np.isfinite(nearest[known])):
+            raise FieldOutputError("query answered a finite distance without a finite nearest obstacle point")
+        return dist, nearest
+
+
+class InputScreen:
+    """Checks each step's inputs and remembers the last good state and time.
+
+    Args:
+        timestep: t_s, the control period, s.
+        state: the state the tele-operation starts from, if known (else the first good one).
+    """
+
+    def __init__(self, timestep: float, state: VehicleState | None = None) -> None:
+        self.timestep = timestep
+        self.last_state: VehicleState | None = None
+        self.last_time = -math.inf
+        self.reset(state)
+
+    def reset(self, state: VehicleState | None = None) -> None:
+        """Forget the past (a new tele-operation); ``state`` is the first good one if valid."""
+        self.last_state = None
+        self.last_time = -math.inf
+        if state is not None:
+            clean, fault = self._check_state(state)
+            if fault is None:
+                self.last_state = clean
+
+    # ----------------------------------------------------------------------------------------------
+    def screen(self, state: object, operator: object, field: object, now: object) -> ScreenedInputs:
+        """Check one step's inputs (see the module's description); never raises."""
+        clean, state_fault = self._check_state(state)
+        t, clock_fault = self._check_clock(state, now, clean)
+        if state_fault is None and clock_fault is None and clean is not None:
+            self.last_state = clean
+            self.last_time = t
+            good = clean
+        else:
+            good = self._stand_in(t)
+            self.last_time = t
+        stamp, map_age, map_fault = self._check_stamp(field, t)
+        if isinstance(operator, OperatorInput):
+            op, rejected = operator, False
+            if isinstance(operator.speed, bool) or isinstance(operator.yaw_rate, bool):
+                op, rejected = OperatorInput(), True
+        else:
+            op, rejected = OperatorInput(), True
+        fault = state_fault or clock_fault
+        return ScreenedInputs(
+            state=good,
+            operator=op,
+            operator_rejected=rejected,
+            field=CheckedField(field, stamp),
+            now=t,
+            map_age=map_age,
+            state_fault=None if fault is None else fault[:_DETAIL],
+            map_fault=None if map_fault is None else map_fault[:_DETAIL],
+        )
+
+    def _stand_in(self, t: float) -> VehicleState:
+        """The last good state at time ``t``, unhealthy, at rest (its velocity is not known any more)."""
+        last = self.last_state
+        if last is None:
+            return VehicleState(t, np.zeros(3), np.zeros(3), healthy=False)
+        return VehicleState(
+            t,
+            last.position.copy(),
+            np.zeros(3),
+            last.yaw,
+            last.roll,
+            last.pitch,
+            False,
+            last.covariance_trace,
+        )
+
+    def _check_state(self, state: object) -> tuple[VehicleState | None, str | None]:
+        if not isinstance(state, VehicleState):
+            return None, f"state is {type(state).__name__}, not a VehicleState"
+        values: dict[str, object] = {}
+        for name in ("time", "position", "velocity", "yaw", "roll", "pitch", "healthy", "covariance_trace"):
+            value, problem = _attribute(state, name)
+            if problem:
+                return None, f"state.{problem}"
+            values[name] = value
+        position, velocity = _vector(values["position"]), _vector(values["velocity"])
+        if position is None:
+            return None, "state.position is not a finite 3-vector"
+        if velocity is None:
+            return None, "state.velocity is not a finite 3-vector"
+        if float(np.max(np.abs(position))) > MAX_POSITION:
+            return None, f"state.position is over {MAX_POSITION:g} m from the origin"
+        if float(np.max(np.abs(velocity))) > MAX_SPEED or float(np.linalg.norm(velocity)) > MAX_SPEED:
+            return None, f"state.velocity is over {MAX_SPEED:g} m/s"
+        angles = {}
+        for name in ("yaw", "roll", "pitch"):
+            x = _real(values[name])
+            if x is None or not math.isfinite(x) or abs(x) > MAX_ANGLE:
+                return None, f"state.{name} is not a finite angle"
+            angles[name] = x
+        if not isinstance(values["healthy"], bool | np.bool_):
+            return None, "state.healthy is not a boolean"
+        cov = _real(values["covariance_trace"])
+        if cov is None or not 0.0 <= cov <= MAX_COVARIANCE:
+            return None, "state.covariance_trace is not a finite non-negative number"
+        t = _real(values["time"])
+        clean = VehicleState(
+            t if t is not None else math.nan,
+            position,
+            velocity,
+            angles["yaw"],
+            angles["roll"],
+            angles["pitch"],
+            bool(values["healthy"]),
+            cov,
+        )
+        return clean, None
+
+    def _check_clock(
+        self, state: object, now: object, clean: VehicleState | None
+    ) -> tuple[float, str | None]:
+        fallback = self.last_time + self.timestep if math.isfinite(self.last_time) else 0.0
+        if now is None:
+            t = clean.time if clean is not None else None
+            source = "state.time"
+        else:
+            t = _real(now)
+            source = "now"
+        if t is None or not math.isfinite(t):
+            return fallback, f"clock: {source} is not a finite time"
+        if t < self.last_time - 1e-9:
+            return fallback, f"clock: {source} = {t:.6g} s went back from {self.last_time:.6g} s"
+        return t, None
+
+    def _check_stamp(self, field: object, now: float) -> tuple[float, float, str | None]:
+        raw, problem = _attribute(field, "stamp")
+        if problem:
+            return -math.inf, math.inf, f"distance field: stamp {problem.split(' ', 1)[1]}"
+        stamp = _real(raw)
+        if stamp is None or math.isnan(stamp) or stamp == -math.inf:
+            return -math.inf, math.inf, f"distance field: stamp {str(raw)[:30]!r} is not a time"
+        if stamp == math.inf:
+            return stamp, 0.0, None
+        if stamp > now + MAX_MAP_LEAD:
+            return (
+                -math.inf,
+                math.inf,
+                f"distance field: stamp {stamp:.6g} s is ahead of the clock {now:.6g} s",
+            )
+        return stamp, max(now - stamp, 0.0), None
