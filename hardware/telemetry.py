@@ -56,7 +56,7 @@ TELEMETRY_FIELDS: dict[str, str] = {
     "yaw_flipped": "the reference was turned by pi to avoid a quick rotation",
     "clearance": "distance from the MAV to the closest obstacle in the map, m",
     "obstacle_distance": "d_mav_obs to the obstacle ahead on the path (null: none), m",
-    "stopping_distance": "d_stop of eq. (15), m (null: not braking)",
+    "stopping_distance": "d_stop of eq. (15) at the current speed, m (always given, braking or not)",
     "obstacle_ahead": "eq. (14) holds somewhere ahead",
     "obstacle_point": "xi_obs, first path point in collision [x, y, z], m (null: none)",
     "last_feasible": "last path point before xi_obs in the current direction [x, y, z], m",
@@ -65,7 +65,7 @@ TELEMETRY_FIELDS: dict[str, str] = {
     "emergency": "closer than d_safe: emergency stabilisation",
     "status": "mpc_teleop.laws.base.Status: free, braking, hold, emergency, late_obstacle_stop, "
     "stale_map_stop, estimate_lost_stop or law_failed_stop",
-    "reason": "why, for a human, with the numbers",
+    "reason": "why, for a human, with the numbers (never empty)",
     "reason_code": "mpc_teleop.laws.base.Reason: why, as data",
     "law": "the law that decided the step (analytic, mpc, supervisor)",
     "fallback": "the configured law failed this step and the fallback decided",

@@ -82,10 +82,6 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "log", None) is not None:
         output_file(args.log, "--log")
     out.mkdir(parents=True, exist_ok=True)
-    if args.map == "perceived":
-        from hardware.extras import require
-
-        require("edt", "perception", "the perceived map (--map perceived)")
     from hardware.gui.session import SimSession
 
     session = SimSession(args, scenario, cfg, out)

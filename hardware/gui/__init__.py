@@ -72,6 +72,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="access token for commands (and for everything on the LAN); default: a random one, printed",
     )
     g.add_argument(
+        "--gui-origin",
+        action="append",
+        default=[],
+        metavar="ORIGIN",
+        help="also let pages from this origin (http://host:port, or '*') open the WebSocket; "
+        "default: the page's own origin only",
+    )
+    g.add_argument(
         "--gui-rate",
         type=float,
         default=d.telemetry_rate_hz,
@@ -87,6 +95,7 @@ def config_from_args(args: argparse.Namespace) -> GroundStationConfig:
         http_port=args.gui_port,
         token=args.gui_token or "",
         telemetry_rate_hz=args.gui_rate,
+        allowed_origins=tuple(getattr(args, "gui_origin", None) or ()),
     ).with_token()
 
 

@@ -52,6 +52,12 @@ class GroundStationConfig:
         deadman_timeout: operator input older than this is replaced by a stop (link lost), s.
         token_for_read: reading (subscribe, services) needs the token too; None: only when serving
             the LAN.
+        allowed_origins: browser origins (``http://host:port``) allowed to open the WebSocket besides
+            the page's own; ``("*",)`` allows any. A browser always sends its page's Origin, so a page
+            served elsewhere (another local port included) is refused with HTTP 403. Clients that send
+            no Origin (roslibpy, scripts) are not browsers and are let in (the token still applies).
+        http_timeout: an HTTP connection idle this long is closed, s.
+        http_backlog: connections waiting to be accepted by the page's server.
     """
 
     host: str = "127.0.0.1"
@@ -68,6 +74,9 @@ class GroundStationConfig:
     max_subscriptions: int = 64
     deadman_timeout: float = 0.5
     token_for_read: bool | None = None
+    allowed_origins: tuple[str, ...] = ()
+    http_timeout: float = 10.0
+    http_backlog: int = 128
 
     def __post_init__(self) -> None:
         if not isinstance(self.host, str) or not self.host:
@@ -83,6 +92,14 @@ class GroundStationConfig:
         _check_range("burst_messages", self.burst_messages, 1, 1e6)
         _check_range("max_subscriptions", self.max_subscriptions, 1, 10000)
         _check_range("deadman_timeout", self.deadman_timeout, 0.05, 10.0)
+        _check_range("http_timeout", self.http_timeout, 0.5, 600.0)
+        _check_range("http_backlog", self.http_backlog, 1, 4096)
+        if not isinstance(self.allowed_origins, tuple) or not all(
+            isinstance(o, str) and (o == "*" or o.startswith(("http://", "https://"))) for o in self.allowed_origins
+        ):
+            raise GroundStationError(
+                f"allowed_origins = {self.allowed_origins!r}: a tuple of 'http(s)://host[:port]' or '*'"
+            )
         if self.token and len(self.token) < 8:
             raise GroundStationError("token must be at least 8 characters long")
 

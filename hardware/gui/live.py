@@ -10,6 +10,14 @@ from typing import Any
 from mpc_teleop.operator import OperatorInput, YawMode
 
 
+def _number(msg: dict[str, Any], key: str) -> float:
+    """A JSON number field (0 when absent); booleans, strings and the rest are refused."""
+    value = msg.get(key, 0.0)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{key} must be a number, got {type(value).__name__}")
+    return float(value)
+
+
 class LiveOperator:
     """The latest operator input received from the page, as the simulator's ``operator(t)``.
 
@@ -35,13 +43,17 @@ class LiveOperator:
         """Handler of ``/mpc_teleop/operator_input``: ``{speed, yaw_rate, yaw_mode}``.
 
         Raises:
-            ValueError: a field is missing, not a finite number or an unknown mode (the client is
-                told; the previous input stays until the dead-man timeout).
+            ValueError: a field is not a finite number (JSON booleans and strings are refused, not
+                converted: ``{"speed": true}`` is not 1 m/s) or an unknown mode (the client is told;
+                the previous input stays until the dead-man timeout).
         """
         try:
-            speed = float(msg.get("speed", 0.0))
-            yaw_rate = float(msg.get("yaw_rate", 0.0))
-            mode = YawMode(msg.get("yaw_mode", self._value.yaw_mode.value))
+            speed = _number(msg, "speed")
+            yaw_rate = _number(msg, "yaw_rate")
+            mode_name = msg.get("yaw_mode", self._value.yaw_mode.value)
+            if not isinstance(mode_name, str):
+                raise ValueError(f"yaw_mode must be a string, got {type(mode_name).__name__}")
+            mode = YawMode(mode_name)
         except (TypeError, ValueError) as exc:
             self.rejected += 1
             raise ValueError(f"bad operator input: {exc}") from exc

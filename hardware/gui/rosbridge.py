@@ -17,6 +17,11 @@ Unmodified rosbridge clients (roslibpy, roslibjs) connect to it. Supported opera
 - ``set_level`` ``{level}``: ``status`` messages (``error``, ``warning``, ``info``) are sent only to
   a client that asked for them, because roslibpy raises on any ``status`` message.
 
+Browsers: the WebSocket handshake's ``Origin`` must be the page's own (same host as the request,
+the page's port) or one of ``config.allowed_origins``; any other is refused with HTTP 403, so a page
+served from another local port cannot read the telemetry or take the slots. An ``id`` that is not a
+string or a finite number (NaN, objects) is not echoed.
+
 Everything a client sends is untrusted: bad JSON, unknown operations, binary frames, frames over
 ``max_frame_bytes``, floods (token bucket per client) and too many clients are refused or dropped,
 and never stop the server. All frames sent are text.
@@ -168,7 +173,7 @@ class _Client:
             frame: dict[str, Any] = {"op": "status", "level": level, "msg": text}
             if msg_id is not None:
                 frame["id"] = msg_id
-            self.send(json.dumps(frame))
+            self.send(encode(frame))
 
     def take_token(self) -> bool:
         now = time.monotonic()
@@ -215,6 +220,34 @@ def _finite(x: Any) -> Any:
     return x
 
 
+def message_id(msg: dict[str, Any]) -> str | int | float | None:
+    """A message's ``id`` as it may be echoed: a string or a finite number, else None (NaN and
+    Infinity, which Python's JSON reader accepts, would make the reply invalid JSON)."""
+    v = msg.get("id")
+    if isinstance(v, str):
+        return v[:256]
+    if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v):
+        return v
+    return None
+
+
+def origin_allowed(origin: str | None, host: str | None, page_port: int, allowed: tuple[str, ...]) -> bool:
+    """Whether a WebSocket handshake's ``Origin`` may connect: none (not a browser), ``*`` or a listed
+    origin, or the page's own (the host the request was sent to, the page's port)."""
+    if origin is None:
+        return True
+    origin = origin.rstrip("/")
+    if "*" in allowed or origin in {o.rstrip("/") for o in allowed}:
+        return True
+    try:
+        o = urlsplit(origin)
+        h = urlsplit("//" + (host or ""))
+        o_port = o.port or (443 if o.scheme == "https" else 80)
+    except ValueError:
+        return False
+    return o.scheme in ("http", "https") and bool(o.hostname) and o.hostname == h.hostname and o_port == page_port
+
+
 def encode(obj: dict[str, Any]) -> str:
     """A JSON text frame; non-finite floats become null."""
     try:
@@ -249,7 +282,10 @@ class RosbridgeServer:
         self._stop: asyncio.Future[None] | None = None
         self._start_error: BaseException | None = None
         self.port = 0
+        self.page_port = config.http_port  # the page's port (set by the station once it listens)
+        self._on_disconnect: list[Callable[[ClientInfo], None]] = []
         self.add_service("/rosapi/topics", "rosapi/Topics", self._rosapi_topics, protected=False)
+        self.add_service("/rosapi/topic_type", "rosapi/TopicType", self._rosapi_topic_type, protected=False)
         self.add_service("/rosapi/services", "rosapi/Services", self._rosapi_services, protected=False)
 
     # --- registration (before or after start; from any thread) ---------------------------------
@@ -266,6 +302,10 @@ class RosbridgeServer:
         """Serve ``call_service`` on ``name``; ``handler(args, client) -> values`` runs in the server
         thread; an exception becomes ``result: false``."""
         self._services[name] = _Service(name, type_, handler, protected)
+
+    def on_disconnect(self, callback: Callable[[ClientInfo], None]) -> None:
+        """Call ``callback(client)`` (server thread) when a client's connection ends."""
+        self._on_disconnect.append(callback)
 
     # --- the control loop's side -----------------------------------------------------------------
     def publish(self, topic: str, msg: dict[str, Any]) -> bool:
@@ -362,6 +402,10 @@ class RosbridgeServer:
 
     # --- connections -----------------------------------------------------------------------------
     def _admit(self, connection: ServerConnection, request: Any) -> Any:
+        headers = getattr(request, "headers", {})
+        if not origin_allowed(headers.get("Origin"), headers.get("Host"), self.page_port, self.config.allowed_origins):
+            self.stats.refused_connections += 1
+            return connection.respond(HTTPStatus.FORBIDDEN, "origin not allowed\n")
         if len(self._clients) >= self.config.max_clients:
             self.stats.refused_connections += 1
             return connection.respond(HTTPStatus.SERVICE_UNAVAILABLE, "too many ground-station clients\n")
@@ -391,6 +435,11 @@ class RosbridgeServer:
             self.stats.client_dropped += client.dropped
             self._clients.pop(client.id, None)
             self.stats.clients = len(self._clients)
+            for callback in self._on_disconnect:
+                try:
+                    callback(client.info())
+                except Exception as exc:  # a hook must not end the server
+                    self._note_error(f"disconnect hook: {exc!r}")
 
     def _refuse(self, client: _Client, text: str, msg_id: Any = None, level: str = "error") -> None:
         client.refused += 1
@@ -416,13 +465,13 @@ class RosbridgeServer:
         op = msg["op"]
         handler = self._ops.get(op)
         if handler is None:
-            self._refuse(client, f"unsupported operation '{op[:40]}'", msg.get("id"), "warning")
+            self._refuse(client, f"unsupported operation '{op[:40]}'", message_id(msg), "warning")
             return
         try:
             handler(self, client, msg)
         except Exception as exc:  # a bad message must never end the connection or the server
             self._note_error(f"{op}: {exc!r}")
-            self._refuse(client, f"{op} failed: {exc}", msg.get("id"))
+            self._refuse(client, f"{op} failed: {exc}", message_id(msg))
 
     def _note_error(self, text: str) -> None:
         self.stats.errors.append(text[:200])
@@ -436,22 +485,22 @@ class RosbridgeServer:
     def _op_auth(self, client: _Client, msg: dict[str, Any]) -> None:
         if self._token_ok(msg.get("mac", msg.get("token"))):
             client.authorized = True
-            client.status("info", "authorized", msg.get("id"))
+            client.status("info", "authorized", message_id(msg))
         else:
             client.authorized = False
-            self._refuse(client, "wrong access token", msg.get("id"))
+            self._refuse(client, "wrong access token", message_id(msg))
 
     def _op_set_level(self, client: _Client, msg: dict[str, Any]) -> None:
         level = msg.get("level")
         if level not in _LEVELS:
-            self._refuse(client, f"level must be one of {', '.join(_LEVELS)}", msg.get("id"))
+            self._refuse(client, f"level must be one of {', '.join(_LEVELS)}", message_id(msg))
             return
         client.level = _LEVELS[level]
 
     def _topic_name(self, client: _Client, msg: dict[str, Any]) -> str | None:
         topic = msg.get("topic")
         if not isinstance(topic, str) or not topic or len(topic) > 256:
-            self._refuse(client, "'topic' must be a non-empty string", msg.get("id"))
+            self._refuse(client, "'topic' must be a non-empty string", message_id(msg))
             return None
         return topic
 
@@ -460,14 +509,14 @@ class RosbridgeServer:
         if topic is None:
             return
         if not client.authorized:
-            self._refuse(client, f"advertise {topic}: access token required", msg.get("id"))
+            self._refuse(client, f"advertise {topic}: access token required", message_id(msg))
             return
         known = self._topics.get(topic)
         if known is not None and known.server_owned:
-            self._refuse(client, f"{topic} is published by the ground station", msg.get("id"))
+            self._refuse(client, f"{topic} is published by the ground station", message_id(msg))
             return
         if len(client.advertised) >= self.config.max_subscriptions:
-            self._refuse(client, "too many advertised topics", msg.get("id"))
+            self._refuse(client, "too many advertised topics", message_id(msg))
             return
         given = msg.get("type")
         type_ = given if isinstance(given, str) else ""
@@ -486,14 +535,14 @@ class RosbridgeServer:
             return
         body = msg.get("msg")
         if not isinstance(body, dict):
-            self._refuse(client, f"publish {topic}: 'msg' must be an object", msg.get("id"))
+            self._refuse(client, f"publish {topic}: 'msg' must be an object", message_id(msg))
             return
         known = self._topics.get(topic)
         if known is not None and known.server_owned:
-            self._refuse(client, f"{topic} is published by the ground station", msg.get("id"))
+            self._refuse(client, f"{topic} is published by the ground station", message_id(msg))
             return
         if not client.authorized and (known is None or known.protected):
-            self._refuse(client, f"publish {topic}: access token required", msg.get("id"))
+            self._refuse(client, f"publish {topic}: access token required", message_id(msg))
             return
         if known is None:
             known = self._topics[topic] = _Topic(topic, client.advertised.get(topic, ""))
@@ -502,7 +551,7 @@ class RosbridgeServer:
                 known.handler(body, client.info())
             except Exception as exc:
                 self._note_error(f"handler of {topic}: {exc!r}")
-                self._refuse(client, f"publish {topic}: {exc}", msg.get("id"))
+                self._refuse(client, f"publish {topic}: {exc}", message_id(msg))
                 return
         self._deliver(topic, encode({"op": "publish", "topic": topic, "msg": body}), exclude=client.id)
 
@@ -511,26 +560,26 @@ class RosbridgeServer:
         if topic is None:
             return
         if not self._readable(client):
-            self._refuse(client, f"subscribe {topic}: access token required", msg.get("id"))
+            self._refuse(client, f"subscribe {topic}: access token required", message_id(msg))
             return
         throttle = msg.get("throttle_rate", 0) or 0
         length = msg.get("queue_length", 0) or 0
         if not isinstance(throttle, int | float) or not math.isfinite(throttle) or throttle < 0:
-            self._refuse(client, "throttle_rate must be a non-negative number of ms", msg.get("id"))
+            self._refuse(client, "throttle_rate must be a non-negative number of ms", message_id(msg))
             return
         if not isinstance(length, int | float) or not math.isfinite(length) or length < 0:
-            self._refuse(client, "queue_length must be a non-negative integer", msg.get("id"))
+            self._refuse(client, "queue_length must be a non-negative integer", message_id(msg))
             return
         sub = client.subs.get(topic)
         if sub is None:
             if len(client.subs) >= self.config.max_subscriptions:
-                self._refuse(client, "too many subscriptions", msg.get("id"))
+                self._refuse(client, "too many subscriptions", message_id(msg))
                 return
             sub = client.subs[topic] = _Subscription(client, topic)
-        sub_id = msg.get("id")
-        sub_id = sub_id if isinstance(sub_id, str) or sub_id is None else str(sub_id)
+        raw_id = message_id(msg)
+        sub_id = raw_id if isinstance(raw_id, str) or raw_id is None else str(raw_id)
         if sub_id not in sub.ids and len(sub.ids) >= self.config.max_subscriptions:
-            self._refuse(client, "too many subscriptions", msg.get("id"))
+            self._refuse(client, "too many subscriptions", message_id(msg))
             return
         sub.ids[sub_id] = (min(float(throttle), 3.6e6), min(int(length), 1000))
         sub.update()
@@ -545,9 +594,8 @@ class RosbridgeServer:
         sub = client.subs.get(topic)
         if sub is None:
             return
-        sub_id = msg.get("id")
-        if sub_id is not None and not isinstance(sub_id, str):
-            sub_id = str(sub_id)
+        raw_id = message_id(msg)
+        sub_id = raw_id if isinstance(raw_id, str) or raw_id is None else str(raw_id)
         if sub_id is not None and sub_id in sub.ids:
             del sub.ids[sub_id]
         else:
@@ -560,7 +608,7 @@ class RosbridgeServer:
 
     def _op_call_service(self, client: _Client, msg: dict[str, Any]) -> None:
         name = msg.get("service")
-        msg_id = msg.get("id")
+        msg_id = message_id(msg)
 
         def reply(values: Any, result: bool) -> None:
             frame: dict[str, Any] = {
@@ -609,6 +657,11 @@ class RosbridgeServer:
     def _rosapi_topics(self, args: dict[str, Any], client: ClientInfo) -> dict[str, Any]:
         topics = sorted(self._topics.values(), key=lambda t: t.name)
         return {"topics": [t.name for t in topics], "types": [t.type for t in topics]}
+
+    def _rosapi_topic_type(self, args: dict[str, Any], client: ClientInfo) -> dict[str, Any]:
+        topic = args.get("topic")
+        known = self._topics.get(topic) if isinstance(topic, str) else None
+        return {"type": known.type if known is not None else ""}  # rosapi answers "" for unknown
 
     def _rosapi_services(self, args: dict[str, Any], client: ClientInfo) -> dict[str, Any]:
         return {"services": sorted(self._services)}

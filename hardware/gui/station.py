@@ -31,6 +31,60 @@ from .live import LiveOperator
 from .rosbridge import ClientInfo, RosbridgeServer
 from .webpage import PageServer
 
+CONTROL_TOPIC = "/mpc_teleop/control"
+CONTROL_TYPE = "mpc_teleop/Control"
+GET_CONTROL_SERVICE = "/mpc_teleop/get_control"
+TAKE_CONTROL_SERVICE = "/mpc_teleop/take_control"
+RELEASE_CONTROL_SERVICE = "/mpc_teleop/release_control"
+
+
+class ControlArbiter:
+    """One page flies at a time. A page takes control when nobody has it (by asking, or by flying
+    first); taking it from the page that has it is explicit (``takeover: true``, the page's "take over" button) and is announced to
+    every page; a page releases it with its button or by closing. Runs in the server thread.
+
+    Args:
+        announce: called with the control message (``holder``, ``address``, ``handovers``) at every
+            change, for the latched control topic.
+    """
+
+    def __init__(self, announce: Any) -> None:
+        self.announce = announce
+        self.holder: int | None = None
+        self.address = ""
+        self.handovers = 0
+
+    def message(self) -> dict[str, Any]:
+        return {"holder": self.holder, "address": self.address, "handovers": self.handovers}
+
+    def allows(self, client: ClientInfo) -> bool:
+        return self.holder == client.id
+
+    def get(self, args: dict[str, Any], client: ClientInfo) -> dict[str, Any]:
+        return {**self.message(), "you": client.id, "authorized": client.authorized}
+
+    def take(self, args: dict[str, Any], client: ClientInfo) -> dict[str, Any]:
+        takeover = args.get("takeover", False)
+        if not isinstance(takeover, bool):
+            raise ValueError("takeover must be true or false")
+        if self.holder is not None and self.holder != client.id:
+            if not takeover:
+                raise ValueError(f"page {self.holder} has control; take it over explicitly")
+            self.handovers += 1
+        if self.holder != client.id:
+            self.holder, self.address = client.id, client.address
+            self.announce(self.message())
+        return self.get(args, client)
+
+    def release(self, args: dict[str, Any], client: ClientInfo) -> dict[str, Any]:
+        if self.holder == client.id:
+            self.holder, self.address = None, ""
+            self.announce(self.message())
+        return self.get(args, client)
+
+    def disconnected(self, client: ClientInfo) -> None:
+        self.release({}, client)
+
 
 def _lan_address() -> str:
     """This machine's address on its default route (no packet is sent), else 127.0.0.1."""
@@ -80,8 +134,14 @@ class GroundStation:
         self.server = RosbridgeServer(self.config)
         self.server.advertise(TELEMETRY_TOPIC, TELEMETRY_TYPE)
         self.server.advertise(MISSION_TOPIC, MISSION_TYPE, latched=True)
+        self.control = ControlArbiter(lambda msg: self.server.publish(CONTROL_TOPIC, msg))
+        self.server.advertise(CONTROL_TOPIC, CONTROL_TYPE, latched=True)
+        self.server.add_service(GET_CONTROL_SERVICE, CONTROL_TYPE, self.control.get, protected=False)
+        self.server.add_service(TAKE_CONTROL_SERVICE, CONTROL_TYPE, self.control.take, protected=True)
+        self.server.add_service(RELEASE_CONTROL_SERVICE, CONTROL_TYPE, self.control.release, protected=True)
+        self.server.on_disconnect(self.control.disconnected)
         if operator is not None:
-            self.server.on_publish(OPERATOR_TOPIC, OPERATOR_TYPE, operator.receive, protected=True)
+            self.server.on_publish(OPERATOR_TOPIC, OPERATOR_TYPE, self._operator_input, protected=True)
         self.server.add_service(MISSION_SERVICE, MISSION_TYPE, lambda a, c: self.mission, protected=False)
         self.server.add_service(TRACK_SERVICE, "mpc_teleop/Track", self._track_service, protected=False)
         self.server.add_service(STATUS_SERVICE, "mpc_teleop/Status", self._status_service, protected=False)
@@ -100,12 +160,20 @@ class GroundStation:
         """Start both servers (raises :class:`GroundStationError` if a port is taken)."""
         self.ws_port = self.server.start()
         self.server.publish(MISSION_TOPIC, self.mission)
+        self.server.publish(CONTROL_TOPIC, self.control.message())
         try:
-            self.page = PageServer(self.config.host, self.config.http_port, self._page_config)
+            self.page = PageServer(
+                self.config.host,
+                self.config.http_port,
+                self._page_config,
+                timeout=self.config.http_timeout,
+                backlog=self.config.http_backlog,
+            )
         except Exception:
             self.server.stop()
             raise
         self.http_port = self.page.start()
+        self.server.page_port = self.http_port  # the page's own origin may open the WebSocket
         return self
 
     def stop(self) -> None:
@@ -168,7 +236,17 @@ class GroundStation:
             self._track.append([round(v, 3) for v in msg["position"]])
         self.server.publish(TELEMETRY_TOPIC, msg)
 
-    # --- services (server thread) ------------------------------------------------------------------
+    # --- services and handlers (server thread) -----------------------------------------------------
+    def _operator_input(self, msg: dict[str, Any], client: ClientInfo) -> None:
+        """Operator input flies only from the page that has control; the first page to fly takes
+        it when nobody has it (taking it from another page is explicit: ``take_control``)."""
+        if self.control.holder is None:
+            self.control.take({}, client)
+        if not self.control.allows(client):
+            raise ValueError(f"page {self.control.holder} has control; take it over first")
+        if self.operator is not None:  # registered only with an operator
+            self.operator.receive(msg, client)
+
     def _track_service(self, args: dict[str, Any], client: ClientInfo) -> dict[str, Any]:
         return {"points": list(self._track)}
 
@@ -197,4 +275,8 @@ class GroundStation:
             "interactive": self.operator is not None,
             "token_required_for_read": self.config.read_needs_token,
             "deadman_timeout": self.config.deadman_timeout,
+            "control_topic": CONTROL_TOPIC,
+            "get_control_service": GET_CONTROL_SERVICE,
+            "take_control_service": TAKE_CONTROL_SERVICE,
+            "release_control_service": RELEASE_CONTROL_SERVICE,
         }

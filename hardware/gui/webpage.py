@@ -45,15 +45,34 @@ class PageServer:
         host: interface to bind.
         port: TCP port (0: a free one).
         page_config: returns the JSON of ``/config.json`` (called per request).
+        timeout: idle time after which a connection is closed, s.
+        backlog: connections waiting to be accepted.
     """
 
-    def __init__(self, host: str, port: int, page_config: Callable[[], dict[str, Any]]) -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        page_config: Callable[[], dict[str, Any]],
+        *,
+        timeout: float = 10.0,
+        backlog: int = 128,
+    ) -> None:
         files = _load_static()
         config = page_config
+
+        class Server(ThreadingHTTPServer):
+            request_queue_size = backlog  # the listen() backlog (the standard library's is 5)
 
         class Handler(BaseHTTPRequestHandler):
             server_version = "mpc-teleop-ground-station"
             protocol_version = "HTTP/1.1"
+
+            def setup(self) -> None:
+                # the socket timeout of each connection: an idle or slow client (a half-sent
+                # request, a kept-alive connection) is closed instead of holding a thread for ever
+                self.request.settimeout(timeout)
+                super().setup()
 
             def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - stdlib's name
                 pass  # the console belongs to the mission
@@ -82,7 +101,7 @@ class PageServer:
             do_HEAD = do_GET  # noqa: N815
 
         try:
-            self.httpd = ThreadingHTTPServer((host, port), Handler)
+            self.httpd = Server((host, port), Handler)
         except OSError as exc:
             raise GroundStationError(f"cannot serve the page on {host}:{port}: {exc}") from exc
         self.httpd.daemon_threads = True

@@ -270,7 +270,7 @@ class MpcLaw(SpeedLaw):
             detail = f"holding before the obstacle ({b:.2f} m of progress left)"
         elif active:
             status, reason = Status.BRAKING, Reason.PLAN_LIMITED
-            detail = f"plan limited by the obstacle {b:.2f} m ahead along the path"
+            detail = f"plan limited by the obstacle: {b:.2f} m of path left to the stop point"
         else:
             status, reason, detail = Status.FREE, Reason.NO_OBSTACLE, "no obstacle limits the plan"
         av = self.config.avoidance

@@ -72,7 +72,6 @@ def test_core_install_runs_help_and_a_short_simulation(core_env: Path, tmp_path:
     # a feature of a missing extra: one line naming the extra, exit status 2
     for args, extra in (
         (("sim", "wall", "--duration", "1", "--no-plots", "--gui"), "gui"),
-        (("sim", "wall", "--duration", "1", "--no-plots", "--map", "perceived"), "perception"),
         (("replay", str(tmp_path / "none.mcap"), "--law", "mpc"), "gui"),
     ):
         out = (
