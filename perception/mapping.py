@@ -175,6 +175,10 @@ class MapDistanceTransform:
     def __init__(self, occupancy: OccupancyMap, params: MappingParams | None = None) -> None:
         self.map = occupancy
         self.params = params or MappingParams()
+        # the last window, its obstacles and their EDT: reused while neither changes (a MAV that
+        # holds or hovers, a view that adds no obstacle voxel), the transform being 10-50 ms
+        self._last: tuple[tuple[slice, slice, slice], NDArray[np.bool_], NDArray[np.float32]] | None = None
+        self.reused = 0
 
     def obstacles(self, window: tuple[slice, slice, slice]) -> NDArray[np.bool_]:
         """What repels in the window: occupied voxels, plus unknown ones under the "occupied" policy."""
@@ -203,7 +207,11 @@ class MapDistanceTransform:
         occ = self.obstacles(win)
         origin = self.map.origin + np.array([s.start for s in win]) * self.map.resolution
         res = self.map.resolution
-        if occ.any():
+        last = self._last
+        if last is not None and last[0] == win and np.array_equal(last[1], occ):
+            dist = last[2]
+            self.reused += 1
+        elif occ.any():
             free = np.ascontiguousarray((~occ).astype(np.uint8))
             if fast_edt is not None:
                 dist = fast_edt.edt(free, anisotropy=(res, res, res), black_border=False, parallel=self.params.threads)
@@ -212,5 +220,6 @@ class MapDistanceTransform:
             dist = np.asarray(dist, dtype=np.float32)
         else:
             dist = np.full(occ.shape, np.inf, dtype=np.float32)
+        self._last = (win, occ, dist)
         field = MapDistanceField(dist, origin, res, stamp)
         return field, RefreshStats(occ.shape, time.perf_counter() - t0)

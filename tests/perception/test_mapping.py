@@ -121,3 +121,20 @@ def test_without_the_edt_package_scipy_gives_the_same_field(monkeypatch) -> None
     reach = np.linalg.norm(near_core - pts, axis=1)
     assert np.allclose(reach, d_core, atol=1e-3)
     assert np.mean(np.all(np.abs(near_fast - near_core) < 1e-4, axis=1)) > 0.95
+
+
+def test_edt_reused_while_window_and_obstacles_are_unchanged() -> None:
+    m = map_with([(2.05, 2.05, 1.05)])
+    dt = MapDistanceTransform(m, MappingParams(window_half_extent=(3, 3, 2)))
+    first, _ = dt.refresh((2, 2, 1), stamp=1.0)
+    m.observed[0, 0, 0] = True  # a newly seen free voxel changes no obstacle
+    again, _ = dt.refresh((2, 2, 1), stamp=2.0)
+    assert again.grid is first.grid and again.stamp == 2.0 and dt.reused == 1
+    m.observed[30, 20, 10] = True  # a new obstacle voxel: transformed anew
+    m.logodds[30, 20, 10] = 2.0
+    fresh, _ = dt.refresh((2, 2, 1), stamp=3.0)
+    assert fresh.grid is not first.grid and dt.reused == 1
+    d, _ = fresh.query(np.array([[3.05, 2.05, 1.05]]))
+    assert d[0] == pytest.approx(0.0, abs=1e-6)
+    moved, _ = dt.refresh((0.5, 2, 1), stamp=4.0)  # another window (clipped to the map: x < 3.5 m)
+    assert moved.grid is not fresh.grid and dt.reused == 1
