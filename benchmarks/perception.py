@@ -14,6 +14,7 @@ geometry, and the distance field's error against the exact distance.
 from __future__ import annotations
 
 import math
+import os
 from typing import Any
 
 from benchmarks.common import base_parser, markdown_table, restrict_cpus, write_json, write_markdown
@@ -90,9 +91,11 @@ def main(argv: list[str] | None = None) -> int:
     occ_params = OccupancyParams()
     map_params = MappingParams()
     region = ((-0.5, 2.0, -0.5), (25.5, 30.0, 4.5))
-    stage_t: dict[str, list[float]] = {k: [] for k in ("disparity", "cloud", "insertion", "edt", "sum")}
+    stage_t: dict[str, list[float]] = {
+        k: [] for k in ("disparity", "cloud", "insertion", "edt", "insertion+edt", "sum")
+    }
     bm_t: list[float] = []
-    ref_t: dict[str, list[float]] = {k: [] for k in ("insertion", "edt", "sum")}
+    ref_t: dict[str, list[float]] = {k: [] for k in ("insertion", "edt", "insertion+edt", "sum")}
     ref_nodisc: list[float] = []
     rates: dict[str, list[dict[str, float]]] = {"sgbm": [], "bm": []}
     per_leg: dict[str, Any] = {}
@@ -120,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
                 ("cloud", c),
                 ("insertion", t1 - t0),
                 ("edt", t2 - t1),
+                ("insertion+edt", t2 - t0),
                 ("sum", d + c + (t2 - t0)),
             ):
                 stage_t[k].append(v)
@@ -134,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
             te = ref.edt(np.asarray(p) - h, np.asarray(p) + h, max_distance=3.0)
             ref_t["insertion"].append(ti)
             ref_t["edt"].append(te)
+            ref_t["insertion+edt"].append(ti + te)
             ref_t["sum"].append(d + c + ti + te)
         # accuracy at the end of the leg
         centre = np.asarray(poses[-1][0])
@@ -155,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         ok = np.isfinite(e_ref)
         per_leg[leg] = {
             "frames": len(frames),
+            "edt_reused": dt.reused,
             "voxels_ours": ours_sc,
             "voxels_octomap": ref_sc,
             "distance_error_ours": {
@@ -186,8 +192,11 @@ def main(argv: list[str] | None = None) -> int:
             "ratio p50 (octomap/ours)": ref_stages[k]["p50_ms"] / stages[k]["p50_ms"]
             if k in ref_stages
             else "",
+            "ratio p95 (octomap/ours)": ref_stages[k]["p95_ms"] / stages[k]["p95_ms"]
+            if k in ref_stages
+            else "",
         }
-        for k in ("disparity", "cloud", "insertion", "edt", "sum")
+        for k in ("disparity", "cloud", "insertion", "edt", "insertion+edt", "sum")
     ]
     matcher_rows = [
         {
@@ -217,11 +226,13 @@ def main(argv: list[str] | None = None) -> int:
                     "dist err mean m": r[f"distance_error_{who}"]["mean_signed_m"],
                 }
             )
+    reuse = ", ".join(f"{k} {v['edt_reused']} of {v['frames']}" for k, v in per_leg.items())
     text = "\n\n".join(
         [
-            f"## Perception per 640x480 frame ({len(stage_t['sum'])} frames, {int(np.median(n_points))} points per cloud, 2 CPUs)",
+            f"## Perception per 640x480 frame ({len(stage_t['sum'])} frames, {int(np.median(n_points))} points per cloud, 2 CPUs, load average {', '.join(f'{x:.1f}' for x in os.getloadavg())} at the end)",
             markdown_table(rows),
-            f"OctoMap insertion without discretize (every ray cast): p50 {_pct(ref_nodisc)['p50_ms']:.1f} ms, p95 {_pct(ref_nodisc)['p95_ms']:.1f} ms",
+            f"OctoMap insertion without discretize (every ray cast): p50 {_pct(ref_nodisc)['p50_ms']:.1f} ms, p95 {_pct(ref_nodisc)['p95_ms']:.1f} ms. "
+            f"EDT reused (window and obstacles unchanged): {reuse}",
             "## Disparity matchers",
             markdown_table(matcher_rows),
             "## Accuracy against the exact geometry",
