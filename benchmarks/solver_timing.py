@@ -4,13 +4,14 @@ cores and on 1.
 For each CPU count (each in its own process: affinity and BLAS/OpenMP thread variables are set
 before the solvers load), the wall mission is flown in closed loop once with the analytic law (row
 ``analytic``) and once per solver and horizon N with the MPC law, and every ``Controller.step`` is
-timed: the whole step (path scan, law, supervisor, reference, guidance, yaw, diagnostics). For the
+timed, in wall-clock and in the thread's CPU time: the whole step (path scan, law, supervisor,
+reference, guidance, yaw, diagnostics). For the
 MPC rows also the QP call alone (``solve``), the solver's iterations, and the first input's error
 against the exact solution: quadprog (Goldfarb-Idnani dual active set, exact at its final active
 set) fed the same sequence of law inputs after the flight. Every solver solves the same condensed,
 strictly convex QP. ``p99_vs_analytic`` is the step p99 over the analytic row's, in the same process.
 
-    python -m benchmarks.solver_timing --out DIR [--quick] [--cpus 2,1]
+    python -m benchmarks.solver_timing --out DIR [--quick] [--cpus 2,1] [--horizons 25] [--solvers daqp,osqp]
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ def _fly(scenario: Any, cfg: Any, law: Any) -> dict[str, Any]:
     controller.law = law
     law.reset()
     steps: list[float] = []
+    cpu: list[float] = []
     inputs: list[Any] = []
     decisions: list[Any] = []
     solves: list[float] = []
@@ -65,9 +67,11 @@ def _fly(scenario: Any, cfg: Any, law: Any) -> dict[str, Any]:
         return d
 
     def step(*args: Any, **kwargs: Any) -> Any:
+        c = time.thread_time()
         t = time.perf_counter()
         out = run_step(*args, **kwargs)
         steps.append(time.perf_counter() - t)
+        cpu.append(time.thread_time() - c)
         return out
 
     law.step = law_step
@@ -75,6 +79,7 @@ def _fly(scenario: Any, cfg: Any, law: Any) -> dict[str, Any]:
     res = sim.run()
     return {
         "steps": steps,
+        "cpu": cpu,
         "inputs": inputs,
         "decisions": decisions,
         "solves": solves,
@@ -83,7 +88,9 @@ def _fly(scenario: Any, cfg: Any, law: Any) -> dict[str, Any]:
     }
 
 
-def _worker(cpus: int, quick: bool) -> dict[str, Any]:
+def _worker(
+    cpus: int, quick: bool, horizons: list[int] | None = None, only: list[str] | None = None
+) -> dict[str, Any]:
     restricted = restrict_cpus(cpus)
     import numpy as np
 
@@ -98,10 +105,13 @@ def _worker(cpus: int, quick: bool) -> dict[str, Any]:
     scenario = type(base)(**{**base.__dict__, "duration": duration})
     installed = installed_solvers()
     solvers = [s for s in QUICK_SOLVERS if s in installed] if quick else installed
+    if only:
+        solvers = [s for s in only if s in installed]
     exact_name = EXACT if EXACT in installed else "daqp"
     cfg0 = ControllerConfig(law="analytic")
     flown = _fly(scenario, cfg0, AnalyticLaw(cfg0, scenario.trajectory))
     analytic = percentiles(flown["steps"], 1e3)
+    analytic_cpu = percentiles(flown["cpu"], 1e3)
     rows = [
         {
             "cpus": cpus,
@@ -111,12 +121,15 @@ def _worker(cpus: int, quick: bool) -> dict[str, Any]:
             "step_p99_ms": analytic["p99"],
             "step_max_ms": analytic["max"],
             "p99_vs_analytic": 1.0,
+            "cpu_p50_ms": analytic_cpu["p50"],
+            "cpu_p99_ms": analytic_cpu["p99"],
+            "cpu_p99_vs_analytic": 1.0,
             "fallbacks": 0,
             "p99_over_period": analytic["p99"] / (cfg0.timestep * 1e3),
             "steps": analytic["n"],
         }
     ]
-    for horizon in QUICK_HORIZONS if quick else HORIZONS:
+    for horizon in horizons or (QUICK_HORIZONS if quick else HORIZONS):
         interval = 2.4 / (horizon - 1)  # the same 2.41 s horizon, finer or coarser
         for solver in solvers:
             mpc = MpcParams(solver=solver, horizon=horizon, interval=interval, time_budget=1.0)
@@ -133,6 +146,7 @@ def _worker(cpus: int, quick: bool) -> dict[str, Any]:
                 if not d.fallback and not e.fallback:
                     errors.append(abs(d.acceleration - e.acceleration))
             step = percentiles(flown["steps"], 1e3)
+            step_cpu = percentiles(flown["cpu"], 1e3)
             solve = percentiles(flown["solves"], 1e3)
             rows.append(
                 {
@@ -145,6 +159,9 @@ def _worker(cpus: int, quick: bool) -> dict[str, Any]:
                     "step_p99_ms": step["p99"],
                     "step_max_ms": step["max"],
                     "p99_vs_analytic": step["p99"] / analytic["p99"],
+                    "cpu_p50_ms": step_cpu["p50"],
+                    "cpu_p99_ms": step_cpu["p99"],
+                    "cpu_p99_vs_analytic": step_cpu["p99"] / analytic_cpu["p99"],
                     "solve_p50_ms": solve["p50"],
                     "solve_p99_ms": solve["p99"],
                     "iter_p50": float(np.percentile(flown["iters"], 50)),
@@ -163,16 +180,21 @@ def _worker(cpus: int, quick: bool) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     p = base_parser(NAME, __doc__ or "")
     p.add_argument("--cpus", default="2,1", help="CPU counts to run on, each in its own process")
+    p.add_argument("--horizons", default="", help="horizons N to run, comma-separated (default 15,25,40)")
+    p.add_argument("--solvers", default="", help="solvers to run, comma-separated (default: every installed one)")
     p.add_argument("--worker", type=int, default=None, help=argparse_hidden())
     args = p.parse_args(argv)
+    horizons = [int(x) for x in args.horizons.split(",") if x]
+    only = [x for x in args.solvers.split(",") if x]
     if args.worker is not None:
-        print(json.dumps(_worker(args.worker, args.quick)))
+        print(json.dumps(_worker(args.worker, args.quick, horizons, only)))
         return 0
     runs = []
     for n in (int(x) for x in args.cpus.split(",")):
         cmd = [sys.executable, "-m", f"benchmarks.{NAME}", "--worker", str(n)] + (
             ["--quick"] if args.quick else []
         )
+        cmd += ["--horizons", args.horizons, "--solvers", args.solvers]
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
         runs.append(json.loads(out.strip().splitlines()[-1]))
     rows = [r for run in runs for r in run["rows"]]
@@ -185,6 +207,9 @@ def main(argv: list[str] | None = None) -> int:
         "step_p99_ms",
         "step_max_ms",
         "p99_vs_analytic",
+        "cpu_p50_ms",
+        "cpu_p99_ms",
+        "cpu_p99_vs_analytic",
         "solve_p50_ms",
         "solve_p99_ms",
         "iter_p50",
@@ -207,7 +232,8 @@ def main(argv: list[str] | None = None) -> int:
         + "; ".join(f"{len(r['restriction']['cpus'])} core(s): {', '.join(f'{x:.1f}' for x in r['load_average'])}" for r in runs)
         + ". The machine is shared: timings are noisy.",
         f"first_input_err: |u_0 - u_0({runs[0]['exact']})|, the exact solution of the same QP, m/s^2. "
-        "step: the whole Controller.step; solve: the QP call alone.",
+        "step: the whole Controller.step, wall clock; cpu: the same step in the thread's CPU time "
+        "(what the step itself costs, without the time the scheduler gave other processes); solve: the QP call alone.",
         "",
         markdown_table(rows, cols),
     ]
