@@ -122,7 +122,7 @@ class OccupancyMap:
         self.l_max = np.float32(logodds(p.clamp_max))
         self.l_occ = np.float32(logodds(p.occupancy_threshold))
         self._strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], dtype=np.int64)
-        self._mark = np.zeros(size, dtype=np.int64)
+        self._mark = np.zeros(size, dtype=np.int32)  # half the memory traffic of int64 in _unique
         self._is_hit = np.zeros(size, dtype=bool)
         self.updates = 0
 
@@ -160,9 +160,9 @@ class OccupancyMap:
         stop = np.minimum(np.min(far, axis=1), length)
         return start, stop
 
-    def _unique(self, flat: NDArray[np.int64]) -> NDArray[np.int64]:
+    def _unique(self, flat: NDArray[np.int64]) -> NDArray[np.signedinteger[Any]]:
         """Positions of one occurrence of each distinct value of ``flat``, in O(n) (no sort)."""
-        pos = np.arange(flat.size, dtype=np.int64)
+        pos: NDArray[np.signedinteger[Any]] = np.arange(flat.size, dtype=np.int32 if flat.size < 2**31 else np.int64)
         if flat.size == 0:
             return pos
         self._mark[flat] = pos  # whichever duplicate wins, exactly one position matches it
@@ -223,7 +223,12 @@ class OccupancyMap:
             for k in range(3):
                 samples[:, k] = np.float32(o[k]) + u32[ray, k] * s
             flat, inside = self._flat(samples)
-            flat = flat[inside & (flat != end_flat[ray])]
+            # consecutive samples of a ray often share a voxel: drop those repeats first (cheap,
+            # sequential) before the random-access de-duplication over the whole grid
+            valid = inside & (flat != end_flat[ray])
+            repeat = np.zeros_like(valid)
+            repeat[1:] = (flat[1:] == flat[:-1]) & valid[:-1]
+            flat = flat[valid & ~repeat]
             free = flat[self._unique(flat)]
         else:
             free = np.zeros(0, dtype=np.int64)
