@@ -8,7 +8,7 @@ timed, in wall-clock and in the thread's CPU time: the whole step (path scan, la
 reference, guidance, yaw, diagnostics). For the
 MPC rows also the QP call alone (``solve``), the solver's iterations, and the first input's error
 against the exact solution: quadprog (Goldfarb-Idnani dual active set, exact at its final active
-set) fed the same sequence of law inputs after the flight. Every solver solves the same condensed,
+set) fed the same law inputs at each step, outside the timed part. Every solver solves the same condensed,
 strictly convex QP. ``p99_vs_analytic`` is the step p99 over the analytic row's, in the same process.
 
     python -m benchmarks.solver_timing --out DIR [--quick] [--cpus 2,1] [--horizons 25] [--solvers daqp,osqp]
@@ -40,8 +40,11 @@ QUICK_SOLVERS = ("daqp", "osqp")
 EXACT = "quadprog"
 
 
-def _fly(scenario: Any, cfg: Any, law: Any) -> dict[str, Any]:
-    """Fly ``scenario`` with ``law``; time every controller step, keep every law input."""
+def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None) -> dict[str, Any]:
+    """Fly ``scenario`` with ``law``; time every controller step. With ``exact`` (an MPC law with an
+    exact solver), each step's law input also goes to it, outside the timed part of the step (its
+    wall and CPU time are taken off), and the first inputs are compared. No input is kept: a heap
+    grown by the benchmark would lengthen the garbage collector's passes inside the timed steps."""
     from hardware.sim.runner import SimOptions, Simulation
 
     sim = Simulation(scenario, cfg, SimOptions())
@@ -50,28 +53,34 @@ def _fly(scenario: Any, cfg: Any, law: Any) -> dict[str, Any]:
     law.reset()
     steps: list[float] = []
     cpu: list[float] = []
-    inputs: list[Any] = []
-    decisions: list[Any] = []
+    errors: list[float] = []
     solves: list[float] = []
     iters: list[int] = []
+    aside = [0.0, 0.0]  # wall, CPU time spent on the exact solution within the current step
     run_law, run_step = law.step, controller.step
 
     def law_step(inp: Any) -> Any:
         d = run_law(inp)
-        inputs.append(inp)
-        decisions.append(d)
         last = getattr(law, "last", None)
         if last is not None:
             solves.append(last.solve_time)
             iters.append(last.iterations)
+        if exact is not None:
+            c, t = time.thread_time(), time.perf_counter()
+            e = exact.step(inp)
+            if not d.fallback and not e.fallback:
+                errors.append(abs(d.acceleration - e.acceleration))
+            aside[0] += time.perf_counter() - t
+            aside[1] += time.thread_time() - c
         return d
 
     def step(*args: Any, **kwargs: Any) -> Any:
+        aside[0] = aside[1] = 0.0
         c = time.thread_time()
         t = time.perf_counter()
         out = run_step(*args, **kwargs)
-        steps.append(time.perf_counter() - t)
-        cpu.append(time.thread_time() - c)
+        steps.append(time.perf_counter() - t - aside[0])
+        cpu.append(time.thread_time() - c - aside[1])
         return out
 
     law.step = law_step
@@ -80,8 +89,7 @@ def _fly(scenario: Any, cfg: Any, law: Any) -> dict[str, Any]:
     return {
         "steps": steps,
         "cpu": cpu,
-        "inputs": inputs,
-        "decisions": decisions,
+        "errors": errors,
         "solves": solves,
         "iters": iters,
         "fallbacks": int(res.summary["fallbacks"]),
@@ -137,14 +145,10 @@ def _worker(
             t0 = time.perf_counter()
             law = MpcLaw(cfg, scenario.trajectory)
             build = time.perf_counter() - t0
-            flown = _fly(scenario, cfg, law)
             # the exact solution of the same problems: the same law inputs, in the same order
             exact = MpcLaw(cfg.replace(mpc=mpc.replace(solver=exact_name)), scenario.trajectory)
-            errors = []
-            for inp, d in zip(flown["inputs"], flown["decisions"], strict=True):
-                e = exact.step(inp)
-                if not d.fallback and not e.fallback:
-                    errors.append(abs(d.acceleration - e.acceleration))
+            flown = _fly(scenario, cfg, law, exact)
+            errors = flown["errors"]
             step = percentiles(flown["steps"], 1e3)
             step_cpu = percentiles(flown["cpu"], 1e3)
             solve = percentiles(flown["solves"], 1e3)
