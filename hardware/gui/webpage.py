@@ -24,7 +24,10 @@ _TYPES = {
     ".css": "text/css; charset=utf-8",
     ".svg": "image/svg+xml",
 }
-STATIC_FILES = ("index.html", "app.js", "rosbridge.js", "style.css", "icon.svg")
+#: roslibjs is the official browser build of the npm package ``roslib`` 1.4.1 (``build/roslib.min.js``,
+#: BSD licence in ``vendor/LICENSE-roslib``), served from here: the ground station has no internet.
+#: roslib 2.x ships only ES modules whose dependencies its import map loads from a CDN.
+STATIC_FILES = ("index.html", "app.js", "style.css", "icon.svg", "vendor/roslib.min.js")
 
 
 def _load_static() -> dict[str, tuple[bytes, str]]:

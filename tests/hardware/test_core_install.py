@@ -70,9 +70,11 @@ def test_core_install_runs_help_and_a_short_simulation(core_env: Path, tmp_path:
     assert "mission log skipped" in sim.stderr and "mpc-teleop[gui]" in sim.stderr
 
     # a feature of a missing extra: one line naming the extra, exit status 2
+    mcap = tmp_path / "some.mcap"
+    mcap.write_bytes(b"\x89MCAP0\r\n")  # the file exists: reading it is what needs the extra
     for args, extra in (
         (("sim", "wall", "--duration", "1", "--no-plots", "--gui"), "gui"),
-        (("replay", str(tmp_path / "none.mcap"), "--law", "mpc"), "gui"),
+        (("replay", str(mcap), "--law", "mpc"), "gui"),
     ):
         out = (
             run(core_env, *args, "--out", str(tmp_path / "x"), cwd=tmp_path)

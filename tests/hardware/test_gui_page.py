@@ -98,16 +98,6 @@ class Mission:
         return f"http://127.0.0.1:{self.station.http_port}/"
 
 
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS, headless=True)
-        yield b
-        b.close()
-
-
 def _values(page) -> tuple[dict[str, str], dict[str, str]]:
     """The data-value and the text of every element that shows a value, read at one instant."""
     both = page.evaluate(
@@ -182,6 +172,7 @@ def test_page_reconnects_after_the_server_restarts(browser) -> None:
         # a new server on the same port, the way a restarted ground station comes back
         server = RosbridgeServer(dataclasses.replace(mission.station.config, ws_port=port))
         server.advertise("/mpc_teleop/telemetry", "mpc_teleop/Telemetry")
+        server.page_port = mission.station.http_port  # the page's origin, which the server checks
         mission.station.server = server
         server.start()
         page.wait_for_function("document.getElementById('link').dataset.value === 'ok'", timeout=20000)

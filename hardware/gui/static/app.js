@@ -22,7 +22,12 @@ const state = {
   last: null,
   lastAt: 0,
   track: [],
-  bridge: null,
+  ros: null,
+  operatorTopic: null,
+  me: null, // this page's client id on the ground station
+  holder: null, // the client id of the page that has control (null: nobody)
+  tokenTried: false,
+  view: null, // the top view's world -> canvas maps {X, Y}
   authorized: false,
   token: "",
   cmd: { speed: 0, yaw_rate: 0, yaw_mode: "absolute" },
@@ -31,7 +36,9 @@ const state = {
 };
 
 function fmt(v, digits = 2) {
-  return v === null || v === undefined || !Number.isFinite(v) ? "–" : v.toFixed(digits);
+  if (v === null || v === undefined || !Number.isFinite(v)) return "–";
+  const s = v.toFixed(digits);
+  return /^-0(\.0*)?$/.test(s) ? s.slice(1) : s; // a value that rounds to zero is "0.00", never "-0.00"
 }
 function setValue(id, value, text) {
   const el = $(id);
@@ -231,14 +238,9 @@ function drawTopview() {
   };
   line(mission.path, "#1a9e3a", 3);
   line(state.track, "#d42020", 2);
+  state.view = { X, Y };
   const m = state.last;
   if (m) {
-    if (m.last_feasible) {
-      ctx.fillStyle = "rgba(26,158,58,0.85)";
-      ctx.beginPath();
-      ctx.arc(X(m.last_feasible[0]), Y(m.last_feasible[1]), 7, 0, 2 * Math.PI);
-      ctx.fill();
-    }
     if (m.obstacle_point) {
       const px = X(m.obstacle_point[0]), py = Y(m.obstacle_point[1]);
       ctx.strokeStyle = "#d42020";
@@ -247,6 +249,19 @@ function drawTopview() {
       ctx.moveTo(px - 6, py - 6); ctx.lineTo(px + 6, py + 6);
       ctx.moveTo(px + 6, py - 6); ctx.lineTo(px - 6, py + 6);
       ctx.stroke();
+    }
+    // the last feasible point is drawn over the obstacle's mark (they are one path step apart),
+    // opaque and ringed in white so that it stays visible on the mark and on the path
+    if (m.last_feasible) {
+      const fx = X(m.last_feasible[0]), fy = Y(m.last_feasible[1]);
+      ctx.fillStyle = "#ffffff";
+      ctx.beginPath();
+      ctx.arc(fx, fy, 9, 0, 2 * Math.PI);
+      ctx.fill();
+      ctx.fillStyle = "#1a9e3a";
+      ctx.beginPath();
+      ctx.arc(fx, fy, 6.5, 0, 2 * Math.PI);
+      ctx.fill();
     }
     if (m.position) {
       const px = X(m.position[0]), py = Y(m.position[1]);
@@ -300,6 +315,7 @@ function setLink(link) {
   setValue("link", link, link);
   const chip = $("chip-link");
   chip.classList.toggle("bad", link !== "ok");
+  document.body.classList.toggle("link-lost", link !== "ok");
   if (link !== "ok") {
     $("banner").classList.add("stale");
     if (link === "down" || link === "lost") setValue("status", "", link === "lost" ? "NO LINK" : "CONNECTING");
@@ -368,6 +384,58 @@ function unlocked(ok) {
   $("controls").hidden = !ok;
   $("unlock").hidden = ok;
   $("control-state").textContent = ok ? "live" : "locked";
+  showTokenError(!ok && state.tokenTried);
+}
+
+function showTokenError(wrong) {
+  $("token-error").hidden = !wrong;
+  $("token").setAttribute("aria-invalid", wrong ? "true" : "false");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Who has control: shown on every page; one page flies, taking over is a button press
+function drawControl() {
+  const mine = state.holder !== null && state.holder === state.me;
+  const text = state.holder === null ? "free" : mine ? "you" : "page " + state.holder;
+  setValue("control-holder", state.holder === null ? "" : state.holder, text);
+  $("chip-control").classList.toggle("warn", state.holder !== null && !mine);
+  $("btn-take").hidden = mine;
+  $("btn-release").hidden = !mine;
+  $("btn-take").textContent = state.holder === null ? "take control" : "take over";
+  const note = mine
+    ? "you have control"
+    : state.holder === null
+      ? "nobody has control: the first input takes it"
+      : `page ${state.holder} has control; "take over" flies from here`;
+  setValue("control-note", mine ? "mine" : state.holder === null ? "free" : "other", note);
+}
+
+function onControl(msg) {
+  state.holder = msg.holder ?? null;
+  drawControl();
+}
+
+function callService(name, args) {
+  return new Promise((resolve, reject) => {
+    const srv = new ROSLIB.Service({ ros: state.ros, name, serviceType: "" });
+    srv.callService(new ROSLIB.ServiceRequest(args || {}), resolve, reject);
+  });
+}
+
+function refreshControl() {
+  return callService(state.cfg.get_control_service, {}).then((v) => {
+    state.me = v.you;
+    state.holder = v.holder ?? null;
+    unlocked(Boolean(v.authorized));
+    drawControl();
+  }).catch(() => {});
+}
+
+function takeControl() {
+  const takeover = state.holder !== null && state.holder !== state.me;
+  callService(state.cfg.take_control_service, { takeover }).then(onControl).catch((why) => {
+    setValue("control-note", "refused", "control refused: " + why);
+  });
 }
 
 function pollGamepad() {
@@ -383,13 +451,14 @@ function pollGamepad() {
 }
 
 function controlTick() {
-  if (!state.mission || !state.mission.interactive || !state.authorized) return;
+  if (!state.mission || !state.mission.interactive || !state.authorized || !state.operatorTopic) return;
+  if (state.holder !== null && state.holder !== state.me) return; // another page flies
   if (!pollGamepad()) {
     const wmax = state.mission.max_yaw_rate;
     if (state.keys.has("ArrowLeft")) setCmd(undefined, wmax);
     else if (state.keys.has("ArrowRight")) setCmd(undefined, -wmax);
   }
-  state.bridge.publish(state.cfg.operator_topic, { ...state.cmd });
+  state.operatorTopic.publish(new ROSLIB.Message({ ...state.cmd }));
 }
 
 function setupControls() {
@@ -399,11 +468,17 @@ function setupControls() {
   $("btn-fwd").addEventListener("click", () => setCmd(state.cmd.speed + 0.25));
   $("btn-back").addEventListener("click", () => setCmd(state.cmd.speed - 0.25));
   $("btn-mode").addEventListener("click", toggleMode);
+  $("btn-take").addEventListener("click", takeControl);
+  $("btn-release").addEventListener("click", () => {
+    callService(state.cfg.release_control_service, {}).then(onControl).catch(() => {});
+  });
   $("unlock").addEventListener("submit", (e) => {
     e.preventDefault();
     state.token = $("token").value.trim();
+    state.tokenTried = true;
     sessionStorage.setItem("mpc-teleop-token", state.token);
-    state.bridge.authenticate(state.token);
+    state.ros.authenticate(state.token);
+    refreshControl(); // answered after the auth: it says whether the token was right
   });
   window.addEventListener("keydown", (e) => {
     if (!state.authorized || e.target.tagName === "INPUT") return;
@@ -421,6 +496,42 @@ function setupControls() {
 }
 
 // ---------------------------------------------------------------------------------------------
+// The rosbridge client is roslibjs (vendor/roslib.min.js). It does not reconnect by itself: on each
+// connection the page subscribes again, authenticates and asks who has control.
+function connect(cfg) {
+  const url = `ws://${location.hostname}:${cfg.ws_port}/`;
+  const ros = new ROSLIB.Ros({ url });
+  state.ros = ros;
+  let delay = 500;
+  ros.on("connection", () => {
+    delay = 500;
+    setLink("ok");
+    ros.callOnConnection({ op: "set_level", level: "error" });
+    if (state.token) ros.authenticate(state.token);
+    new ROSLIB.Topic({ ros, name: cfg.mission_topic }).subscribe(onMission);
+    new ROSLIB.Topic({ ros, name: cfg.telemetry_topic, throttle_rate: 0, queue_length: 1 }).subscribe(onTelemetry);
+    new ROSLIB.Topic({ ros, name: cfg.control_topic }).subscribe(onControl);
+    state.operatorTopic = cfg.interactive
+      ? new ROSLIB.Topic({ ros, name: cfg.operator_topic, messageType: "mpc_teleop/OperatorInput" })
+      : null;
+    refreshControl();
+    callService(cfg.track_service, {}).then((v) => { if (v.points.length) state.track = v.points; }).catch(() => {});
+  });
+  ros.on("close", () => {
+    for (const name of [cfg.mission_topic, cfg.telemetry_topic, cfg.control_topic]) ros.removeAllListeners(name);
+    state.operatorTopic = null;
+    setLink(state.link === "ok" || state.link === "stale" || state.link === "lost" ? "lost" : "down");
+    unlocked(false);
+    setTimeout(() => ros.connect(url), delay);
+    delay = Math.min(delay * 2, 5000);
+  });
+  ros.on("error", () => {}); // a close follows
+  ros.on("status", (m) => {
+    if (/wrong access token/.test(m.msg)) showTokenError(true);
+    else if (/has control/.test(m.msg)) setValue("control-note", "refused", m.msg);
+  });
+}
+
 async function main() {
   const hash = new URLSearchParams(location.hash.slice(1));
   state.token = hash.get("token") || sessionStorage.getItem("mpc-teleop-token") || "";
@@ -438,28 +549,7 @@ async function main() {
     }
   }
   state.cfg = cfg;
-  const url = `ws://${location.hostname}:${cfg.ws_port}/`;
-  const bridge = new Bridge(url, {
-    token: state.token,
-    level: "info",
-    onState: (s) => {
-      if (s === "up") {
-        setLink("ok");
-        bridge.call(cfg.track_service).then((v) => { if (v.points.length) state.track = v.points; }).catch(() => {});
-      } else {
-        setLink(s);
-        unlocked(false);
-      }
-    },
-    onStatus: (m) => {
-      if (m.msg === "authorized") unlocked(true);
-      else if (m.msg === "wrong access token") { unlocked(false); $("token").placeholder = "wrong token"; }
-    },
-  });
-  state.bridge = bridge;
-  bridge.subscribe(cfg.mission_topic, onMission);
-  bridge.subscribe(cfg.telemetry_topic, onTelemetry, { throttle_rate: 0, queue_length: 1 });
-  if (cfg.interactive) bridge.advertise(cfg.operator_topic, "mpc_teleop/OperatorInput");
+  connect(cfg);
   setupControls();
   setInterval(controlTick, 100);
   setInterval(() => {
@@ -469,4 +559,5 @@ async function main() {
   requestAnimationFrame(frame);
 }
 
+window.mpcTeleopState = state; // read by the browser tests
 main();
