@@ -1,8 +1,12 @@
-"""``mpc-teleop fly``: the onboard runner, the controller flying a PX4 or ArduPilot autopilot over
-MAVLink (see :mod:`hardware.mavlink.runner`).
+"""``mpc-teleop fly``: the on-board runtime (:mod:`hardware.runtime`) flying a PX4 or ArduPilot
+autopilot over MAVLink (:mod:`hardware.mavlink.link`).
 
-The distance field: ``--map scenario:NAME`` loads a scenario's ground-truth map (the simulated
-autopilot); a real flight takes the on-board perceived map of the perception pipeline.
+State: the autopilot's position telemetry (``--state autopilot``), or the on-board estimator on the
+IMU, attitude and telemeter the autopilot streams and the stereo camera (``--state estimated
+--camera ...``), whose estimate goes back to the autopilot as ODOMETRY. Map: a simulated world's
+ground truth (``--map scenario:NAME``) or the map built online from the camera (``--map
+perceived``). Camera: ``sim://HOST:PORT`` (``mpc-teleop sitl --camera-port``) or a real rig
+(``--camera DEVICE --calibration FILE``).
 """
 
 from __future__ import annotations
@@ -35,7 +39,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--trajectory", required=True, help="trajectory CSV file, or scenario:NAME")
     p.add_argument(
-        "--map", default=None, help="distance field: scenario:NAME (default: the trajectory's scenario)"
+        "--map",
+        default=None,
+        help="distance field: perceived (built online from --camera) or scenario:NAME (a simulated world's "
+        "ground truth; default: the trajectory's scenario)",
     )
     p.add_argument("--law", default=None, help="speed law (default: the configuration's)")
     p.add_argument("--config", type=input_file, default=None, help="controller configuration (TOML)")
@@ -71,29 +78,55 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--heartbeat-timeout", type=_TIMEOUT, default=2.0, help="autopilot heartbeat lost, s (default 2)"
     )
-    p.add_argument("--pose-timeout", type=_TIMEOUT, default=0.3, help="pose lost: hold, s (default 0.3)")
-    p.add_argument("--pose-hold-time", type=_TIMEOUT, default=2.0, help="then land after, s (default 2)")
+    p.add_argument(
+        "--pose-timeout",
+        type=_TIMEOUT,
+        default=0.3,
+        help="position telemetry older than this: the state is unhealthy and the MAV holds on the "
+        "predicted position, s (default 0.3)",
+    )
+    p.add_argument(
+        "--pose-hold-time",
+        type=_TIMEOUT,
+        default=2.0,
+        help="an unhealthy state (position telemetry or visual odometry lost) is held this long, then the MAV "
+        "lands (on the estimate; the autopilot lands when there is no position at all), s (default 2)",
+    )
     p.add_argument(
         "--system", type=integer(1, 255), default=1, help="the vehicle's MAVLink system id (default 1)"
+    )
+    p.add_argument(
+        "--state",
+        choices=("autopilot", "estimated"),
+        default="autopilot",
+        help="state: the autopilot's position telemetry, or the on-board estimator (IMU over MAVLink + stereo "
+        "VO on --camera + the downward telemeter)",
+    )
+    p.add_argument(
+        "--camera",
+        default=None,
+        help="stereo camera: sim://HOST:PORT (mpc-teleop sitl --camera-port), or a device (0: side by side; "
+        "0,1: two devices; or a video file) with --calibration",
+    )
+    p.add_argument(
+        "--calibration", type=input_file, default=None, help="the rig's stereo calibration (OpenCV YAML/XML)"
+    )
+    p.add_argument(
+        "--start-pose",
+        default=None,
+        help="known start pose X,Y,Z,YAW for the estimator (default: on the "
+        "floor under the trajectory start)",
+    )
+    p.add_argument(
+        "--vision-output",
+        choices=("none", "odometry", "vision_position_estimate"),
+        default=None,
+        help="send the estimate to the autopilot (default with --state estimated: odometry)",
     )
     p.add_argument("--out", type=Path, default=None, help="write fly_summary.json and fly_series.csv here")
     from hardware import gui
 
     gui.add_arguments(p)
-
-
-class GroundTruthMap:
-    """A scenario's world as a voxel map and its EDT, built once; always fresh."""
-
-    def __init__(self, name: str, trajectory: Any) -> None:
-        from hardware.sim import scenarios
-
-        world = scenarios.get(name).world
-        self.field = world.distance_field(0.1, scenarios.field_region(trajectory, world))
-
-    def update(self, now: float) -> Any:
-        self.field.stamp = now
-        return self.field
 
 
 def load_trajectory(spec: str) -> tuple[Any, Any]:
@@ -108,18 +141,35 @@ def load_trajectory(spec: str) -> tuple[Any, Any]:
 
 
 def load_map(spec: str | None, trajectory: Any, scenario: Any) -> Any:
+    """The runtime's map source: ``perceived`` (the map built online, no prior, over the mission's
+    volume) or ``scenario:NAME`` (that world's ground truth, for the simulated autopilot)."""
+    import numpy as np
+
     from hardware.cli import UsageError
+    from hardware.runtime import FixedMap
+    from hardware.sim import scenarios
 
     if spec is None:
         if scenario is None:
             raise UsageError(
-                "--map is needed with a trajectory file: scenario:NAME for a simulated autopilot "
-                "(a real flight takes the on-board perceived map)"
+                "--map is needed with a trajectory file: perceived (the on-board map) or scenario:NAME "
+                "(a simulated world)"
             )
         spec = f"scenario:{scenario.name}"
+    if spec == "perceived":
+        from perception.pipeline import PerceivedMap
+
+        if scenario is not None:
+            region = scenarios.field_region(trajectory, scenario.world)
+        else:  # the trajectory's bounding box grown by the look-ahead
+            pos = np.asarray(trajectory.position, dtype=float)
+            margin = np.array([5.0, 5.0, 2.5])
+            region = (pos.min(axis=0) - margin, pos.max(axis=0) + margin)
+        return PerceivedMap(region)
     if spec.startswith("scenario:"):
-        return GroundTruthMap(spec.split(":", 1)[1], trajectory)
-    raise UsageError(f"unknown map '{spec}' (known: scenario:NAME)")
+        world = scenarios.get(spec.split(":", 1)[1]).world
+        return FixedMap(world.distance_field(0.1, scenarios.field_region(trajectory, world)))
+    raise UsageError(f"unknown map '{spec}' (known: perceived, scenario:NAME)")
 
 
 def load_channel_map(path: Path | None) -> Any:
@@ -141,87 +191,174 @@ def load_channel_map(path: Path | None) -> Any:
         raise ConfigError(f"{path}: {exc}") from None
 
 
+def _start_pose(spec: str | None, trajectory: Any, scenario: Any) -> Any:
+    """The vehicle's known start pose (the estimator's initial state): ``X,Y,Z,YAW`` (m, rad, world
+    ENU), or by default standing on the floor under the trajectory start, facing the scenario's
+    start yaw (or the path's first heading)."""
+    import math
+
+    import numpy as np
+
+    from hardware.cli import UsageError
+    from hardware.links import Floor
+    from mpc_teleop.state import VehicleState
+
+    if spec is not None:
+        try:
+            x, y, z, yaw = (float(v) for v in spec.split(","))
+        except ValueError:
+            raise UsageError(f"--start-pose {spec!r}: X,Y,Z,YAW (m, m, m, rad)") from None
+        if not all(math.isfinite(v) for v in (x, y, z, yaw)):
+            raise UsageError(f"--start-pose {spec!r}: values must be finite")
+        return VehicleState(0.0, np.array([x, y, z]), np.zeros(3), yaw)
+    floor = Floor()
+    p0 = np.array(trajectory.position[0], dtype=float)
+    p0[2] = floor.height + floor.gear
+    if scenario is not None:
+        yaw = float(scenario.start_yaw)
+    else:
+        v = np.asarray(trajectory.velocity[min(1, len(trajectory.velocity) - 1)], dtype=float)
+        yaw = math.atan2(float(v[1]), float(v[0])) if float(np.hypot(v[0], v[1])) > 1e-9 else 0.0
+    return VehicleState(0.0, p0, np.zeros(3), yaw)
+
+
 def run(args: argparse.Namespace) -> int:
+    from hardware.cli import UsageError
     from hardware.commands.sim import load_config
     from hardware.mavlink.connection import Link
+    from hardware.mavlink.dead_reckoning import HoldBudget, PredictedAutopilotState
     from hardware.mavlink.errors import MavlinkError
-    from hardware.mavlink.failsafe import FailsafeParams
-    from hardware.mavlink.runner import MavlinkOperator, OnboardRunner, RunnerParams, ScriptOperator
+    from hardware.mavlink.link import LinkParams, MavlinkLink
+    from hardware.mavlink.operator import MavlinkOperator
     from hardware.mavlink.signing import SigningConfig, load_key
+    from hardware.runtime import Runtime, RuntimeParams, ScriptOperator
     from hardware.sim import scenarios
+    from perception.errors import PerceptionError
 
     if args.out is not None:
         output_dir(args.out)  # before the flight, not after it
     cfg = load_config(args.config, args.law)
     trajectory, scenario = load_trajectory(args.trajectory)
     cmap = load_channel_map(args.channel_map)
-    if args.operator.startswith("script:"):
-        operator: Any = ScriptOperator(scenarios.get(args.operator.split(":", 1)[1]).operator)
-    else:
-        operator = MavlinkOperator(args.operator, cmap, cfg.speed.max_speed, cfg.speed.max_yaw_rate)
     duration = args.duration
-    if duration is None and args.operator.startswith("script:"):
-        duration = scenarios.get(args.operator.split(":", 1)[1]).duration
+    if args.operator.startswith("script:"):
+        script = scenarios.get(args.operator.split(":", 1)[1])
+        operator: Any = ScriptOperator(script.operator.at, script.operator.end)
+        duration = script.duration if duration is None else duration
+    else:
+        operator = MavlinkOperator(
+            args.operator, cmap, cfg.speed.max_speed, cfg.speed.max_yaw_rate, args.operator_timeout
+        )
+    if args.state == "estimated" or args.map == "perceived":
+        if args.camera is None:
+            raise UsageError(
+                "--state estimated and --map perceived need --camera (sim://HOST:PORT or a device)"
+            )
     field = load_map(args.map, trajectory, scenario)
+    vision_output = args.vision_output or ("odometry" if args.state == "estimated" else "none")
     try:
-        params = RunnerParams(
+        params = LinkParams(
             autopilot=args.autopilot,
             hover_thrust=args.hover_thrust,
             request_mode=args.request_mode,
             mode_timeout=args.mode_timeout,
-            duration=duration,
+            heartbeat_timeout=args.heartbeat_timeout,
             lockstep=args.lockstep,
             ardupilot_rates=args.ardupilot_rates,
+            vision_output=vision_output if args.state == "estimated" else "none",
             target_system=args.system,
-            failsafe=FailsafeParams(
-                args.operator_timeout, args.heartbeat_timeout, args.pose_timeout, args.pose_hold_time
-            ),
         )
         signing = SigningConfig(load_key(args.signing_key), link_id=1) if args.signing_key else None
-        link = Link(args.connect, args.system, 191, signing)
+        mav = Link(args.connect, args.system, 191, signing)
         extra = (Link(args.operator_link, args.system, 191, signing),) if args.operator_link else ()
     except MavlinkError as exc:
+        print(f"mpc-teleop fly: error: {exc}", file=sys.stderr)
+        return 2
+    link = MavlinkLink(mav, cfg, params, extra)
+    sensors: list[Any] = []
+    camera = None
+    try:
+        if args.camera is not None:
+            from hardware.cameras import open_camera
+
+            camera = open_camera(args.camera, args.calibration, link.autopilot_time, lockstep=args.lockstep)
+            sensors.append(camera)
+        if args.state == "estimated":
+            from perception.estimator import Estimator
+
+            source: Any = Estimator(_start_pose(args.start_pose, trajectory, scenario))
+        else:
+            source = PredictedAutopilotState(cfg.vehicle.mass, cfg.vehicle.gravity, args.pose_timeout)
+        # an unhealthy state is flown (braking, holding) for --pose-hold-time, then the autopilot lands
+        state = HoldBudget(source, args.pose_hold_time)
+    except (PerceptionError, OSError) as exc:
+        link.close()
         print(f"mpc-teleop fly: error: {exc}", file=sys.stderr)
         return 2
     from hardware import gui
 
     station = gui.start(args, trajectory, cfg, name="fly")
-    runner = OnboardRunner(
-        link,
+    runtime = Runtime(
         trajectory,
         cfg,
+        link,
+        state,
         field,
         operator,
-        params,
-        operator_links=extra,
+        sensors=sensors,
+        params=RuntimeParams(duration=duration, land=True, pose_hold_time=cfg.timestep),
         sinks=(station.sink,) if station is not None else (),
+        listeners=(lambda ev: _announce(ev, link),),
+        observers=(link.observe,),
     )
 
     def stop(_sig: int, _frame: object) -> None:
-        if runner.stop_requested:
+        if runtime.stop_requested:
             raise KeyboardInterrupt
-        runner.stop_requested = True
+        runtime.stop_requested = True
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     code = 0
     try:
-        summary = runner.run()
+        runtime.run()
     except MavlinkError as exc:
         print(f"mpc-teleop fly: refused to start: {exc}", file=sys.stderr)
-        summary, code = runner.summary(), 2
+        code = 2
     finally:
         link.close()
-        for x in extra:
-            x.close()
+        if camera is not None:
+            camera.close()
         if station is not None:
             station.stop()
+    summary = {
+        **runtime.summary(),
+        "autopilot": params.autopilot.value,
+        "law": cfg.law,
+        "state_source": args.state,
+        "map_source": "perceived" if args.map == "perceived" else "given",
+        "link_counts": link.counts,
+        "link": mav.counters.as_dict(),
+        "operator_links": [x.counters.as_dict() for x in extra],
+    }
+    if hasattr(state, "metrics"):
+        summary["estimator"] = state.metrics()
+    if hasattr(field, "stats"):
+        summary["perception"] = field.stats()
     if code == 0 and summary["final_state"] != "landed":
         code = 3
     if args.out is not None:
-        write(args.out, summary, runner.series())
-    print(json.dumps({k: summary[k] for k in ("final_state", "teleop_steps", "final_progress")}))
+        write(args.out, summary, runtime.series())
+    print(json.dumps({k: summary[k] for k in ("final_state", "teleop_steps", "takeoff_s", "landing_s")}))
     return code
+
+
+def _announce(ev: Any, link: Any) -> None:
+    """A mission event to stderr and, as STATUSTEXT, to the autopilot's link (the ground station)."""
+    text = ev.text()
+    print(f"[{ev.time:8.2f}] {text}", file=sys.stderr, flush=True)
+    for x in (link.link, *link.operator_links):
+        x.send(lambda mav: mav.statustext_encode(6 if ev.accepted else 4, text[:50].encode()))
 
 
 def write(out: Path, summary: dict[str, Any], series: dict[str, Any]) -> None:

@@ -7,6 +7,12 @@ import argparse
 import signal
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from hardware.camera_transport import FrameServer
+    from hardware.mavlink.sensor_stream import SensorStream
+    from hardware.sim.world import World
 
 from hardware.arguments import duration, input_file, integer, number, output_dir
 
@@ -32,6 +38,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--lockstep", action="store_true", help="one plant step per setpoint (faster than real time)"
+    )
+    p.add_argument(
+        "--lockstep-timeout",
+        type=number(0.0, 60.0, lo_open=True, unit=" s"),
+        default=0.1,
+        help="in lockstep, free-run in real time after this long without a setpoint, wall s (default 0.1; "
+        "raise it when the runner is slow, e.g. the full stack, so that every step waits for its setpoint)",
     )
     p.add_argument(
         "--hover-thrust",
@@ -67,7 +80,39 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--signing-key", type=input_file, default=None, help="MAVLink 2 signing key file (64 hex digits)"
     )
-    p.add_argument("--seed", type=integer(0, 2**32 - 1), default=0, help="seed of the plant (default 0)")
+    p.add_argument(
+        "--seed", type=integer(0, 2**32 - 1), default=0, help="seed of the plant and the sensors (default 0)"
+    )
+    p.add_argument(
+        "--sensors",
+        action="store_true",
+        help="publish the simulated IMU (HIGHRES_IMU), its attitude estimate (ATTITUDE_QUATERNION) and the "
+        "downward telemeter (DISTANCE_SENSOR)",
+    )
+    p.add_argument(
+        "--camera-port",
+        type=integer(0, 65535),
+        default=None,
+        help="serve the simulated stereo camera on 127.0.0.1:PORT (fly --camera sim://127.0.0.1:PORT); "
+        "implies --sensors",
+    )
+    p.add_argument(
+        "--camera-rates",
+        default="10,15",
+        help="frame rates of the camera's consumers, Hz: frames come at their union (default 10,15: the "
+        "perceived map's and the estimator's)",
+    )
+    p.add_argument(
+        "--camera-outage",
+        default=None,
+        help="START,END: no frames in this window of the autopilot's clock, s (the odometry loses track)",
+    )
+    p.add_argument(
+        "--image-scale",
+        type=number(1.0, 16.0),
+        default=1.0,
+        help="images this many times smaller per side than 640x480",
+    )
     p.add_argument("--out", type=Path, default=None, help="write sitl_summary.json and sitl_series.csv here")
 
 
@@ -90,15 +135,25 @@ def run(args: argparse.Namespace) -> int:
             offboard_loss_action=args.offboard_loss,
             offboard_loss_timeout=args.offboard_loss_timeout,
             lockstep=args.lockstep,
+            lockstep_timeout=args.lockstep_timeout,
         )
         onboard = Link(args.onboard, 1, 1, signing)
         gcs = None if args.gcs == "none" else Link(args.gcs, 1, 1, signing)
     except MavlinkError as exc:
         print(f"mpc-teleop sitl: error: {exc}", file=sys.stderr)
         return 2
+    from hardware.links import Floor
+
+    floor = Floor()  # the body origin stands on the landing gear, as in the in-process simulator
     start = scenario.trajectory.position[0].copy()
-    start[2] = 0.0
-    ap = SimulatedAutopilot(scenario.world, start, scenario.start_yaw, onboard, gcs, params, seed=args.seed)
+    start[2] = floor.height + floor.gear
+    sensors, frames = None, None
+    if args.sensors or args.camera_port is not None:
+        sensors, frames = _sensors(args, scenario.world)
+    ap = SimulatedAutopilot(
+        scenario.world, start, scenario.start_yaw, onboard, gcs, params, seed=args.seed,
+        ground=float(start[2]), sensors=sensors,
+    )  # fmt: skip
 
     def stop(_sig: int, _frame: object) -> None:
         ap.stop = True
@@ -114,6 +169,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         ap.run(duration=args.duration, exit_after_landing=args.exit_after_landing)
     finally:
+        if frames is not None:
+            frames.close()
         if args.out is not None:
             ap.write(args.out)
         onboard.close()
@@ -126,3 +183,42 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     return 0
+
+
+def _sensors(args: argparse.Namespace, world: World) -> tuple[SensorStream, FrameServer | None]:
+    """The simulated IMU, telemeter and (with ``--camera-port``) stereo camera and its server, seeded
+    as the in-process simulator seeds them (IMU seed + 1, telemeter seed + 2, camera seed)."""
+    from hardware.cli import UsageError
+    from hardware.mavlink.sensor_stream import SensorStream  # noqa: F811 - the runtime import
+    from hardware.sim.imu import Imu
+    from hardware.sim.rangefinder import Rangefinder
+
+    camera = server = None
+    if args.camera_port is not None:
+        from hardware.camera_transport import FrameServer
+        from hardware.sim.camera import StereoCamera, StereoRig
+        from hardware.sim.sensors import SimulatedCamera
+
+        try:
+            rates = [float(x) for x in args.camera_rates.split(",") if x.strip()]
+        except ValueError:
+            raise UsageError(f"--camera-rates {args.camera_rates!r}: comma-separated rates in Hz") from None
+        if not rates or not all(0 < r <= 100 for r in rates) or not args.image_scale >= 1.0:
+            raise UsageError("--camera-rates: rates in (0, 100] Hz; --image-scale: 1 or more")
+        rig = StereoRig() if args.image_scale == 1.0 else StereoRig().scaled(args.image_scale)
+        camera = SimulatedCamera(StereoCamera(world, rig, seed=args.seed), rates)
+        server = FrameServer("127.0.0.1", args.camera_port, camera.calibration, camera.mount)
+        print(f"sitl: stereo camera on sim://127.0.0.1:{server.port}", file=sys.stderr, flush=True)
+    outages: tuple[tuple[float, float], ...] = ()
+    if args.camera_outage is not None:
+        try:
+            a, b = (float(x) for x in args.camera_outage.split(","))
+        except ValueError:
+            raise UsageError(f"--camera-outage {args.camera_outage!r}: START,END in s") from None
+        if not a < b:
+            raise UsageError(f"--camera-outage {args.camera_outage!r}: START must be before END")
+        outages = ((a, b),)
+    stream = SensorStream(
+        Imu(seed=args.seed + 1), Rangefinder(world, seed=args.seed + 2), camera, server, outages
+    )
+    return stream, server

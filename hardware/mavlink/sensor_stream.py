@@ -79,6 +79,8 @@ class SensorStream:
         rangefinder: the downward telemeter (DISTANCE_SENSOR), or None.
         camera: the stereo camera, or None; with ``frames``, where its frames go.
         frames: the camera transport's server.
+        camera_outages: [start, end) windows of the autopilot's clock without frames (a camera that
+            stops: the on-board odometry loses track), s.
     """
 
     def __init__(
@@ -87,7 +89,9 @@ class SensorStream:
         rangefinder: RangeSource | None = None,
         camera: FrameSource | None = None,
         frames: FrameSink | None = None,
+        camera_outages: tuple[tuple[float, float], ...] = (),
     ) -> None:
+        self.camera_outages = camera_outages
         self.imu = imu
         self.rangefinder = rangefinder
         self.camera = camera
@@ -116,7 +120,8 @@ class SensorStream:
             )
             self.counts["imu"] += 1
         if self.camera is not None and self.frames is not None:
-            frame = self.camera.poll(plant, time)
+            dark = any(a <= time < b for a, b in self.camera_outages)
+            frame = None if dark else self.camera.poll(plant, time)
             if frame is not None:
                 self.frames.send_frame(frame.left, frame.right, time, self.frame_index)
                 self.frame_index += 1

@@ -9,7 +9,6 @@ closest approach, 0.01 on the final progress.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import subprocess
@@ -22,13 +21,9 @@ from hardware.sim import scenarios
 from hardware.sim.runner import SimOptions, Simulation, stop_distances
 from mpc_teleop.params import ControllerConfig
 from tests.hardware.net import cli, free_port
+from tests.hardware.sitl_helpers import read_csv, with_truth
 
 TELEOP = 22.0
-
-
-def read_series(path) -> dict[str, np.ndarray]:
-    rows = list(csv.DictReader(path.open()))
-    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
 
 
 @pytest.mark.slow
@@ -63,8 +58,13 @@ def test_wall_mission_over_mavlink(tmp_path):
     assert summary["link"]["malformed"] == 0 and summary["link"]["rejected_signature"] == 0
 
     sc = scenarios.get("wall")
-    s = read_series(tmp_path / "fly" / "fly_series.csv")
-    s["clearance_true"] = sc.world.signed_distance(np.c_[s["x"], s["y"], s["z"]])
+    s = with_truth(
+        read_csv(tmp_path / "fly" / "fly_series.csv"),
+        read_csv(tmp_path / "sitl" / "sitl_series.csv"),
+        sc.world,
+    )
+    teleop = np.isfinite(s["teleop_time"])
+    s = {k: v[teleop] for k, v in s.items()}
     stops = stop_distances(s, cfg.timestep)
 
     ref = Simulation(dataclasses.replace(sc, duration=TELEOP), cfg, SimOptions()).run()
@@ -104,7 +104,7 @@ def test_runner_refuses_to_start_outside_offboard(tmp_path):
     assert "disarmed in mode POSCTL" in fly.stderr and "OFFBOARD" in fly.stderr
     assert "Traceback" not in fly.stderr
     summary = json.loads((tmp_path / "fly_summary.json").read_text())
-    assert summary["final_state"] == "aborted" and summary["counts"]["setpoints"] > 0
+    assert summary["final_state"] == "aborted" and summary["link_counts"]["setpoints"] > 0
 
 
 def test_runner_refuses_the_wrong_autopilot():

@@ -1,53 +1,61 @@
-"""Failsafes: hand-worked timings of the monitor, and each one on loopback between the onboard runner
-and the simulated autopilot (in-process, real sockets, real time)."""
+"""Failsafes: hand-worked timings of the state source, and each failsafe on loopback between the
+on-board runtime over the MAVLink link (what ``mpc-teleop fly`` runs) and the simulated autopilot
+(in-process, real sockets, real time)."""
 
 from __future__ import annotations
 
 import math
-import socket
 import threading
+import time
 
 import numpy as np
 import pytest
 
 from hardware.mavlink import messages as m
 from hardware.mavlink.connection import Link
+from hardware.mavlink.dead_reckoning import HoldBudget, PredictedAutopilotState
 from hardware.mavlink.errors import ParamError
-from hardware.mavlink.failsafe import FailsafeMonitor, FailsafeParams
+from hardware.mavlink.link import LinkParams, MavlinkLink
 from hardware.mavlink.mission import Mission, State
-from hardware.mavlink.runner import MavlinkOperator, OnboardRunner, RunnerParams
+from hardware.mavlink.operator import MavlinkOperator
 from hardware.mavlink.sitl import SimulatedAutopilot, SitlParams
 from hardware.operator_input import ChannelMap
+from hardware.runtime import Runtime, RuntimeParams
 from hardware.sim.scenarios import wall, warehouse
 from mpc_teleop.field import EmptyField
+from mpc_teleop.laws.base import STATUS_CODES, Status
 from mpc_teleop.params import ControllerConfig
+from perception.messages import AttitudeSample, PoseSample
+from tests.hardware.net import free_port
 
 
-def test_monitor_timings_by_hand():
-    mon = FailsafeMonitor(
-        FailsafeParams(operator_timeout=0.5, heartbeat_timeout=2.0, pose_timeout=0.3, pose_hold_time=2.0)
-    )
-    s = mon.status(0.0)
-    assert s.operator_stale and s.link_lost and s.pose_lost  # nothing seen yet
-    mon.operator_seen(10.0)
-    mon.heartbeat_seen(10.0)
-    mon.pose_seen(10.0)
-    s = mon.status(10.25, wall=11.9)
-    assert not (s.operator_stale or s.link_lost or s.pose_lost)
-    assert math.isclose(s.operator_age, 0.25)
-    s = mon.status(10.51, wall=12.01)
-    assert s.operator_stale and s.link_lost and s.pose_lost and not s.land
-    assert mon.status(12.29).pose_lost and not mon.status(12.29).land
-    assert mon.status(12.31).land  # 0.3 s to hold, 2.0 s more to land
-    mon.pose_seen(9.0)  # an older sample never rewinds the clock
-    assert mon.pose_time == 10.0
+def test_state_timings_by_hand():
+    """Position telemetry: healthy while at most pose_timeout old, then the prediction flagged
+    unhealthy for hold_time, then None; the prediction carries the velocity on at level attitude."""
+    state = HoldBudget(PredictedAutopilotState(1.65, 9.81, timeout=0.3), hold_time=2.0)
+    assert state.state(0.0) is None  # nothing seen yet
+    state.feed(AttitudeSample(10.0, 0.0, 0.0, 0.5))
+    state.feed(PoseSample(10.0, np.array([1.0, 2.0, 3.0]), np.array([1.0, 0.0, 0.0])))
+    s = state.state(10.0)
+    assert s is not None and s.healthy and np.allclose(s.position, [1.0, 2.0, 3.0])
+    s = state.state(10.3)
+    assert s is not None and s.healthy and np.allclose(s.position, [1.3, 2.0, 3.0], atol=1e-9)
+    s = state.state(10.31)
+    assert s is not None and not s.healthy  # unhealthy, still flown: the controller brakes on it
+    assert state.state(12.3) is not None  # 2.0 s of hold budget from 10.31
+    assert state.state(12.32) is None and state.expired
+    state.feed(PoseSample(12.4, np.array([3.0, 2.0, 3.0]), np.zeros(3)))
+    s = state.state(12.4)
+    assert s is not None and s.healthy and np.allclose(s.position, [3.0, 2.0, 3.0])
+    state.feed(PoseSample(11.0, np.array([9.0, 9.0, 9.0]), np.zeros(3)))  # older: never rewinds
+    assert np.allclose(state.state(12.41).position, [3.0, 2.0, 3.0])
 
 
 def test_bad_timeouts_are_refused():
-    with pytest.raises(ParamError, match="operator_timeout"):
-        FailsafeParams(operator_timeout=0.0)
-    with pytest.raises(ParamError, match="pose_hold_time"):
-        FailsafeParams(pose_hold_time=math.nan)
+    with pytest.raises(ParamError, match="operator timeout"):
+        MavlinkOperator("manual", ChannelMap(), 1.0, 1.0, timeout=0.0)
+    with pytest.raises(ParamError, match="heartbeat_timeout"):
+        LinkParams(heartbeat_timeout=math.nan)
 
 
 def test_mission_refuses_unsafe_transitions():
@@ -64,33 +72,36 @@ def test_mission_refuses_unsafe_transitions():
     assert [e.accepted for e in mission.events] == [False, True, False, True, True, False]
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+class EmptyMap:
+    """No obstacle anywhere, always fresh (a map source of the runtime)."""
 
-
-class Field:
     def __init__(self) -> None:
-        self.field = EmptyField()
+        self.empty = EmptyField()
 
-    def update(self, now: float):
-        return self.field
+    def feed(self, message, state) -> None:
+        pass
+
+    def field(self, now: float) -> EmptyField:
+        return self.empty
 
 
 class Flight:
-    """Autopilot (spawned in the air at the wall trajectory's start, or ``start``) in a thread, runner
-    in the test; ``gcs`` adds a ground-station link to the autopilot (``self.gcs_tx``)."""
+    """Autopilot (spawned in the air at the wall trajectory's start, or ``start``: armed, holding in
+    POSCTL) in a thread; the on-board runtime over the MAVLink link in the test (the path of
+    ``mpc-teleop fly``); ``gcs`` adds a ground-station link to the autopilot (``self.gcs_tx``)."""
 
     def __init__(
         self,
-        failsafe: FailsafeParams,
         sitl: SitlParams | None = None,
         duration: float = 6.0,
         *,
         start: np.ndarray | None = None,
         request_mode: bool = True,
         gcs: bool = False,
+        operator_timeout: float = 0.5,
+        heartbeat_timeout: float = 2.0,
+        pose_timeout: float = 0.3,
+        hold_time: float = 2.0,
     ):
         sc = wall()
         self.trajectory = sc.trajectory
@@ -107,14 +118,23 @@ class Flight:
         self.op_rx = Link(f"udpin:127.0.0.1:{op_port}", 1, 191)
         self.op_tx = Link(f"udpout:127.0.0.1:{op_port}", 255, 190)
         cfg = ControllerConfig()
-        operator = MavlinkOperator("manual", ChannelMap(), cfg.speed.max_speed, cfg.speed.max_yaw_rate)
-        params = RunnerParams(
-            request_mode=request_mode, mode_timeout=5.0, duration=duration, land_speed=1.0, failsafe=failsafe
+        self.mav = MavlinkLink(
+            self.link,
+            cfg,
+            LinkParams(request_mode=request_mode, mode_timeout=5.0, heartbeat_timeout=heartbeat_timeout),
+            (self.op_rx,),
         )
-        self.truth: list[tuple[float, np.ndarray, str]] = []  # (runner time, true position, state) per step
-        self.runner = OnboardRunner(
-            self.link, sc.trajectory, cfg, Field(), operator, params, operator_links=(self.op_rx,),
-            sinks=(lambda t, *_: self.truth.append((t, self.ap.plant.position.copy(), self.runner.mission.state)),),
+        operator = MavlinkOperator(
+            "manual", ChannelMap(), cfg.speed.max_speed, cfg.speed.max_yaw_rate, operator_timeout
+        )
+        state = HoldBudget(
+            PredictedAutopilotState(cfg.vehicle.mass, cfg.vehicle.gravity, pose_timeout), hold_time
+        )
+        self.truth: list[tuple[float, np.ndarray, State]] = []  # (time, true position, state) per step
+        self.runtime = Runtime(
+            sc.trajectory, cfg, self.mav, state, EmptyMap(), operator,
+            params=RuntimeParams(duration=duration, land=True, land_speed=1.0, pose_hold_time=cfg.timestep),
+            observers=(lambda rec: self.truth.append((rec.time, self.ap.plant.position.copy(), rec.state)),),
         )  # fmt: skip
         self.thread = threading.Thread(target=self.ap.run, daemon=True)
 
@@ -129,6 +149,10 @@ class Flight:
             if link is not None:
                 link.close()
 
+    def run(self) -> dict:
+        self.runtime.run()
+        return self.runtime.summary()
+
     def on_teleop(self, delay: float, action) -> None:
         """Run ``action`` ``delay`` s after the first entry into tele-operation."""
         fired = []
@@ -138,14 +162,12 @@ class Flight:
                 fired.append(ev)
                 threading.Timer(delay, action).start()
 
-        self.runner.mission.listeners.append(listener)
+        self.runtime.mission.listeners.append(listener)
 
     def stick(self, until: float) -> None:
         """Full forward stick at 20 Hz for ``until`` s (then silence)."""
 
         def send():
-            import time
-
             t_end = time.monotonic() + until
             while time.monotonic() < t_end:
                 self.op_tx.send(lambda mav: mav.manual_control_encode(1, 600, 0, 500, 0, 0))
@@ -155,42 +177,39 @@ class Flight:
 
 
 def test_operator_stale_holds_on_the_trajectory():
-    with Flight(FailsafeParams(operator_timeout=0.5), duration=3.0) as f:
+    with Flight(duration=3.0, operator_timeout=0.5) as f:
         f.on_teleop(0.0, lambda: f.stick(1.5))
-        summary = f.runner.run()
+        summary = f.run()
     assert summary["final_state"] == "landed"
-    assert summary["counts"]["operator_inputs"] > 10
-    assert any("operator input stale" in e["failsafe"] for e in summary["failsafes"])
-    s = f.runner.series()
-    stale = s["operator_stale"] > 0
-    assert stale[0] is np.False_ or not stale[:20].all()
+    assert f.runtime.operator.inputs > 10
+    s = f.runtime.series()
+    teleop = np.isfinite(s["teleop_time"])
+    stale = (s["operator_stale"] > 0) & teleop
+    assert stale.any() and (~stale & teleop).any()
     assert s["operator_speed"][stale].max() == 0.0  # zero speed once stale
-    assert s["operator_speed"][~stale].max() > 0.3
-    assert abs(s["commanded_speed"][-1]) < 0.1  # braked to a hold
+    assert s["operator_speed"][~stale & teleop].max() > 0.3
+    assert abs(s["commanded_speed"][teleop][-1]) < 0.1  # braked to a hold
 
 
 def test_heartbeat_loss_stops_the_stream():
-    with Flight(FailsafeParams(heartbeat_timeout=1.0), SitlParams(offboard_loss_timeout=0.5)) as f:
+    with Flight(SitlParams(offboard_loss_timeout=0.5), heartbeat_timeout=1.0) as f:
         f.on_teleop(0.5, lambda: setattr(f.ap, "output_off", True))
-        summary = f.runner.run()
+        summary = f.run()
         sent = f.ap.counts["setpoints"]
-        import time
-
         time.sleep(1.0)
         assert f.ap.counts["setpoints"] == sent  # nothing streamed after the loss
         assert f.ap.mode_name == "AUTO.LOITER"  # the autopilot's own offboard-loss action
     assert summary["final_state"] == "link_lost"
-    assert any("heartbeat lost" in e["failsafe"] for e in summary["failsafes"])
 
 
 def test_pose_loss_holds_then_lands():
-    with Flight(FailsafeParams(pose_timeout=0.3, pose_hold_time=0.7), duration=20.0) as f:
+    with Flight(duration=20.0, pose_timeout=0.3, hold_time=0.7) as f:
         f.on_teleop(0.5, lambda: setattr(f.ap, "position_off", True))
-        summary = f.runner.run()
+        summary = f.run()
     states = [e["to"] for e in summary["events"] if e["accepted"]]
     assert states[-3:] == ["pose_hold", "failsafe_land", "landed"]
     assert f.ap.landed and not f.ap.armed
-    assert any("autopilot landing" in e["failsafe"] for e in summary["failsafes"])
+    assert any("AUTO.LAND" in e["event"] for e in f.ap.events)
 
 
 def path_distance(trajectory, points: np.ndarray) -> np.ndarray:
@@ -200,45 +219,58 @@ def path_distance(trajectory, points: np.ndarray) -> np.ndarray:
 
 
 def test_position_gap_in_teleop_resumes_on_the_path():
-    """0.6 s without position telemetry 3 s into tele-operation at full stick: the runner keeps
-    position control on the predicted state (braking on the path), and resumes tele-operation from
-    where the MAV is as soon as the telemetry is back."""
-    with Flight(FailsafeParams(pose_timeout=0.3, pose_hold_time=2.0), duration=7.0) as f:
+    """0.6 s without position telemetry 3 s into tele-operation at full stick: position control goes
+    on, on the predicted state (the controller brakes along the path on it), and tele-operation
+    resumes from where the MAV is as soon as the telemetry is back."""
+    with Flight(duration=7.0, pose_timeout=0.3, hold_time=2.0) as f:
         f.on_teleop(0.0, lambda: f.stick(7.0))
         gap: dict[str, float] = {}
 
         def cut(off: bool) -> None:
-            gap["off" if off else "on"] = f.runner.wall()
+            gap["off" if off else "on"] = f.ap.time
             f.ap.position_off = off
 
         f.on_teleop(3.0, lambda: cut(True))
         f.on_teleop(3.6, lambda: cut(False))
-        summary = f.runner.run()
+        summary = f.run()
     assert summary["final_state"] == "landed"
-    moves = [(e["t"], e["to"]) for e in summary["events"] if e["accepted"]]
-    states = [to for _, to in moves]
-    assert states == ["waiting", "takeoff", "teleop", "pose_hold", "teleop", "landing", "landed"]
-    resumed = next(t for t, to in moves[3:] if to == "teleop")
-    assert resumed - gap["off"] < 1.0 and resumed >= gap["on"]
-    refused = [e for e in summary["events"] if not e["accepted"]]
-    assert len(refused) <= 2 and summary["counts"]["resume_refused"] <= 2  # no flood of refusals
-    flown = np.array([p for _, p, st in f.truth if st in (State.TELEOP, State.POSE_HOLD)])
+    states = [e["to"] for e in summary["events"] if e["accepted"]]
+    assert states == ["waiting", "takeoff", "teleop", "landing", "landed"]  # never a level hover
+    assert not any(not e["accepted"] for e in summary["events"])  # and no flood of refusals
+    s = f.runtime.series()
+    teleop = np.isfinite(s["teleop_time"])
+    t = s["t"]
+    unhealthy = teleop & (s["healthy"] < 0.5)
+    assert (
+        unhealthy.any() and t[unhealthy].min() >= gap["off"] + 0.25 and t[unhealthy].max() <= gap["on"] + 0.1
+    )
+    assert (
+        s["status_code"][unhealthy] == STATUS_CODES[Status.ESTIMATE_LOST_STOP]
+    ).all()  # braking on the path
+    back = teleop & (t > gap["on"] + 0.1)
+    assert (s["healthy"][back] > 0.5).all()
+    low = float(s["commanded_speed"][unhealthy][-1])
+    resumed = (
+        back
+        & (s["commanded_speed"] > low + 0.1)
+        & (s["status_code"] != STATUS_CODES[Status.ESTIMATE_LOST_STOP])
+    )
+    assert resumed.any() and float(t[resumed][0]) - gap["on"] < 1.0  # tele-operating again within 1 s
+    assert np.max(s["commanded_speed"][back]) > 0.3
+    flown = np.array([p for _, p, st in f.truth if st is State.TELEOP])
     assert len(flown) > 400
     assert float(np.max(path_distance(f.trajectory, flown))) < 0.3
-    s = f.runner.series()
-    after = s["t"] > resumed - f.runner._teleop_t0 + 0.5
-    assert np.max(s["operator_speed"][after]) > 0.3 and np.max(s["speed"][after]) > 0.3  # flying on again
 
 
 def test_offboard_switch_from_hover_holds_height():
-    """A pilot hovering at 1.6 m in POSCTL switches to OFFBOARD from the ground station (the runner
+    """A pilot hovering at 1.6 m in POSCTL switches to OFFBOARD from the ground station (the runtime
     learns it from the next heartbeat, up to 1 s later): the standby stream holds the attitude at
     hover thrust, and the take-off starts from there."""
     sc = wall()
     start = sc.trajectory.position[0].copy()
     start[2] = 1.6
-    with Flight(FailsafeParams(), duration=1.0, start=start, request_mode=False, gcs=True) as f:
-        f.ap.armed = True  # armed and hovering under the pilot's position control
+    with Flight(duration=1.0, start=start, request_mode=False, gcs=True) as f:
+        assert f.ap.armed and f.ap.mode_name == "POSCTL"  # spawned flying, as a pilot left it
 
         def switch() -> None:
             f.gcs_tx.send(lambda mav: mav.heartbeat_encode(6, 8, 0, 0, 4))
@@ -247,7 +279,7 @@ def test_offboard_switch_from_hover_holds_height():
             )
 
         threading.Timer(1.5, switch).start()
-        summary = f.runner.run()
+        summary = f.run()
     assert summary["final_state"] == "landed"
     switched = next(e["t"] for e in f.ap.events if "-> OFFBOARD" in e["event"])
     rows = np.array(f.ap.rows)
@@ -262,17 +294,16 @@ def test_mode_request_acknowledged_starts_control_at_once():
     sc = wall()
     start = sc.trajectory.position[0].copy()
     start[2] = 1.6
-    with Flight(FailsafeParams(), duration=0.5, start=start) as f:
-        f.ap.armed = True
+    with Flight(duration=0.5, start=start) as f:
         at_takeoff: dict[str, float] = {}
 
         def listener(ev):
             if ev.accepted and ev.target is State.TAKEOFF:
                 at_takeoff["t"] = f.ap.time
 
-        f.runner.mission.listeners.append(listener)
-        summary = f.runner.run()
-    assert summary["counts"]["mode_from_ack"] == 1
+        f.runtime.mission.listeners.append(listener)
+        f.run()
+    assert f.mav.counts["mode_from_ack"] == 1
     switched = next(e["t"] for e in f.ap.events if "-> OFFBOARD" in e["event"])
     assert at_takeoff["t"] - switched < 0.3
     rows = np.array(f.ap.rows)
