@@ -395,7 +395,7 @@ class Runtime:
         self._status = status
         st = self.mission.state
         if not status.connected:
-            if st in _AIRBORNE or st is State.WAITING:
+            if st in _AIRBORNE or st in (State.WAITING, State.FAILSAFE_LAND):
                 self.mission.request(State.LINK_LOST, now, "vehicle link lost")
             return
         if st is State.TELEOP and self._teleop_over() and not self.params.land:

@@ -226,12 +226,11 @@ def run(args: argparse.Namespace) -> int:
     from hardware.cli import UsageError
     from hardware.commands.sim import load_config
     from hardware.mavlink.connection import Link
-    from hardware.mavlink.dead_reckoning import HoldBudget, PredictedAutopilotState
     from hardware.mavlink.errors import MavlinkError
     from hardware.mavlink.link import LinkParams, MavlinkLink
     from hardware.mavlink.operator import MavlinkOperator
     from hardware.mavlink.signing import SigningConfig, load_key
-    from hardware.runtime import Runtime, RuntimeParams, ScriptOperator
+    from hardware.runtime import AutopilotState, Runtime, RuntimeParams, ScriptOperator
     from hardware.sim import scenarios
     from perception.errors import PerceptionError
 
@@ -286,11 +285,15 @@ def run(args: argparse.Namespace) -> int:
         if args.state == "estimated":
             from perception.estimator import Estimator
 
-            source: Any = Estimator(_start_pose(args.start_pose, trajectory, scenario))
+            state: Any = Estimator(_start_pose(args.start_pose, trajectory, scenario))
         else:
-            source = PredictedAutopilotState(cfg.vehicle.mass, cfg.vehicle.gravity, args.pose_timeout)
-        # an unhealthy state is flown (braking, holding) for --pose-hold-time, then the autopilot lands
-        state = HoldBudget(source, args.pose_hold_time)
+            # predicted through a gap for the hold time; just before it ends there is no state, so a
+            # position still missing hands the landing to the autopilot
+            state = AutopilotState(
+                cfg.vehicle,
+                args.pose_timeout,
+                max(args.pose_timeout, args.pose_timeout + args.pose_hold_time - 0.05),
+            )
     except (PerceptionError, OSError) as exc:
         link.close()
         print(f"mpc-teleop fly: error: {exc}", file=sys.stderr)
@@ -306,7 +309,7 @@ def run(args: argparse.Namespace) -> int:
         field,
         operator,
         sensors=sensors,
-        params=RuntimeParams(duration=duration, land=True, pose_hold_time=cfg.timestep),
+        params=RuntimeParams(duration=duration, land=True, pose_hold_time=args.pose_hold_time),
         sinks=(station.sink,) if station is not None else (),
         listeners=(lambda ev: _announce(ev, link),),
         observers=(link.observe,),

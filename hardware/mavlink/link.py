@@ -125,6 +125,8 @@ class MavlinkLink:
         self._t0 = time.monotonic()
         self._last_hb_sent = -math.inf
         self._heartbeat_seen = -math.inf
+        self._heartbeat_clock = -math.inf  # the autopilot's clock at its last heartbeat
+        self._heard = -math.inf  # wall time of the last message from the autopilot
         self._attitude_wall = -math.inf
         self._new_attitude = False
         self._next_tick = -math.inf
@@ -199,6 +201,7 @@ class MavlinkLink:
             if msg.get_srcComponent() != m.MAV_COMP_ID_AUTOPILOT1 or msg.autopilot == m.MAV_AUTOPILOT_INVALID:
                 return
             self._heartbeat_seen = self.wall()
+            self._heartbeat_clock = self.now()
             self.mode = int(msg.custom_mode)
             self.armed = bool(msg.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
             self.autopilot_type = int(msg.autopilot)
@@ -260,11 +263,12 @@ class MavlinkLink:
 
     def _pump(self, timeout: float) -> None:
         for msg in self.link.poll(timeout):
+            self._heard = self.wall()
             self._handle(self.link, msg)
         for link in self.operator_links:
             for msg in link.poll(0.0):
                 self._handle(link, msg)
-        if self.wall() - self._heartbeat_seen > self.p.heartbeat_timeout and self.autopilot_type >= 0:
+        if self._heartbeat_lost() and self.autopilot_type >= 0:
             if not self.lost:
                 print(
                     f"[{self.now():8.2f}] failsafe: autopilot heartbeat lost: setpoint stream stopped",
@@ -273,6 +277,15 @@ class MavlinkLink:
                 )
             self.lost = True
             self._streaming = False
+
+    def _heartbeat_lost(self) -> bool:
+        """No heartbeat for ``heartbeat_timeout``: of wall time in real time; in lockstep of the
+        autopilot's clock (a loaded machine slows the simulated time, not the link), or no message
+        at all for five times as long of wall time."""
+        timeout = self.p.heartbeat_timeout
+        if not self.p.lockstep:
+            return self.wall() - self._heartbeat_seen > timeout
+        return self.now() - self._heartbeat_clock > timeout or self.wall() - self._heard > 5 * timeout
 
     # -- output --------------------------------------------------------------------------------
     def _heartbeat(self) -> None:

@@ -13,42 +13,18 @@ import pytest
 
 from hardware.mavlink import messages as m
 from hardware.mavlink.connection import Link
-from hardware.mavlink.dead_reckoning import HoldBudget, PredictedAutopilotState
 from hardware.mavlink.errors import ParamError
 from hardware.mavlink.link import LinkParams, MavlinkLink
 from hardware.mavlink.mission import Mission, State
 from hardware.mavlink.operator import MavlinkOperator
 from hardware.mavlink.sitl import SimulatedAutopilot, SitlParams
 from hardware.operator_input import ChannelMap
-from hardware.runtime import Runtime, RuntimeParams
+from hardware.runtime import AutopilotState, Runtime, RuntimeParams
 from hardware.sim.scenarios import wall, warehouse
 from mpc_teleop.field import EmptyField
 from mpc_teleop.laws.base import STATUS_CODES, Status
 from mpc_teleop.params import ControllerConfig
-from perception.messages import AttitudeSample, PoseSample
 from tests.hardware.net import free_port
-
-
-def test_state_timings_by_hand():
-    """Position telemetry: healthy while at most pose_timeout old, then the prediction flagged
-    unhealthy for hold_time, then None; the prediction carries the velocity on at level attitude."""
-    state = HoldBudget(PredictedAutopilotState(1.65, 9.81, timeout=0.3), hold_time=2.0)
-    assert state.state(0.0) is None  # nothing seen yet
-    state.feed(AttitudeSample(10.0, 0.0, 0.0, 0.5))
-    state.feed(PoseSample(10.0, np.array([1.0, 2.0, 3.0]), np.array([1.0, 0.0, 0.0])))
-    s = state.state(10.0)
-    assert s is not None and s.healthy and np.allclose(s.position, [1.0, 2.0, 3.0])
-    s = state.state(10.3)
-    assert s is not None and s.healthy and np.allclose(s.position, [1.3, 2.0, 3.0], atol=1e-9)
-    s = state.state(10.31)
-    assert s is not None and not s.healthy  # unhealthy, still flown: the controller brakes on it
-    assert state.state(12.3) is not None  # 2.0 s of hold budget from 10.31
-    assert state.state(12.32) is None and state.expired
-    state.feed(PoseSample(12.4, np.array([3.0, 2.0, 3.0]), np.zeros(3)))
-    s = state.state(12.4)
-    assert s is not None and s.healthy and np.allclose(s.position, [3.0, 2.0, 3.0])
-    state.feed(PoseSample(11.0, np.array([9.0, 9.0, 9.0]), np.zeros(3)))  # older: never rewinds
-    assert np.allclose(state.state(12.41).position, [3.0, 2.0, 3.0])
 
 
 def test_bad_timeouts_are_refused():
@@ -127,13 +103,11 @@ class Flight:
         operator = MavlinkOperator(
             "manual", ChannelMap(), cfg.speed.max_speed, cfg.speed.max_yaw_rate, operator_timeout
         )
-        state = HoldBudget(
-            PredictedAutopilotState(cfg.vehicle.mass, cfg.vehicle.gravity, pose_timeout), hold_time
-        )
+        state = AutopilotState(cfg.vehicle, pose_timeout, pose_timeout + hold_time - 0.05)  # as fly has it
         self.truth: list[tuple[float, np.ndarray, State]] = []  # (time, true position, state) per step
         self.runtime = Runtime(
             sc.trajectory, cfg, self.mav, state, EmptyMap(), operator,
-            params=RuntimeParams(duration=duration, land=True, land_speed=1.0, pose_hold_time=cfg.timestep),
+            params=RuntimeParams(duration=duration, land=True, land_speed=1.0, pose_hold_time=hold_time),
             observers=(lambda rec: self.truth.append((rec.time, self.ap.plant.position.copy(), rec.state)),),
         )  # fmt: skip
         self.thread = threading.Thread(target=self.ap.run, daemon=True)
@@ -195,6 +169,7 @@ def test_heartbeat_loss_stops_the_stream():
     with Flight(SitlParams(offboard_loss_timeout=0.5), heartbeat_timeout=1.0) as f:
         f.on_teleop(0.5, lambda: setattr(f.ap, "output_off", True))
         summary = f.run()
+        time.sleep(0.3)  # what was already on its way
         sent = f.ap.counts["setpoints"]
         time.sleep(1.0)
         assert f.ap.counts["setpoints"] == sent  # nothing streamed after the loss
@@ -235,7 +210,7 @@ def test_position_gap_in_teleop_resumes_on_the_path():
         summary = f.run()
     assert summary["final_state"] == "landed"
     states = [e["to"] for e in summary["events"] if e["accepted"]]
-    assert states == ["waiting", "takeoff", "teleop", "landing", "landed"]  # never a level hover
+    assert states == ["waiting", "takeoff", "teleop", "pose_hold", "teleop", "landing", "landed"]
     assert not any(not e["accepted"] for e in summary["events"])  # and no flood of refusals
     s = f.runtime.series()
     teleop = np.isfinite(s["teleop_time"])
