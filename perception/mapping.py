@@ -100,52 +100,51 @@ class MapDistanceField(DistanceField):
         if math.isnan(self._stamp) or self._stamp == -math.inf:
             raise MapError(f"a distance field's stamp must be a time or inf, got {stamp!r}")
         self._has_obstacle = bool(np.isfinite(d).any())
+        self._shape = np.asarray(d.shape, dtype=np.intp)
+        self._flat = np.ascontiguousarray(d).reshape(-1)
+        self._strides = np.array([d.shape[1] * d.shape[2], d.shape[2], 1], dtype=np.intp)
 
     @property
     def stamp(self) -> float:
         return self._stamp
 
     def query(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
-        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim < 2:
+            pts = np.atleast_2d(pts)
         n = len(pts)
         dist = np.full(n, np.inf)
         nearest = np.full((n, 3), np.nan)
-        finite = np.all(np.isfinite(pts), axis=1)
+        finite = np.isfinite(pts).all(axis=1)
         dist[~finite] = 0.0  # a non-finite query point is treated as touching an obstacle
         if not self._has_obstacle:
             return dist, nearest
         res = self.resolution
-        shape = np.asarray(self.grid.shape)
+        shape = self._shape
         c = (np.where(finite[:, None], pts, 0.0) - self.origin) / res - 0.5
         inside = finite & np.all((c >= -0.5) & (c <= shape - 0.5), axis=1)
         if not inside.any():
             return dist, nearest
         p = pts[inside]
         c = np.clip(c[inside], 0.0, shape - 1)
-        g = self.grid
-        # trilinear distance between the voxel centres
+        g = self._flat
+        strides = self._strides
+        # trilinear distance between the voxel centres: the 8 corners as flat indices, one gather
         i0 = np.minimum(np.floor(c).astype(np.intp), shape - 1)
-        i1 = np.minimum(i0 + 1, shape - 1)
         f = c - i0
-        D = np.zeros(len(p))
-        for ax, wx in ((i0[:, 0], 1 - f[:, 0]), (i1[:, 0], f[:, 0])):
-            for ay, wy in ((i0[:, 1], 1 - f[:, 1]), (i1[:, 1], f[:, 1])):
-                for az, wz in ((i0[:, 2], 1 - f[:, 2]), (i1[:, 2], f[:, 2])):
-                    D += wx * wy * wz * g[ax, ay, az]
-        # steepest descent at the nearest voxel, one-sided toward the smaller neighbour
+        corners = (i0 @ strides)[:, None] + ((i0 < shape - 1) * strides) @ _CORNERS.T
+        wx, wy, wz = (np.stack([1.0 - f[:, a], f[:, a]], axis=1) for a in range(3))
+        weights = wx[:, _CORNERS[:, 0]] * wy[:, _CORNERS[:, 1]] * wz[:, _CORNERS[:, 2]]
+        D = (weights * g[corners]).sum(axis=1)
+        # steepest descent at the nearest voxel, one-sided toward the smaller neighbour: the six
+        # neighbours in one gather (a neighbour beyond the window's edge is the voxel itself)
         k = np.clip(np.rint(c).astype(np.intp), 0, shape - 1)
-        here = g[k[:, 0], k[:, 1], k[:, 2]].astype(float)
-        descent = np.zeros((len(p), 3))
-        for a in range(3):
-            up = k.copy()
-            dn = k.copy()
-            up[:, a] = np.minimum(k[:, a] + 1, shape[a] - 1)
-            dn[:, a] = np.maximum(k[:, a] - 1, 0)
-            gu = g[up[:, 0], up[:, 1], up[:, 2]].astype(float)
-            gd = g[dn[:, 0], dn[:, 1], dn[:, 2]].astype(float)
-            drop_up = np.where(up[:, a] != k[:, a], here - gu, 0.0)
-            drop_dn = np.where(dn[:, a] != k[:, a], here - gd, 0.0)
-            descent[:, a] = np.where(drop_up >= drop_dn, np.maximum(drop_up, 0.0), -np.maximum(drop_dn, 0.0))
+        kb = k @ strides
+        here = g[kb].astype(float)
+        offsets = np.concatenate([(k < shape - 1) * strides, (k > 0) * -strides], axis=1)
+        drop = np.where(offsets != 0, here[:, None] - g[kb[:, None] + offsets], 0.0)
+        drop_up, drop_dn = drop[:, :3], drop[:, 3:]
+        descent = np.where(drop_up >= drop_dn, np.maximum(drop_up, 0.0), -np.maximum(drop_dn, 0.0))
         norm = np.linalg.norm(descent, axis=1)
         unit = descent / np.maximum(norm, 1e-12)[:, None]
         surface = np.where(np.isfinite(D), np.maximum(D - 0.5 * res, 0.0), np.inf)
@@ -154,6 +153,10 @@ class MapDistanceField(DistanceField):
         dist[inside] = surface
         nearest[inside] = near
         return dist, nearest
+
+
+#: the 8 corners of a voxel cell, (dx, dy, dz) in {0, 1}, in x-major order
+_CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.intp)
 
 
 @dataclass(frozen=True)
