@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,6 +24,7 @@ from mpc_teleop.field import DistanceField
 from mpc_teleop.params import ControllerConfig
 from mpc_teleop.state import AttitudeCommand, VehicleState
 from perception.estimator import Estimator, EstimatorParams
+from perception.pipeline import PerceivedMap, PerceptionParams
 
 from ..links import Floor, PlantLink
 from ..mavlink.mission import Event
@@ -46,9 +47,6 @@ from .scenarios import Scenario, field_region
 from .sensors import SimulatedCamera, SimulatedSensors
 from .world import World
 
-if TYPE_CHECKING:  # the perceived map needs the perception extra (edt): imported when flown
-    from perception.pipeline import PerceivedMap, PerceptionParams
-
 FloatArray = NDArray[np.float64]
 
 __all__ = ["SimOptions", "SimResult", "Simulation", "TruthField", "episodes", "stop_distances"]
@@ -59,16 +57,6 @@ def _aligned(log: dict[str, FloatArray], t: FloatArray) -> dict[str, FloatArray]
     the columns the series has already are left out."""
     idx = np.clip(np.searchsorted(log["t"], t - 1e-9), 0, max(len(log["t"]) - 1, 0))
     return {k: v[idx] for k, v in log.items() if k not in ("t", "covariance_trace", "healthy")}
-
-
-def _perceived_map(region: tuple[Any, Any], params: PerceptionParams | None) -> PerceivedMap:
-    """The map built online (the perception extra, for its EDT, is needed only here)."""
-    from hardware.extras import require
-
-    require("edt", "perception", "the perceived map")
-    from perception.pipeline import PerceivedMap
-
-    return PerceivedMap(region, params)
 
 
 class FieldProvider(Protocol):
@@ -212,7 +200,7 @@ class Simulation:
         region = field_region(tr, world)
         if field_provider is None:
             field_provider = (
-                _perceived_map(region, opts.perception)
+                PerceivedMap(region, opts.perception)
                 if opts.map == "perceived"
                 else TruthField(world, region, opts.map_resolution, opts.map_delay)
             )
@@ -221,8 +209,7 @@ class Simulation:
         self.field_provider = field_provider
         self.state_provider = state_provider
         self.estimator = state_provider if isinstance(state_provider, Estimator) else None
-        # a map source that takes stereo frames (it keeps its frame schedule) is the perceived map
-        self.perceived: PerceivedMap | None = field_provider if hasattr(field_provider, "frames") else None
+        self.perceived = field_provider if isinstance(field_provider, PerceivedMap) else None
         self.sensors = SimulatedSensors(
             self.plant,
             # the autopilot's IMU stream only for an on-board estimator: the autopilot's own pose
