@@ -300,7 +300,11 @@ def run(args: argparse.Namespace) -> int:
         return 2
     from hardware import gui
 
-    station = gui.start(args, trajectory, cfg, name="fly")
+    # the remote's second switch changes the page's view (section IV-C)
+    switch = (
+        (lambda: bool(operator.last is not None and operator.last.gui)) if hasattr(operator, "last") else None
+    )
+    station = gui.start(args, trajectory, cfg, name="fly", gui_switch=switch)
     runtime = Runtime(
         trajectory,
         cfg,

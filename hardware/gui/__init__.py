@@ -108,6 +108,7 @@ def start(
     world: Any = None,
     operator: LiveOperator | None = None,
     announce: bool = True,
+    gui_switch: Any = None,
 ) -> GroundStation | None:
     """Start the ground station if ``--gui`` was given; None otherwise. The caller adds
     ``station.sink`` to its telemetry sinks and calls ``station.stop()`` at the end."""
@@ -123,6 +124,7 @@ def start(
         name=name,
         world=world,
         operator=operator,
+        gui_switch=gui_switch,
     ).start()
     if announce:
         station.announce()

@@ -95,7 +95,8 @@ class GroundStationConfig:
         _check_range("http_timeout", self.http_timeout, 0.5, 600.0)
         _check_range("http_backlog", self.http_backlog, 1, 4096)
         if not isinstance(self.allowed_origins, tuple) or not all(
-            isinstance(o, str) and (o == "*" or o.startswith(("http://", "https://"))) for o in self.allowed_origins
+            isinstance(o, str) and (o == "*" or o.startswith(("http://", "https://")))
+            for o in self.allowed_origins
         ):
             raise GroundStationError(
                 f"allowed_origins = {self.allowed_origins!r}: a tuple of 'http(s)://host[:port]' or '*'"

@@ -245,7 +245,12 @@ def origin_allowed(origin: str | None, host: str | None, page_port: int, allowed
         o_port = o.port or (443 if o.scheme == "https" else 80)
     except ValueError:
         return False
-    return o.scheme in ("http", "https") and bool(o.hostname) and o.hostname == h.hostname and o_port == page_port
+    return (
+        o.scheme in ("http", "https")
+        and bool(o.hostname)
+        and o.hostname == h.hostname
+        and o_port == page_port
+    )
 
 
 def encode(obj: dict[str, Any]) -> str:
@@ -403,7 +408,9 @@ class RosbridgeServer:
     # --- connections -----------------------------------------------------------------------------
     def _admit(self, connection: ServerConnection, request: Any) -> Any:
         headers = getattr(request, "headers", {})
-        if not origin_allowed(headers.get("Origin"), headers.get("Host"), self.page_port, self.config.allowed_origins):
+        if not origin_allowed(
+            headers.get("Origin"), headers.get("Host"), self.page_port, self.config.allowed_origins
+        ):
             self.stats.refused_connections += 1
             return connection.respond(HTTPStatus.FORBIDDEN, "origin not allowed\n")
         if len(self._clients) >= self.config.max_clients:

@@ -38,7 +38,12 @@ def add_sim_arguments(p: argparse.ArgumentParser) -> None:
         help="pace the loop at 100 Hz of wall clock; with --gui the page's controls (or a keyboard or "
         "gamepad on the page) fly the MAV instead of the scripted operator",
     )
-    p.add_argument("--duration", type=arguments.duration, default=None, help="mission length, s (default: the scenario's)")
+    p.add_argument(
+        "--duration",
+        type=arguments.duration,
+        default=None,
+        help="mission length, s (default: the scenario's)",
+    )
     logs.add_arguments(p)
 
 

@@ -6,6 +6,7 @@ import math
 import socket
 import sys
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 from mpc_teleop.controller import Diagnostics
@@ -36,6 +37,8 @@ CONTROL_TYPE = "mpc_teleop/Control"
 GET_CONTROL_SERVICE = "/mpc_teleop/get_control"
 TAKE_CONTROL_SERVICE = "/mpc_teleop/take_control"
 RELEASE_CONTROL_SERVICE = "/mpc_teleop/release_control"
+GUI_SWITCH_TOPIC = "/mpc_teleop/gui_switch"
+GUI_SWITCH_TYPE = "mpc_teleop/GuiSwitch"
 
 
 class ControlArbiter:
@@ -113,6 +116,8 @@ class GroundStation:
         world: the simulator's world, for the top view's obstacles (None: none drawn).
         operator: the live operator fed by the page (interactive simulation); None: the page
             shows telemetry only and refuses operator input.
+        gui_switch: the remote's GUI switch (``fly`` with MANUAL_CONTROL or RC_CHANNELS), read at
+            the telemetry rate; None: no remote.
     """
 
     def __init__(
@@ -124,8 +129,11 @@ class GroundStation:
         name: str = "mission",
         world: Any = None,
         operator: LiveOperator | None = None,
+        gui_switch: Callable[[], bool] | None = None,
     ) -> None:
         self.config = config.with_token()
+        self.gui_switch = gui_switch
+        self._switch_on: bool | None = None
         self.trajectory = trajectory
         self.operator = operator
         self.mission = mission_message(
@@ -134,6 +142,7 @@ class GroundStation:
         self.server = RosbridgeServer(self.config)
         self.server.advertise(TELEMETRY_TOPIC, TELEMETRY_TYPE)
         self.server.advertise(MISSION_TOPIC, MISSION_TYPE, latched=True)
+        self.server.advertise(GUI_SWITCH_TOPIC, GUI_SWITCH_TYPE, latched=True)
         self.control = ControlArbiter(lambda msg: self.server.publish(CONTROL_TOPIC, msg))
         self.server.advertise(CONTROL_TOPIC, CONTROL_TYPE, latched=True)
         self.server.add_service(GET_CONTROL_SERVICE, CONTROL_TYPE, self.control.get, protected=False)
@@ -232,9 +241,24 @@ class GroundStation:
             return
         self._seq += 1
         self.last_message = msg
+        self.publish_gui_switch()
         if msg["position"] is not None:
             self._track.append([round(v, 3) for v in msg["position"]])
         self.server.publish(TELEMETRY_TOPIC, msg)
+
+    def publish_gui_switch(self) -> None:
+        """The remote's second switch (section IV-C: it modifies the behaviour of the GUI), on the
+        latched GUI-switch topic whenever it changes; the page then shows its map view."""
+        if self.gui_switch is None:
+            return
+        try:
+            on = bool(self.gui_switch())
+        except Exception as exc:  # the switch's source must never break the loop
+            self.server.stats.errors.append(f"gui switch: {exc!r}"[:200])
+            return
+        if on != self._switch_on:
+            self._switch_on = on
+            self.server.publish(GUI_SWITCH_TOPIC, {"on": on})
 
     # --- services and handlers (server thread) -----------------------------------------------------
     def _operator_input(self, msg: dict[str, Any], client: ClientInfo) -> None:
@@ -276,6 +300,7 @@ class GroundStation:
             "token_required_for_read": self.config.read_needs_token,
             "deadman_timeout": self.config.deadman_timeout,
             "control_topic": CONTROL_TOPIC,
+            "gui_switch_topic": GUI_SWITCH_TOPIC,
             "get_control_service": GET_CONTROL_SERVICE,
             "take_control_service": TAKE_CONTROL_SERVICE,
             "release_control_service": RELEASE_CONTROL_SERVICE,

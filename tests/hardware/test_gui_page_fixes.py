@@ -51,18 +51,23 @@ def _flown() -> list[dict[str, Any]]:
 
 
 @contextmanager
-def ground_station(interactive: bool = False) -> Iterator[tuple[GroundStation, threading.Event, dict]]:
-    """A ground station publishing one telemetry message (``current["msg"]``) at 20 Hz."""
+def ground_station(
+    interactive: bool = False, switch: dict | None = None
+) -> Iterator[tuple[GroundStation, threading.Event, dict]]:
+    """A ground station publishing one telemetry message (``current["msg"]``) at 20 Hz, and the
+    remote's GUI switch (``switch["on"]``) when given."""
     sc = _wall()[0]
     op = LiveOperator() if interactive else None
     st = GroundStation(GroundStationConfig(ws_port=0, http_port=0), sc.trajectory, ControllerConfig(), name="wall",
-                       world=sc.world, operator=op).start()  # fmt: skip
+                       world=sc.world, operator=op,
+                       gui_switch=(lambda: switch["on"]) if switch is not None else None).start()  # fmt: skip
     current = {"msg": _flown()[-1]}
     stop = threading.Event()
 
     def run() -> None:
         while not stop.is_set():
             st.server.publish(TELEMETRY_TOPIC, current["msg"])
+            st.publish_gui_switch()
             time.sleep(0.05)
 
     th = threading.Thread(target=run, daemon=True)
@@ -217,6 +222,28 @@ def test_who_has_control_is_on_every_page_and_handed_over_explicitly(browser, vi
         assert st.control.handovers == 1
         for p in (a, b, viewer):
             p.close()
+
+
+@pytest.mark.parametrize("view", VIEWPORTS)
+def test_the_remotes_gui_switch_changes_the_view(browser, view: str) -> None:
+    switch = {"on": False}
+    with ground_station(switch=switch) as (st, _, _):
+        page = _open(browser, st, view)
+        page.wait_for_function("document.getElementById('view-mode').dataset.value === 'areas'", timeout=5000)
+
+        def top(element: str) -> float:
+            box = page.locator(element).bounding_box()
+            assert box is not None
+            return float(box["y"])
+
+        assert top("#area-topview") > top("#area-velocity")  # Fig. 5's four areas first
+        switch["on"] = True
+        page.wait_for_function("document.getElementById('view-mode').dataset.value === 'map'", timeout=5000)
+        assert top("#area-topview") < top("#area-velocity")  # the map view: the top view first
+        assert page.evaluate("document.body.classList.contains('map-view')")
+        switch["on"] = False
+        page.wait_for_function("document.getElementById('view-mode').dataset.value === 'areas'", timeout=5000)
+        page.close()
 
 
 def test_a_bare_roslibjs_client_reads_telemetry_and_calls_services(browser) -> None:

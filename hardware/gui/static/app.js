@@ -410,6 +410,15 @@ function drawControl() {
   setValue("control-note", mine ? "mine" : state.holder === null ? "free" : "other", note);
 }
 
+// The remote's second switch (section IV-C: "modify the behaviour of the GUI"): on, the page shows
+// its map view (the top view first and large, the four areas below it); off, Fig. 5's four areas.
+function onGuiSwitch(msg) {
+  const on = Boolean(msg.on);
+  document.body.classList.toggle("map-view", on);
+  setValue("view-mode", on ? "map" : "areas", on ? "map" : "areas");
+  requestAnimationFrame(drawTopview);
+}
+
 function onControl(msg) {
   state.holder = msg.holder ?? null;
   drawControl();
@@ -511,6 +520,7 @@ function connect(cfg) {
     new ROSLIB.Topic({ ros, name: cfg.mission_topic }).subscribe(onMission);
     new ROSLIB.Topic({ ros, name: cfg.telemetry_topic, throttle_rate: 0, queue_length: 1 }).subscribe(onTelemetry);
     new ROSLIB.Topic({ ros, name: cfg.control_topic }).subscribe(onControl);
+    new ROSLIB.Topic({ ros, name: cfg.gui_switch_topic }).subscribe(onGuiSwitch);
     state.operatorTopic = cfg.interactive
       ? new ROSLIB.Topic({ ros, name: cfg.operator_topic, messageType: "mpc_teleop/OperatorInput" })
       : null;
@@ -518,7 +528,9 @@ function connect(cfg) {
     callService(cfg.track_service, {}).then((v) => { if (v.points.length) state.track = v.points; }).catch(() => {});
   });
   ros.on("close", () => {
-    for (const name of [cfg.mission_topic, cfg.telemetry_topic, cfg.control_topic]) ros.removeAllListeners(name);
+    for (const name of [cfg.mission_topic, cfg.telemetry_topic, cfg.control_topic, cfg.gui_switch_topic]) {
+      ros.removeAllListeners(name);
+    }
     state.operatorTopic = null;
     setLink(state.link === "ok" || state.link === "stale" || state.link === "lost" ? "lost" : "down");
     unlocked(false);
