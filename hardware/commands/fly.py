@@ -123,10 +123,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="send the estimate to the autopilot (default with --state estimated: odometry)",
     )
-    p.add_argument("--out", type=Path, default=None, help="write fly_summary.json and fly_series.csv here")
-    from hardware import gui
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="write fly_summary.json, fly_series.csv and the mission log (mission.mcap) here",
+    )
+    from hardware import gui, logs
 
     gui.add_arguments(p)
+    logs.add_arguments(p)  # --log, --no-log, --foxglove-port: the same MCAP layout as sim
 
 
 def load_trajectory(spec: str) -> tuple[Any, Any]:
@@ -305,6 +311,7 @@ def run(args: argparse.Namespace) -> int:
         (lambda: bool(operator.last is not None and operator.last.gui)) if hasattr(operator, "last") else None
     )
     station = gui.start(args, trajectory, cfg, name="fly", gui_switch=switch)
+    log = _mission_log(args, trajectory, cfg, scenario, duration)
     runtime = Runtime(
         trajectory,
         cfg,
@@ -314,9 +321,9 @@ def run(args: argparse.Namespace) -> int:
         operator,
         sensors=sensors,
         params=RuntimeParams(duration=duration, land=True, pose_hold_time=args.pose_hold_time),
-        sinks=(station.sink,) if station is not None else (),
-        listeners=(lambda ev: _announce(ev, link),),
-        observers=(link.observe,),
+        sinks=tuple(x.sink for x in (station, log) if x is not None),
+        listeners=(lambda ev: _announce(ev, link), *((log.event,) if log is not None else ())),
+        observers=(link.observe, *((log.observe,) if log is not None else ())),
     )
 
     def stop(_sig: int, _frame: object) -> None:
@@ -354,10 +361,41 @@ def run(args: argparse.Namespace) -> int:
         summary["perception"] = field.stats()
     if code == 0 and summary["final_state"] != "landed":
         code = 3
+    if log is not None:
+        log.close(summary, t=runtime.now)
     if args.out is not None:
         write(args.out, summary, runtime.series())
     print(json.dumps({k: summary[k] for k in ("final_state", "teleop_steps", "takeoff_s", "landing_s")}))
     return code
+
+
+def _mission_log(args: argparse.Namespace, trajectory: Any, cfg: Any, scenario: Any, duration: Any) -> Any:
+    """The MCAP mission log (``--log``, else ``OUT/mission.mcap`` with ``--out``; none with
+    ``--no-log``), with the channels of :mod:`hardware.logs`."""
+    from hardware import logs
+
+    path = args.log if args.log is not None else (args.out / "mission.mcap" if args.out is not None else None)
+    if path is None or args.no_log:
+        return None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    mission = {
+        "name": scenario.name if scenario is not None else str(args.trajectory),
+        "kind": "fly",
+        "scenario": scenario.name if scenario is not None else None,
+        "law": cfg.law,
+        "duration": duration,
+        "config": cfg.to_dict(),
+        "options": {
+            k: str(v)
+            for k, v in vars(args).items()
+            if not k.startswith("_") and not callable(v) and k not in ("gui_token", "signing_key")
+        },
+    }
+    given = args.map is None or str(args.map).startswith("scenario:")  # the scenario's world is the map
+    world = scenario.world if scenario is not None and given else None
+    return logs.MissionLog(
+        path, mission=mission, trajectory=trajectory, world=world, foxglove_port=args.foxglove_port
+    )
 
 
 def _announce(ev: Any, link: Any) -> None:

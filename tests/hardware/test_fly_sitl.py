@@ -17,6 +17,7 @@ import time
 import numpy as np
 import pytest
 
+from hardware.logs import read_log
 from hardware.sim import scenarios
 from hardware.sim.runner import SimOptions, Simulation, stop_distances
 from mpc_teleop.params import ControllerConfig
@@ -51,6 +52,12 @@ def test_wall_mission_over_mavlink(tmp_path):
     assert summary["final_state"] == "landed"
     states = [e["to"] for e in summary["events"] if e["accepted"]]
     assert states == ["waiting", "takeoff", "teleop", "landing", "landed"]
+    log = read_log(tmp_path / "fly" / "mission.mcap")  # the same MCAP layout as sim's
+    assert log.mission["kind"] == "fly" and [e["to"] for e in log.events if e["accepted"]] == states
+    assert log.channels["/telemetry"] == summary["teleop_steps"] and {p["state"] for p in log.phases} >= {
+        "takeoff",
+        "landing",
+    }
     truth = json.loads((tmp_path / "sitl" / "sitl_summary.json").read_text())
     cfg = ControllerConfig()
     assert truth["collisions"] == 0
