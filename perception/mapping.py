@@ -121,20 +121,26 @@ class MapDistanceField(DistanceField):
             return dist, nearest
         res = self.resolution
         shape = self._shape
-        c = (np.where(finite[:, None], pts, 0.0) - self.origin) / res - 0.5
-        inside = finite & np.all((c >= -0.5) & (c <= shape - 0.5), axis=1)
-        if not inside.any():
+        all_finite = bool(finite.all())
+        c = ((pts if all_finite else np.where(finite[:, None], pts, 0.0)) - self.origin) / res - 0.5
+        inside = ((c >= -0.5) & (c <= shape - 0.5)).all(axis=1)
+        if not all_finite:
+            inside &= finite
+        everywhere = bool(inside.all())
+        if not (everywhere or inside.any()):
             return dist, nearest
-        p = pts[inside]
-        c = np.clip(c[inside], 0.0, shape - 1)
+        p = pts if everywhere else pts[inside]
+        c = c if everywhere else c[inside]
+        np.maximum(c, 0.0, out=c)
+        np.minimum(c, shape - 1, out=c)
         g = self._flat
         strides = self._strides
         # trilinear distance between the voxel centres: the 8 corners as flat indices, one gather
         i0 = np.minimum(np.floor(c).astype(np.intp), shape - 1)
         f = c - i0
         corners = (i0 @ strides)[:, None] + ((i0 < shape - 1) * strides) @ _CORNERS.T
-        wx, wy, wz = (np.stack([1.0 - f[:, a], f[:, a]], axis=1) for a in range(3))
-        weights = wx[:, _CORNERS[:, 0]] * wy[:, _CORNERS[:, 1]] * wz[:, _CORNERS[:, 2]]
+        # weight of corner (dx, dy, dz): the product over the axes of f (d = 1) or 1 - f (d = 0)
+        weights = np.where(_CORNER_BITS, f[:, None, :], 1.0 - f[:, None, :]).prod(axis=2)
         D = (weights * g[corners]).sum(axis=1)
         # steepest descent at the nearest voxel, one-sided toward the smaller neighbour: the six
         # neighbours in one gather (a neighbour beyond the window's edge is the voxel itself)
@@ -150,6 +156,8 @@ class MapDistanceField(DistanceField):
         surface = np.where(np.isfinite(D), np.maximum(D - 0.5 * res, 0.0), np.inf)
         near = np.where((norm > 1e-9)[:, None], p + unit * surface[:, None], p)
         near = np.where(np.isfinite(surface)[:, None], near, np.nan)
+        if everywhere:
+            return surface, near
         dist[inside] = surface
         nearest[inside] = near
         return dist, nearest
@@ -157,6 +165,7 @@ class MapDistanceField(DistanceField):
 
 #: the 8 corners of a voxel cell, (dx, dy, dz) in {0, 1}, in x-major order
 _CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.intp)
+_CORNER_BITS = _CORNERS[None, :, :] == 1
 
 
 @dataclass(frozen=True)
