@@ -62,6 +62,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ardupilot-rates", action="store_true", help="ArduPilot type_mask 0 instead of 7")
     p.add_argument("--request-mode", action="store_true", help="switch mode and arm from here (bench, SITL)")
     p.add_argument(
+        "--connect-timeout",
+        type=number(0.0, 600.0, lo_open=True, unit=" s"),
+        default=10.0,
+        help="wait for the autopilot's heartbeat, s (default 10)",
+    )
+    p.add_argument(
         "--mode-timeout",
         type=number(0.0, 600.0, lo_open=True, unit=" s"),
         default=10.0,
@@ -267,6 +273,7 @@ def run(args: argparse.Namespace) -> int:
             hover_thrust=args.hover_thrust,
             request_mode=args.request_mode,
             mode_timeout=args.mode_timeout,
+            connect_timeout=args.connect_timeout,
             heartbeat_timeout=args.heartbeat_timeout,
             lockstep=args.lockstep,
             ardupilot_rates=args.ardupilot_rates,

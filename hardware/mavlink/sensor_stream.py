@@ -121,7 +121,9 @@ class SensorStream:
             self.counts["imu"] += 1
         if self.camera is not None and self.frames is not None:
             dark = any(a <= time < b for a, b in self.camera_outages)
-            frame = None if dark else self.camera.poll(plant, time)
+            # nobody to see them: no frames rendered (a render costs more than a plant step)
+            unseen = getattr(self.frames, "clients", 1) == 0
+            frame = None if dark or unseen else self.camera.poll(plant, time)
             if frame is not None:
                 self.frames.send_frame(frame.left, frame.right, time, self.frame_index)
                 self.frame_index += 1

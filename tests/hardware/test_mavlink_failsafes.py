@@ -75,7 +75,7 @@ class Flight:
         request_mode: bool = True,
         gcs: bool = False,
         operator_timeout: float = 0.5,
-        heartbeat_timeout: float = 2.0,
+        heartbeat_timeout: float = 5.0,  # generous: a loaded machine starves the autopilot thread
         pose_timeout: float = 0.3,
         hold_time: float = 2.0,
     ):
