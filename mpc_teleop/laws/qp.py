@@ -44,13 +44,14 @@ constant and the per-cycle bounds, and names every row.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from ..errors import ConfigError
+from ..params import check_range
 
 FloatArray = NDArray[np.float64]
 
@@ -85,23 +86,8 @@ class QpWeights:
     discount_time: float = 0.3
 
     def __post_init__(self) -> None:
-        for name in (
-            "speed",
-            "acceleration",
-            "jerk",
-            "slack_position",
-            "slack_speed",
-            "slack_quadratic",
-            "discount_time",
-        ):
-            value = getattr(self, name)
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, int | float)
-                or not math.isfinite(value)
-                or value <= 0
-            ):
-                raise ConfigError(f"QpWeights.{name} = {value!r}: must be a positive finite number")
+        for f in fields(self):
+            check_range(self, f.name, 0.0, math.inf, lo_open=True, convert=False)
 
 
 @dataclass(frozen=True)
