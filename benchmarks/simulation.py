@@ -211,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         "min_obstacle_distance_m",
     )
     mission_table = markdown_table(missions, mission_cols)
-    command = "python -m benchmarks.simulation --out runs/benchmarks" + (" --quick" if args.quick else "")
+    command = " ".join(["python -m benchmarks.simulation", *(sys.argv[1:] if argv is None else argv)])
     text = (
         f"Stereo pair render time (wall clock, warehouse, poses along the wall and aisles):\n\n{render_table}\n\n"
         f"Missions:\n\n{mission_table}\n\n`{command}`"
