@@ -262,7 +262,8 @@ class StereoOdometry:
             return VoResult(stamp, "keyframe", None, n, n, "", time.perf_counter() - t0)
         kf_pose = self._kf_pose
         prev_img = self._prev
-        assert prev_img is not None  # set with every keyframe, cleared with it
+        if prev_img is None:  # set with every keyframe and cleared with it; never raise in the loop
+            return self._lose(stamp, 0, 0, "no previous image", t0)
 
         # track the keyframe's corners from the previous image, forward-backward checked
         prev_pts = self._prev_pts

@@ -21,20 +21,17 @@ from __future__ import annotations
 import math
 import zlib
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from mpc_teleop.state import rotation
+from perception.stereo import StereoCalibration
 
 from .world import Box, Cylinder, World
-
-if TYPE_CHECKING:
-    from perception.stereo import StereoCalibration
 
 FloatArray = NDArray[np.float64]
 
@@ -104,8 +101,6 @@ class StereoRig:
 
     def scaled(self, factor: float) -> StereoRig:
         """The same rig with images ``factor`` times smaller per side (same field of view)."""
-        from dataclasses import replace
-
         return replace(self, width=int(round(self.width / factor)), height=int(round(self.height / factor)))
 
 
@@ -681,8 +676,6 @@ class StereoCamera:
 
     def calibration(self) -> StereoCalibration:
         """The rig's calibration as the stereo chain reads it."""
-        from perception.stereo import StereoCalibration
-
         K = self.rig.K
         return StereoCalibration(
             K1=K,
