@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from hardware import arguments, logs
 from mpc_teleop.params import ControllerConfig
 
 from ..extras import available, require
@@ -29,8 +30,6 @@ from .live import LiveOperator, RealtimePacer
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
     """``--gui`` and its options, ``--realtime``, ``--duration``, ``--log``, ``--no-log``,
     ``--foxglove-port``."""
-    from hardware import arguments, logs
-
     add_gui_arguments(p)
     p.add_argument(
         "--realtime",
@@ -67,8 +66,6 @@ class SimSession:
     """
 
     def __init__(self, args: argparse.Namespace, scenario: Any, config: ControllerConfig, out: Path) -> None:
-        from hardware import logs
-
         if args.duration is not None:
             if not args.duration > 0:
                 raise GroundStationError(f"--duration must be positive, got {args.duration}")
