@@ -299,6 +299,7 @@ def run(args: argparse.Namespace) -> int:
             from perception.estimator import Estimator
 
             state: Any = Estimator(_start_pose(args.start_pose, trajectory, scenario))
+            link.position_covariance = lambda: state.position_covariance
         else:
             # predicted through a gap for the hold time; just before it ends there is no state, so a
             # position still missing hands the landing to the autopilot

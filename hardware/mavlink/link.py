@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -134,6 +135,8 @@ class MavlinkLink:
         self._arm_request: bool | None = None
         self._streaming = True
         self.lost = False
+        #: the estimate's position covariance now (3x3, m^2), for ODOMETRY; None: a third of the trace
+        self.position_covariance: Callable[[], Any] | None = None
 
     # -- clock ---------------------------------------------------------------------------------
     def wall(self) -> float:
@@ -444,7 +447,10 @@ class MavlinkLink:
         state = getattr(record, "vehicle", None)
         if self.p.vision_output == "none" or state is None or not self._streaming:
             return
-        odo = vision.odometry(state, getattr(record, "position_variance", None))
+        variance = None
+        if self.position_covariance is not None:  # the estimator's per-axis variances, world frame
+            variance = [float(x) for x in self.position_covariance().diagonal()]
+        odo = vision.odometry(state, variance)
         if self.p.vision_output == "odometry":
             self.link.send(lambda mav: vision.encode_odometry(mav, odo))
         else:
