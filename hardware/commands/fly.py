@@ -124,6 +124,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "floor under the trajectory start)",
     )
     p.add_argument(
+        "--vo-rate",
+        type=number(0.0, 100.0, lo_open=True, unit=" Hz"),
+        default=None,
+        help="frames per second the visual odometry takes, Hz (default: the estimator's, 15)",
+    )
+    p.add_argument(
         "--vision-output",
         choices=("none", "odometry", "vision_position_estimate"),
         default=None,
@@ -296,9 +302,12 @@ def run(args: argparse.Namespace) -> int:
             camera = open_camera(args.camera, args.calibration, link.autopilot_time, lockstep=args.lockstep)
             sensors.append(camera)
         if args.state == "estimated":
-            from perception.estimator import Estimator
+            from perception.estimator import Estimator, EstimatorParams
 
-            state: Any = Estimator(_start_pose(args.start_pose, trajectory, scenario))
+            est_params = (
+                EstimatorParams() if args.vo_rate is None else EstimatorParams(camera_rate_hz=args.vo_rate)
+            )
+            state: Any = Estimator(_start_pose(args.start_pose, trajectory, scenario), est_params)
             link.position_covariance = lambda: state.position_covariance
         else:
             # predicted through a gap for the hold time; just before it ends there is no state, so a
