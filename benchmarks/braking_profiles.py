@@ -4,7 +4,8 @@ Each case flies a straight trajectory at 1.5 m height that runs through a wall: 
 at a constant speed ``v0`` (0.25 m/s up to v_max) until the MAV has rested ``--hold`` seconds in
 front of the wall, then reverses at ``v0`` (the release). Cases vary ``v0`` and the activation
 distance d_act; every speed law flies every case (the analytic law of eqs. (15)-(16), the same law
-with eq. (16) as printed, and the MPC with each installed QP solver once it exists). The wall is
+with eq. (16) as printed, the MPC with each installed QP solver, and the MPC with the early-braking
+zone of d_act, ``mpc/d_act``). The wall is
 in the map from the start, and the supervisor's hard stop for obstacles found late is switched off,
 so the profiles are the laws' own (the printed eq. (16) arrives at d_des fast enough to set it off).
 
@@ -491,6 +492,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         variants = [
             (label, c) for label, c in variants if not label.startswith("mpc/") or label[4:] in args.solvers
         ]
+    mpc = next((c for lab, c in variants if c.law == "mpc"), None)
+    if mpc is not None:  # the MPC with the paper's early-braking zone (MpcParams.early_braking)
+        variants.append(("mpc/d_act", mpc.replace(mpc={**mpc.mpc, "early_braking": True})))
     max_jerk = args.max_jerk if args.max_jerk is not None else default_max_jerk()
     jobs = [(d, v, lab, cfg) for d in activations for v in speeds for lab, cfg in variants]
     results: list[dict[str, Any]] = []

@@ -12,9 +12,11 @@ seed alone, with any speed law (:func:`fly`). Each case draws:
   small yaw rates) or ``reverse`` (full speed, reversing for 1-3 s each time the avoidance brakes);
 * conditions: ``nominal`` (a third of the cases: no noise, no wind, no latency, the whole map known
   from the start) or ``disturbed`` (each of these drawn with probability 1/2: estimate noise up to
-  0.03 m and 0.05 m/s, wind up to 1.5 m/s with gusts up to 0.5 m/s, command latency up to 50 ms,
-  and a map that only shows an obstacle once the MAV came within a sensor range of 4-8 m of it,
-  plus a map update delay up to 0.3 s).
+  0.03 m and 0.05 m/s, steady wind up to 3 m/s with gusts up to 0.5 m/s, command latency 10-50 ms,
+  a map that only shows an obstacle once the MAV came within a sensor range of 4-8 m of it, plus a
+  map update delay up to 0.3 s; a thrust calibration error of +-10 %, a mass error of +-10 %; and,
+  when the map is revealed by range, unknown space: only what lay within a sensor range of 2-5 m of
+  where the MAV has been is observed, and obstacles appear that late too).
 
 Missions last 10-20 s simulated; the distance field covers the trajectory's box plus 3 m at 0.1 m.
 """
@@ -28,6 +30,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from mpc_teleop.field import DistanceField
 
 FloatArray = NDArray[np.float64]
 
@@ -82,6 +86,9 @@ class CaseSpec:
     command_latency: float = 0.0  # s
     map_delay: float = 0.0  # s
     sensor_range: float = math.inf  # m
+    thrust_gain: float = 1.0  # thrust produced per thrust commanded
+    mass: float = 1.68  # true mass, kg (the controller assumes 1.65)
+    unknown_space: bool = False  # the map observes only what lay within sensor_range
     duration: float = 15.0  # s
     extras: dict[str, Any] = field(default_factory=dict)
 
@@ -98,6 +105,9 @@ class CaseSpec:
             "command_latency_s": self.command_latency,
             "map_delay_s": self.map_delay,
             "sensor_range_m": self.sensor_range if math.isfinite(self.sensor_range) else None,
+            "thrust_gain": self.thrust_gain,
+            "mass_kg": self.mass,
+            "unknown_space": self.unknown_space,
             "duration_s": self.duration,
         }
 
@@ -224,7 +234,7 @@ def make_case(seed: int, desired: float = 1.2, activation: float = 3.0, safety: 
     values: dict[str, Any] = {
         "noise": (float(rng.uniform(0.0, 0.03)), float(rng.uniform(0.0, 0.05))),
         "wind": (
-            float(rng.uniform(0.0, 1.5)),
+            float(rng.uniform(0.0, 3.0)),
             float(rng.uniform(-math.pi, math.pi)),
             float(rng.uniform(0, 0.5)),
         ),
@@ -242,6 +252,20 @@ def make_case(seed: int, desired: float = 1.2, activation: float = 3.0, safety: 
             knobs["command_latency"] = values["latency"]
         if draws[3] < 0.5:
             knobs["sensor_range"], knobs["map_delay"] = values["map"]
+    # drawn after everything above, so that the cases kept from earlier campaigns keep their knobs
+    more = rng.random(3)
+    gain, mass, seen = (
+        float(rng.uniform(0.9, 1.1)),
+        float(1.65 * rng.uniform(0.9, 1.1)),
+        float(rng.uniform(2.0, 5.0)),
+    )
+    if not nominal:
+        if more[0] < 0.5:
+            knobs["thrust_gain"] = gain
+        if more[1] < 0.5:
+            knobs["mass"] = mass
+        if more[2] < 0.5 and "sensor_range" in knobs:
+            knobs["unknown_space"], knobs["sensor_range"] = True, seen
     duration = float(np.clip(length / 0.9 + 4.0, 10.0, 20.0))
     return CaseSpec(
         seed=seed,
@@ -304,6 +328,7 @@ class RevealingField:
         sensor_range: float,
         delay: float,
         masks: list[Any] | None = None,
+        unknown_space: bool = False,
     ) -> None:
         from hardware.sim.world import World
 
@@ -322,6 +347,8 @@ class RevealingField:
         self.mapped: tuple[bool, ...] | None = None
         self.field: Any = None
         self.rebuilds = 0
+        self.unknown_space = unknown_space and math.isfinite(sensor_range)
+        self.visited: list[FloatArray] = []  # MAV positions, every 0.25 m, for the observed space
 
     def _build(self, mapped: tuple[bool, ...]) -> Any:
         from perception.distance_field import GridDistanceField
@@ -346,7 +373,34 @@ class RevealingField:
             self.field = self._build(mapped)
             self.mapped = mapped
         self.field.stamp = t - self.delay
-        return self.field
+        if not self.unknown_space:
+            return self.field
+        p = np.asarray(plant.position, dtype=float)
+        if not self.visited or float(np.linalg.norm(p - self.visited[-1])) >= 0.25:
+            self.visited.append(p.copy())
+        return SensedField(self.field, np.array(self.visited), self.sensor_range)
+
+
+class SensedField(DistanceField):
+    """A distance field that has observed only the space within ``sensor_range`` of the positions
+    ``visited`` (a range sensor looking all round): the rest is unknown space."""
+
+    def __init__(self, inner: Any, visited: FloatArray, sensor_range: float) -> None:
+        self.inner = inner
+        self.visited = visited
+        self.sensor_range = sensor_range
+
+    @property
+    def stamp(self) -> float:
+        return float(self.inner.stamp)
+
+    def query(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return self.inner.query(points)
+
+    def observed(self, points: FloatArray) -> NDArray[np.bool_]:
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        d2 = np.min(np.sum((pts[:, None, :] - self.visited[None, :, :]) ** 2, axis=2), axis=1)
+        return np.asarray(d2 <= self.sensor_range**2)
 
 
 def build(spec: CaseSpec) -> tuple[Any, Any, Any]:
@@ -416,13 +470,21 @@ def fly(
     prep = prepared or prepare(spec)
     scenario = prep.scenario
     fields = RevealingField(
-        prep.world, prep.region, RESOLUTION, spec.sensor_range, spec.map_delay, masks=prep.masks
+        prep.world,
+        prep.region,
+        RESOLUTION,
+        spec.sensor_range,
+        spec.map_delay,
+        masks=prep.masks,
+        unknown_space=spec.unknown_space,
     )
     plant = PlantParams(
         position_noise=spec.position_noise,
         velocity_noise=spec.velocity_noise,
         wind_mean=spec.wind_mean,
         gust_std=spec.gust_std,
+        thrust_gain=spec.thrust_gain,
+        mass=spec.mass,
     )
     options = SimOptions(
         seed=spec.seed,

@@ -6,11 +6,14 @@ One step, in order:
 2. filter the speed, eq. (2), and take the direction s = sign(v_f);
 3. scan the path ahead in direction s for the closest obstacle, eq. (14);
 4. the speed law (analytic eqs. 15-16, or the MPC) filters v_f; on top of it the supervisor
-   applies the emergency stop under d_safe, a hard stop when an obstacle is found so late that the
-   MAV cannot brake at a_stop before d_des (it appeared in the map late, e.g. outside the cameras'
-   view), and a braking stop when the map is stale or the state estimate unhealthy;
-5. time multiplier and reference, eqs. (3)-(6), stabilisation below the speed threshold;
-6. PD + feedforward, eq. (9), turned into thrust, roll and pitch;
+   (:mod:`mpc_teleop.supervisor`, a state machine) decides the step's status: the law's own, the
+   emergency under d_safe, a hard stop when an obstacle that just entered the map is too close to
+   brake at a_stop before d_des, or a braking stop when the map is stale, the state estimate
+   unhealthy or the law failed;
+5. time multiplier and reference, eqs. (3)-(6), stabilisation below the speed threshold; when
+   holding or in an emergency the reference is a path point out of d_des, behind the obstacle;
+6. PD + feedforward, eq. (9), with the estimated external force fed forward
+   (:class:`~mpc_teleop.guidance.DisturbanceObserver`), turned into thrust, roll and pitch;
 7. yaw, eqs. (10)-(13);
 8. advance the progress index for step k+1.
 
@@ -28,15 +31,22 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .field import DistanceField
-from .guidance import acceleration_to_attitude, pd_feedforward
+from .guidance import (
+    DisturbanceObserver,
+    acceleration_to_attitude,
+    hover_disturbance,
+    is_saturated,
+    pd_feedforward,
+)
 from .laws import SpeedLaw, make_law
 from .laws.base import FallbackKind, LawInput, Reason, SpeedDecision, Status
-from .obstacles import PathScan, PathScanner
+from .obstacles import PathScan, PathScanner, ellipsoid_norm_sq
 from .operator import OperatorInput, YawMode, sanitize
 from .params import ControllerConfig
 from .progress import advance, direction, filter_speed, path_tangent, reference, time_multiplier
 from .state import AttitudeCommand, VehicleState
 from .step_inputs import InputScreen, hover_command
+from .supervisor import LAW_STATES, Observation, ObstacleMemory, Supervisor
 from .trajectory import Trajectory, check_flyable
 from .yaw import YawController
 
@@ -78,6 +88,9 @@ class Diagnostics:
     input_clamped: bool
     input_rejected: bool
     map_age: float  # s
+    reaction_delay: float  # map age + estimate delay + command latency, added to d_stop, s
+    obstacle_age: float  # how long the obstacle ahead has been in the map, s (inf without one)
+    disturbance: FloatArray  # estimated external acceleration fed forward in eq. (9), m/s^2
     solve_time: float  # s spent in an optimiser this step
     step_time: float  # s spent in this step
 
@@ -99,6 +112,11 @@ class Controller:
         initial_state: the MAV's state when tele-operation begins; its yaw is psi_des(0) of the
             absolute yaw mode (section II-C). Without it, the state of the first step is taken, so
             the first command never turns the MAV towards a yaw it never had.
+
+    Attributes:
+        supervisor: the state machine deciding each step's status (its ``events`` are the record).
+        command_latency: controller-to-vehicle latency, s; a runner that measures it sets it with
+            :meth:`set_command_latency` (default ``AvoidanceParams.command_latency``).
     """
 
     def __init__(
@@ -116,6 +134,12 @@ class Controller:
         self.scanner = PathScanner(trajectory, self.config.avoidance, self.config.speed.max_speed)
         self.yaw = YawController(self.config.yaw, self.config.timestep)
         self.inputs = InputScreen(self.config.timestep)
+        self.supervisor = Supervisor(self.config.avoidance)
+        self.memory = ObstacleMemory()
+        self.disturbance = DisturbanceObserver(
+            self.config.guidance, self.config.vehicle.drag, self.config.timestep
+        )
+        self.set_command_latency(self.config.avoidance.command_latency)
         self.reset(initial_state)
 
     def reset(self, state: VehicleState | None = None, index: float = 0.0) -> None:
@@ -125,14 +149,27 @@ class Controller:
         self.speed = 0.0
         self.direction = 1
         self._mu = 0.0
-        self._hold: FloatArray | None = None
-        self._late_stop = False
-        self._late_stop_until = -math.inf
+        self._hold_index: float | None = None
+        self._hold_point: FloatArray | None = None
         self.law.reset()
+        self.supervisor.reset()
+        self.memory.reset()
+        self.disturbance.reset()
         self.inputs.reset(state)
         start = self.inputs.last_state  # None unless ``state`` passed the input checks
-        self._started = start is not None
-        self.yaw.reset(start.yaw if start is not None else 0.0, YawMode.ABSOLUTE)
+        self._started = False
+        if start is not None:
+            self._start(start)
+
+    def _start(self, state: VehicleState) -> None:
+        """Tele-operation begins from ``state``: psi_des(0) = psi_c(0) (section II-C), and the
+        external force is what the hovering MAV's attitude holds against."""
+        self._started = True
+        self.yaw.reset(state.yaw, YawMode.ABSOLUTE)
+        v = self.config.vehicle
+        self.disturbance.reset(
+            hover_disturbance(state.roll, state.pitch, state.yaw, state.velocity, v.gravity, v.drag)
+        )
 
     def set_law(self, law: SpeedLaw) -> None:
         """Switch law mid-flight. Bumpless: the speed being flown carries over as the new law's
@@ -140,30 +177,18 @@ class Controller:
         law.reset()
         self.law = law
 
+    def set_command_latency(self, latency: float) -> None:
+        """The measured controller-to-vehicle latency, s: it lengthens the stopping distance and
+        pairs the disturbance observer's commands with the velocities they caused."""
+        self.command_latency = float(min(max(latency, 0.0), 1.0)) if math.isfinite(latency) else 0.0
+        self.disturbance.set_latency(self.command_latency)
+
     # ------------------------------------------------------------------------------------------
     def reanchor(self, position: FloatArray) -> float:
         """Move the progress index to the trajectory point closest to ``position`` (within 2 m of
         path around the current index), e.g. after a hold away from the reference; returns it."""
         self.index = self._project(np.asarray(position, dtype=float), self.index)
         return self.index
-
-    def _late_stopping(self, scan: PathScan, path_speed: float, mav_speed: float, now: float) -> bool:
-        """Whether this step is (still) a hard stop: it starts when an obstacle is found ahead while
-        the MAV moves towards it faster than ``late_stop_speed`` and could not stop at a_stop before
-        d_des (v^2 > 2 a_stop (d_mav_obs - d_des)); it lasts until the MAV is nearly at rest, and no
-        longer than the stop should take (v / a_hard + 0.3 s: in gusts the speed may not settle)."""
-        av = self.config.avoidance
-        if self._late_stop:
-            self._late_stop = mav_speed > _LATE_STOP_REST and now <= self._late_stop_until
-            return self._late_stop
-        if not scan.found or path_speed <= av.late_stop_speed:
-            return False
-        room = max(scan.mav_distance - av.desired_distance, 0.0)
-        if path_speed**2 <= 2.0 * av.braking_acceleration * room:
-            return False
-        self._late_stop = True
-        self._late_stop_until = now + path_speed / av.hard_braking_acceleration + _LATE_STOP_SLACK
-        return True
 
     def _project(self, position: FloatArray, around: float) -> float:
         """Fractional index of the trajectory point closest to ``position`` within +-2 m of path."""
@@ -173,6 +198,27 @@ class Controller:
         idx = tr.index_at_arc_length(s)
         pts = np.array([tr.sample(i)[0] for i in idx])
         return float(idx[int(np.argmin(np.linalg.norm(pts - position, axis=1)))])
+
+    def _retreat(self, index: float, s: int, field: DistanceField, obstacle: FloatArray) -> float:
+        """The path point at or behind ``index`` (direction -s) where eq. (14) stops holding: the
+        hold point out of d_des, away from the obstacle. The search goes back at most d_des + the
+        lookahead margin of path, and stops where going further back would come nearer the
+        obstacle point ``obstacle`` again (a path that bends round it); it then keeps the best point
+        reached."""
+        av = self.config.avoidance
+        _, idx, pos = self.scanner.points_ahead(index, -s, length=av.desired_distance + av.lookahead_margin)
+        try:
+            _, nearest = field.query(pos)
+        except Exception:  # an unreadable map: stay where the reference is
+            return index
+        m = ellipsoid_norm_sq(nearest - pos, av.desired_distance, av.vertical_ratio)
+        if np.all(np.isfinite(obstacle)):
+            away = ellipsoid_norm_sq(obstacle[None, :] - pos, av.desired_distance, av.vertical_ratio)
+            closer = np.flatnonzero(np.diff(away) < -1e-9)
+            if closer.size:  # beyond this point the path turns back towards the obstacle
+                idx, m = idx[: closer[0] + 1], m[: closer[0] + 1]
+        outside = np.flatnonzero(m > 1.0)
+        return float(idx[outside[0]] if outside.size else idx[int(np.argmax(m))])
 
     def step(
         self,
@@ -190,9 +236,7 @@ class Controller:
         screened = self.inputs.screen(state, operator, field, now)
         state, operator, field, now = screened.state, screened.operator, screened.field, screened.now
         if not self._started and screened.state_fault is None:
-            # psi_des(0) = psi_c(0) when tele-operation begins (section II-C)
-            self.yaw.reset(state.yaw, YawMode.ABSOLUTE)
-            self._started = True
+            self._start(state)
         clean = sanitize(operator, sp.max_speed, sp.max_yaw_rate)
         op = clean.value
         position = np.asarray(state.position, dtype=float)
@@ -206,6 +250,9 @@ class Controller:
             scan = self.scanner.scan(index, s, field, position)
         except Exception as exc:  # a broken map must not break the loop: treat as no map
             scan = _blind_scan(s, index, repr(exc))
+        map_age = screened.map_age
+        estimate_delay = float(now - state.time) if math.isfinite(state.time) else 0.0
+        delay = min(max(map_age, 0.0) + max(estimate_delay, 0.0) + self.command_latency, av.max_map_age)
         ref_now = self.trajectory.sample(index)
         tangent = path_tangent(ref_now[1])
         lag = float(s * tangent @ (ref_now[0] - position))
@@ -221,95 +268,104 @@ class Controller:
             previous_speed=self.speed,
             mav_position=position,
             tracking_lag=lag,
+            reaction_delay=delay,
         )
+        law_error = ""
         try:
             decision = self.law.step(law_in)
             if not math.isfinite(decision.speed):
                 raise FloatingPointError("law returned a non-finite speed")
-        except Exception as exc:  # the step never raises: stop as the analytic law would
+        except Exception as exc:  # the step never raises: the supervisor stops as the analytic law would
+            law_error = repr(exc)
             decision = _brake_to_rest(
-                self.speed, av.braking_acceleration, ts, Status.LAW_FAILED_STOP, Reason.LAW_ERROR, repr(exc)
+                self.speed, av.braking_acceleration, ts, Status.LAW_FAILED_STOP, Reason.LAW_ERROR, law_error
             )
 
-        map_age = screened.map_age
-        emergency = bool(scan.found and scan.mav_distance < av.safety_distance)
-        late = not emergency and self._late_stopping(scan, path_speed, vc, now)
-        if late or emergency:
-            detail = (
-                f"obstacle found {scan.mav_distance:.2f} m ahead at {path_speed:.2f} m/s, inside the braking "
-                f"distance: hard stop at {av.hard_braking_acceleration} m/s^2"
-                if late
-                else f"obstacle {scan.mav_distance:.2f} m ahead, under d_safe {av.safety_distance} m"
+        # the supervisor's state machine: one status and one reason
+        self.memory.observe(scan.collision_points, now)
+        obstacle_age = self.memory.age(scan.obstacle, now) if scan.found else math.inf
+        verdict = self.supervisor.step(
+            Observation(
+                time=now,
+                law_status=decision.status if not law_error else Status.FREE,
+                law_reason=decision.reason,
+                law_detail=decision.detail,
+                law_failed=bool(law_error),
+                law_error=law_error,
+                healthy=bool(state.healthy),
+                estimate_fault=screened.state_fault or "",
+                map_age=map_age,
+                map_fault=screened.map_fault or "",
+                map_readable=not scan.status_blind,
+                map_error=scan.reason_blind,
+                obstacle_ahead=scan.found,
+                mav_distance=scan.mav_distance,
+                obstacle_age=obstacle_age,
+                path_speed=path_speed,
+                mav_speed=vc,
             )
-            decision = dataclasses.replace(
-                decision,
-                speed=0.0,
-                acceleration=None,
-                avoidance_active=True,
-                status=Status.LATE_OBSTACLE_STOP if late else Status.EMERGENCY,
-                reason=Reason.LATE_OBSTACLE if late else Reason.WITHIN_SAFETY,
-                detail=detail,
+        )
+        status = verdict.status
+        if status in _BRAKE_TO_REST:
+            stop = _brake_to_rest(
+                self.speed, av.braking_acceleration, ts, status, verdict.reason, verdict.detail
             )
-        elif map_age > av.max_map_age or not state.healthy or scan.status_blind:
-            if map_age > av.max_map_age:
-                status, reason, detail = (
-                    Status.STALE_MAP_STOP,
-                    Reason.MAP_TOO_OLD,
-                    screened.map_fault or f"map is {map_age:.1f} s old",
-                )
-            elif not state.healthy:
-                status, reason, detail = (
-                    Status.ESTIMATE_LOST_STOP,
-                    Reason.ESTIMATE_LOST,
-                    screened.state_fault or "state estimate lost",
-                )
-            else:
-                status, reason, detail = Status.STALE_MAP_STOP, Reason.MAP_UNREADABLE, scan.reason_blind
-            stop = _brake_to_rest(self.speed, av.braking_acceleration, ts, status, reason, detail)
             decision = dataclasses.replace(
                 decision,
                 speed=stop.speed,
                 acceleration=stop.acceleration,
                 avoidance_active=True,
                 stopping_distance=stop.stopping_distance,
-                status=status,
-                reason=reason,
-                detail=detail,
             )
+        elif status not in LAW_STATES:  # emergency, late-obstacle stop
+            decision = dataclasses.replace(decision, speed=0.0, acceleration=None, avoidance_active=True)
+        decision = dataclasses.replace(decision, status=status, reason=verdict.reason, detail=verdict.detail)
 
         # eqs. (3)-(6)
         speed = float(np.clip(decision.speed, -sp.max_speed, sp.max_speed))
         mu = time_multiplier(speed, sp.reference_speed)
-        if decision.acceleration is not None and decision.status not in _BRAKE_TO_REST:
+        if decision.acceleration is not None and status not in _BRAKE_TO_REST:
             dmu = decision.acceleration / sp.reference_speed
         else:
             dmu = (mu - self._mu) / ts
         stabilizing = abs(speed) < sp.stabilize_below
-        if emergency:
-            if self._hold is None:
-                self.index = index = self._project(position, index)
-                self._hold = position.copy()
+        holding = status in (Status.EMERGENCY, Status.HOLD)
+        if status is Status.LATE_OBSTACLE_STOP:
+            # decelerate along the horizontal velocity at the hard-braking rate; the reference is
+            # the point where the stop began (never moved towards the obstacle), height held
+            if verdict.entered or self._hold_point is None:
+                here = self._project(position, index)
+                self._hold_index = here if s * (here - index) < 0 else index
+                self._hold_point = position.copy()
+            self.index = index = float(self._hold_index if self._hold_index is not None else index)
             ref = reference(self.trajectory, index, 0.0, 0.0, stabilizing=True)
-            ref_pos, ref_vel, ref_acc = self._hold, ref.velocity, ref.acceleration
-            speed = mu = 0.0
-        elif late:
-            # decelerate along the horizontal velocity at the hard-braking rate (the reference is
-            # the MAV's own horizontal state, so only the feedforward acts there; height is held),
-            # the index following the MAV
-            self._hold = None
-            self.index = index = self._project(position, index)
-            ref = reference(self.trajectory, index, 0.0, 0.0, stabilizing=True)
-            ref_pos = np.array([position[0], position[1], ref.position[2]])
+            ref_pos = np.array([self._hold_point[0], self._hold_point[1], ref.position[2]])
             ref_vel = np.array([velocity[0], velocity[1], 0.0])
             ref_acc = -av.hard_braking_acceleration * ref_vel / max(float(np.linalg.norm(ref_vel)), 1e-9)
             speed = mu = 0.0
+        elif holding:
+            # hold at a path point out of d_des, behind the obstacle: a MAV pushed in is brought
+            # back out along the path; the hold point only ever moves away from the obstacle
+            start = index if self._hold_index is None or verdict.entered else self._hold_index
+            back = self._retreat(start, s, field, scan.obstacle)
+            self._hold_index = back if s * (back - start) <= 0 else start
+            self._hold_point = None
+            self.index = index = self._hold_index
+            ref = reference(self.trajectory, index, 0.0, 0.0, stabilizing=True)
+            ref_pos, ref_vel, ref_acc = ref.position, ref.velocity, ref.acceleration
+            if status is Status.EMERGENCY:
+                speed = mu = 0.0
+            # in a hold the law's speed (under the stabilisation threshold) carries on: no jump in v_f
         else:
-            self._hold = None
+            self._hold_index = self._hold_point = None
             ref = reference(self.trajectory, index, mu, dmu, stabilizing=stabilizing, sample=ref_now)
             ref_pos, ref_vel, ref_acc = ref.position, ref.velocity, ref.acceleration
 
-        # eq. (9) and the attitude it needs
-        u = pd_feedforward(ref_pos, ref_vel, ref_acc, position, velocity, cfg.guidance)
+        # eq. (9) with the external force fed forward, and the attitude it needs
+        frozen = status not in (LAW_STATES | {Status.EMERGENCY}) or not state.healthy
+        dist = self.disturbance.update(velocity, frozen)
+        u = pd_feedforward(ref_pos, ref_vel, ref_acc, position, velocity, cfg.guidance, dist)
+        self.disturbance.record(u, is_saturated(u, cfg.guidance))
         thrust, roll, pitch = acceleration_to_attitude(u, state.yaw, cfg.vehicle, cfg.guidance)
 
         # eqs. (10)-(13)
@@ -319,7 +375,7 @@ class Controller:
         self.speed = speed
         self._mu = mu
         self.direction = s
-        if not emergency and not stabilizing:
+        if not holding and status is not Status.LATE_OBSTACLE_STOP and not stabilizing:
             self.index = advance(index, mu, self.trajectory.n)
         command = AttitudeCommand(thrust=thrust, roll=roll, pitch=pitch, yaw_rate=yaw.rate, acceleration=u)
         if screened.state_fault:
@@ -335,8 +391,8 @@ class Controller:
             mu=mu,
             direction=s,
             avoidance_active=decision.avoidance_active,
-            emergency=emergency or late,
-            status=decision.status,
+            emergency=status in (Status.EMERGENCY, Status.LATE_OBSTACLE_STOP),
+            status=status,
             reason=decision.reason,
             detail=decision.detail,
             law=decision.law,
@@ -356,14 +412,13 @@ class Controller:
             input_clamped=clean.clamped,
             input_rejected=clean.rejected or screened.operator_rejected,
             map_age=map_age,
+            reaction_delay=delay,
+            obstacle_age=obstacle_age,
+            disturbance=np.array(dist),
             solve_time=decision.solve_time,
             step_time=time.perf_counter() - t0,
         )
         return ControlOutput(command, diag)
-
-
-_LATE_STOP_REST = 0.1  # m/s: a hard stop ends when the MAV is this slow
-_LATE_STOP_SLACK = 0.3  # s: or this long after it should have come to rest
 
 
 _BRAKE_TO_REST = frozenset(

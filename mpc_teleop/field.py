@@ -32,6 +32,16 @@ class DistanceField(ABC):
         compares it with its own clock: a field that stops updating brings the MAV to a stop."""
         return float("inf")
 
+    def observed(self, points: FloatArray) -> NDArray[np.bool_]:
+        """Which of the (N, 3) points lie in space the map has observed (seen free or occupied).
+
+        The controller bounds the speed so that the MAV can stop d_des before the first point of
+        the path ahead that is not observed (unknown space fails closed). The default, every point
+        observed, is for fields that know the whole world (the simulator's ground truth); a map
+        built from sensors overrides it.
+        """
+        return np.ones(len(np.atleast_2d(points)), dtype=bool)
+
     def distance(self, points: FloatArray) -> FloatArray:
         """d_obs for (N, 3) points, m."""
         return self.query(points)[0]

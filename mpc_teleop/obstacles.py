@@ -10,6 +10,7 @@ release when the operator reverses away from the obstacle).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -98,6 +99,12 @@ class PathScan:
     free_index: float
     status_blind: bool = False  # the field could not be read: the controller stops
     reason_blind: str = ""
+    # h_obs of every scanned point inside the ellipsoid of eq. (14), (M, 3), m
+    collision_points: FloatArray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
+    # path length from the current reference to the first scanned point the map has not observed
+    # (inf: the whole scanned path is known), m
+    unseen_distance: float = float("inf")
+    unseen_index: float = float("nan")  # fractional index of that point (nan: none)
 
 
 class PathScanner:
@@ -112,7 +119,9 @@ class PathScanner:
         self._s = s[keep]
         self._idx = np.flatnonzero(keep).astype(float)
         self._pos = trajectory.position[keep]
-        self._columns = [np.ascontiguousarray(self._pos[:, k]) for k in range(3)]  # np.interp copies strided ones
+        self._columns = [
+            np.ascontiguousarray(self._pos[:, k]) for k in range(3)
+        ]  # np.interp copies strided ones
         self._steps = (
             np.arange(int(np.ceil(self.length / avoidance.scan_spacing)) + 1) * avoidance.scan_spacing
         )
@@ -160,9 +169,13 @@ class PathScanner:
         dist, nearest = field.query(query)
         clearance = float(dist[-1])
         nearest = nearest[:-1]
-        m = ellipsoid_norm_sq(nearest - query[:-1], av.desired_distance, av.vertical_ratio)
-        hit = collision_ahead(m)
-        hits = np.flatnonzero(hit)
+        pos = query[:-1]
+        m = ellipsoid_norm_sq(nearest - pos, av.desired_distance, av.vertical_ratio)
+        hits = np.flatnonzero(collision_ahead(m))
+        seen = nearest[m <= 1.0]
+        unknown = np.flatnonzero(~np.asarray(field.observed(pos), dtype=bool))
+        unseen = float(abs(s[unknown[0]] - s[0])) if unknown.size else float("inf")
+        unseen_index = float(idx[unknown[0]]) if unknown.size else float("nan")
         if hits.size == 0:
             return PathScan(
                 found=False,
@@ -173,6 +186,9 @@ class PathScanner:
                 mav_distance=float("inf"),
                 clearance=clearance,
                 free_index=float(idx[-1]),
+                collision_points=seen,
+                unseen_distance=unseen,
+                unseen_index=unseen_index,
             )
         k = int(hits[0])
         obstacle = nearest[k]
@@ -185,6 +201,9 @@ class PathScanner:
             mav_distance=math.dist(obstacle, mav_position),
             clearance=clearance,
             free_index=float(idx[max(k - 1, 0)]),
+            collision_points=seen,
+            unseen_distance=unseen,
+            unseen_index=unseen_index,
         )
 
     def last_feasible_index(self, index: float, field: DistanceField, direction: int = 1) -> float:

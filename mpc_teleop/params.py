@@ -182,8 +182,15 @@ class AvoidanceParams(Section):
     literal_eq16: bool = False  # True: eq. (16) exactly as printed (see mpc_teleop.laws.analytic)
     late_stop_speed: float = 0.3  # moving faster than this at an obstacle found inside its a_stop braking distance to d_des: hard stop, m/s
     hard_braking_acceleration: float = 4.0  # deceleration of that hard stop, m/s^2
+    late_obstacle_age: float = 1.0  # the hard stop is only for an obstacle in the map for less than this, s
+    emergency_release_margin: float = 0.05  # the emergency ends this far beyond d_safe (hysteresis), m
+    command_latency: float = 0.0  # controller-to-vehicle latency until the runner measures it, s
+    unseen_counts_as_free: bool = False  # True: unknown space on the path ahead is flown into (fails open)
 
     def check(self) -> None:
+        check_range(self, "late_obstacle_age", 0.0, 60.0)
+        check_range(self, "emergency_release_margin", 0.0, 5.0)
+        check_range(self, "command_latency", 0.0, 1.0)
         check_range(self, "late_stop_speed", 0.0, 100.0, lo_open=True)
         check_range(self, "hard_braking_acceleration", 0.0, 20.0, lo_open=True)
         check_range(self, "activation_distance", 0.0, 50.0, lo_open=True)
@@ -227,10 +234,16 @@ class GuidanceParams(Section):
     max_horizontal_acceleration: float = 4.0  # bound on |u_xy|, m/s^2
     max_vertical_acceleration: float = 3.0  # bound on |u_z|, m/s^2
     max_tilt: float = 0.45  # bound on roll and pitch, rad
+    disturbance_bandwidth: float = 2.5  # lambda of the force observer fed forward in eq. (9), 0: off, rad/s
+    max_disturbance_horizontal: float = 2.5  # bound on the horizontal estimated external acceleration, m/s^2
+    max_disturbance_vertical: float = 2.5  # bound on its vertical component, m/s^2
 
     def check(self) -> None:
         for name in ("kp_xy", "kp_z", "kd_xy", "kd_z"):
             check_range(self, name, 0.0, 1000.0, lo_open=True)
+        check_range(self, "disturbance_bandwidth", 0.0, 20.0)
+        check_range(self, "max_disturbance_horizontal", 0.0, 20.0)
+        check_range(self, "max_disturbance_vertical", 0.0, 9.0)
         check_range(self, "max_horizontal_acceleration", 0.0, 30.0, lo_open=True)
         check_range(self, "max_vertical_acceleration", 0.0, 9.0, lo_open=True)
         check_range(self, "max_tilt", 0.0, 1.2, lo_open=True)
@@ -281,12 +294,14 @@ class VehicleParams(Section):
     gravity: float = 9.81  # g, eq. (7), m/s^2
     max_thrust: float = 30.0  # bound on the thrust command T, N
     radius: float = 0.3  # the MAV's centre this close to a surface is a collision (frame and propellers), m
+    drag: float = 0.2  # nominal linear drag c of v' = u - c (v - w), for the disturbance observer, 1/s
 
     def check(self) -> None:
         check_range(self, "mass", 0.0, 100.0, lo_open=True)
         check_range(self, "gravity", 0.0, 30.0, lo_open=True)
         check_range(self, "max_thrust", 0.0, 2000.0, lo_open=True)
         check_range(self, "radius", 0.0, 5.0, lo_open=True)
+        check_range(self, "drag", 0.0, 10.0)
         weight = self.mass * self.gravity
         if self.max_thrust <= weight:
             raise ConfigError(
@@ -336,6 +351,10 @@ class MpcParams(Section):
         polish: OSQP solution polishing (with ``solver = "osqp"``).
         lag_compensation: shorten the boundary by how far the MAV runs ahead of its reference.
         refine_points: points used to refine the admissible-region boundary between two scan points.
+        early_braking: the paper's early-braking zone d_act (eq. 15, profile v1 of Fig. 2) as a cost:
+            the speed tracked at each node is capped by the analytic envelope
+            sqrt(2 a_env (b - v_0 t_j)), so the slowdown starts at d_act (off by default, see
+            docs/speed-laws.md).
     """
 
     SECTION: ClassVar[str] = "mpc"
@@ -360,6 +379,7 @@ class MpcParams(Section):
     polish: bool = True
     lag_compensation: bool = True
     refine_points: int = 11
+    early_braking: bool = False
 
     def check(self) -> None:
         if not re.fullmatch(r"[A-Za-z0-9_]{1,40}", self.solver):

@@ -153,6 +153,19 @@ class CheckedField(DistanceField):
             raise FieldOutputError("query answered a finite distance without a finite nearest obstacle point")
         return dist, nearest
 
+    def observed(self, points: FloatArray) -> NDArray[np.bool_]:
+        """The inner field's observed space; an answer of the wrong shape counts as nothing
+        observed (unknown space fails closed)."""
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        answer = getattr(self.inner, "observed", None)
+        if answer is None:
+            return np.ones(len(pts), dtype=bool)
+        try:
+            seen = np.asarray(answer(pts), dtype=bool)
+        except Exception as exc:
+            raise FieldOutputError(f"observed() raised {type(exc).__name__}") from None
+        return seen if seen.shape == (len(pts),) else np.zeros(len(pts), dtype=bool)
+
 
 class InputScreen:
     """Checks each step's inputs and remembers the last good state and time.

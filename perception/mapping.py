@@ -88,11 +88,20 @@ class MapDistanceField(DistanceField):
     """
 
     def __init__(
-        self, distance: NDArray[np.float32], origin: ArrayLike, resolution: float, stamp: float
+        self,
+        distance: NDArray[np.float32],
+        origin: ArrayLike,
+        resolution: float,
+        stamp: float,
+        observed: NDArray[np.bool_] | None = None,
     ) -> None:
         d = np.asarray(distance, dtype=np.float32)
         if d.ndim != 3 or min(d.shape) < 1:
             raise MapError(f"distance grid must be 3-D and non-empty, got shape {d.shape}")
+        if observed is not None and np.shape(observed) != d.shape:
+            raise MapError(f"observed grid shape {np.shape(observed)} differs from the distances' {d.shape}")
+        # which voxels were ever observed (None: all); outside the window nothing is
+        self.observed_grid = None if observed is None else np.asarray(observed, dtype=bool)
         self.grid = d
         self.origin = np.asarray(origin, dtype=float).reshape(3)
         self.resolution = float(resolution)
@@ -107,6 +116,21 @@ class MapDistanceField(DistanceField):
     @property
     def stamp(self) -> float:
         return self._stamp
+
+    def observed(self, points: FloatArray) -> NDArray[np.bool_]:
+        """Which points lie in observed voxels of the window (unknown space and the space outside
+        the window are not observed)."""
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        if self.observed_grid is None:
+            return np.all(np.isfinite(pts), axis=1)
+        shape = np.asarray(self.observed_grid.shape)
+        finite = np.all(np.isfinite(pts), axis=1)
+        ijk = np.floor((np.where(finite[:, None], pts, 0.0) - self.origin) / self.resolution).astype(np.intp)
+        inside = finite & np.all((ijk >= 0) & (ijk < shape), axis=1)
+        out = np.zeros(len(pts), dtype=bool)
+        k = ijk[inside]
+        out[inside] = self.observed_grid[k[:, 0], k[:, 1], k[:, 2]]
+        return out
 
     def query(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
         pts = np.asarray(points, dtype=float)
@@ -233,5 +257,5 @@ class MapDistanceTransform:
         else:
             dist = np.full(occ.shape, np.inf, dtype=np.float32)
         self._last = (win, occ, dist)
-        field = MapDistanceField(dist, origin, res, stamp)
+        field = MapDistanceField(dist, origin, res, stamp, observed=self.map.observed[win].copy())
         return field, RefreshStats(occ.shape, time.perf_counter() - t0)

@@ -32,6 +32,7 @@ class PlantParams:
     yaw_rate_lag: float = 0.08  # time constant of the yaw-rate loop, s
     thrust_lag: float = 0.03  # time constant of the rotors, s
     max_tilt: float = 0.6  # what the autopilot accepts, rad
+    thrust_gain: float = 1.0  # thrust produced per thrust commanded (a calibration error: 0.9 .. 1.1)
     wind_mean: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s
     gust_std: float = 0.0  # standard deviation of the gusts, m/s
     gust_time: float = 2.0  # correlation time of the gusts, s
@@ -59,6 +60,21 @@ class QuadrotorPlant:
         self.yaw_rate = 0.0
         self.thrust = params.mass * params.gravity
         self.gust = np.zeros(3)
+        self._trim()
+
+    def _trim(self) -> None:
+        """Start hovering in the mean wind, as a MAV that took off and waits at the trajectory's
+        start: tilted so that the thrust holds it still against the drag (c w), at its yaw."""
+        p = self.p
+        f = p.drag * np.asarray(p.wind_mean, dtype=float)  # drag on a still MAV, per kg
+        need = np.array([-f[0], -f[1], p.gravity - f[2]]) * p.mass / p.thrust_gain  # thrust vector / gain
+        if not np.any(f) or need[2] <= 0.0:
+            return
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        bx, by = c * need[0] + s * need[1], -s * need[0] + c * need[1]
+        self.pitch = float(np.clip(np.arctan2(bx, need[2]), -p.max_tilt, p.max_tilt))
+        self.roll = float(np.clip(np.arctan2(-by, np.hypot(bx, need[2])), -p.max_tilt, p.max_tilt))
+        self.thrust = p.thrust_gain * float(np.linalg.norm(need))
 
     def wind(self) -> FloatArray:
         return np.asarray(self.p.wind_mean) + self.gust
@@ -69,7 +85,9 @@ class QuadrotorPlant:
         h = dt / p.substeps
         roll_c = float(np.clip(command.roll, -p.max_tilt, p.max_tilt))
         pitch_c = float(np.clip(command.pitch, -p.max_tilt, p.max_tilt))
-        thrust_c = float(max(command.thrust, 0.0)) if np.isfinite(command.thrust) else self.thrust
+        thrust_c = (
+            p.thrust_gain * float(max(command.thrust, 0.0)) if np.isfinite(command.thrust) else self.thrust
+        )
         yaw_rate_c = float(command.yaw_rate) if np.isfinite(command.yaw_rate) else 0.0
         wn, z = p.attitude_frequency, p.attitude_damping
         for _ in range(p.substeps):

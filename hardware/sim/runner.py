@@ -238,6 +238,7 @@ class Simulation:
             observers=[self.evaluator.observe, *observers],
         )
         self.controller = self.runtime.controller
+        self.controller.set_command_latency(opts.command_latency)  # the link's latency is known here
 
     def _camera(self) -> SimulatedCamera | None:
         """The stereo rig, rendering for the consumers that need images (none: no camera)."""

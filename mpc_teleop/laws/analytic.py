@@ -32,16 +32,22 @@ rest, and it never exceeds a_stop. The braking benchmark compares both.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
+from ..params import ControllerConfig
 from .base import LawInput, Reason, SpeedDecision, SpeedLaw, Status
 
 
 def stopping_distance(
-    mav_speed: float, braking_acceleration: float, activation: float, desired: float
+    mav_speed: float, braking_acceleration: float, activation: float, desired: float, delay: float = 0.0
 ) -> float:
-    """Eq. (15): d_stop = max(v_c^2 / (2 a_stop), d_act - d_des), m."""
-    return max(mav_speed**2 / (2.0 * braking_acceleration), activation - desired)
+    """Eq. (15) with the reaction delay tau: d_stop = max(v_c tau + v_c^2 / (2 a_stop), d_act - d_des), m.
+
+    The MAV covers v_c tau before a braking decided now acts (the map's age, the estimate's delay,
+    the command latency); tau = 0 is the printed eq. (15).
+    """
+    return max(mav_speed * delay + mav_speed**2 / (2.0 * braking_acceleration), activation - desired)
 
 
 def braking_speed(mav_speed: float, stop_distance: float, timestep: float) -> float:
@@ -56,9 +62,35 @@ def envelope_deceleration(
     return min(braking_acceleration, max_speed**2 / (2.0 * (activation - desired)))
 
 
-def envelope_speed(distance_left: float, deceleration: float) -> float:
-    """sqrt(2 a_env (d_mav_obs - d_des)): the fastest speed that still stops at d_des, m/s."""
-    return math.sqrt(2.0 * deceleration * max(distance_left, 0.0))
+def envelope_speed(distance_left: float, deceleration: float, delay: float = 0.0) -> float:
+    """The fastest speed that still stops at d_des, m/s: v tau + v^2 / (2 a_env) = d_mav_obs - d_des,
+    v = sqrt((a_env tau)^2 + 2 a_env (d_mav_obs - d_des)) - a_env tau (tau = 0: sqrt(2 a_env d))."""
+    at = deceleration * delay
+    return math.sqrt(at * at + 2.0 * deceleration * max(distance_left, 0.0)) - at
+
+
+def bound_unseen(decision: SpeedDecision, inp: LawInput, config: ControllerConfig) -> SpeedDecision:
+    """Unknown space fails closed: the speed is bounded so that the MAV can stop, at a_stop and after
+    the reaction delay, d_des before the first point of the path ahead the map has not observed
+    (``PathScan.unseen_distance``), as if an obstacle stood there. Off with
+    ``AvoidanceParams.unseen_counts_as_free``."""
+    av = config.avoidance
+    unseen = inp.scan.unseen_distance
+    if av.unseen_counts_as_free or not math.isfinite(unseen):
+        return decision
+    cap = envelope_speed(unseen - av.desired_distance, av.braking_acceleration, inp.reaction_delay)
+    if abs(decision.speed) <= cap:
+        return decision
+    at_rest = cap < config.speed.stabilize_below
+    return dataclasses.replace(
+        decision,
+        speed=math.copysign(cap, decision.speed),
+        acceleration=None,
+        avoidance_active=True,
+        status=Status.HOLD if at_rest else Status.BRAKING,
+        reason=Reason.PATH_NOT_SEEN,
+        detail=f"path ahead not seen beyond {unseen:.2f} m: speed limited to {cap:.2f} m/s",
+    )
 
 
 class AnalyticLaw(SpeedLaw):
@@ -67,10 +99,16 @@ class AnalyticLaw(SpeedLaw):
     name = "analytic"
 
     def step(self, inp: LawInput) -> SpeedDecision:
+        return bound_unseen(self._obstacle(inp), inp, self.config)
+
+    def _obstacle(self, inp: LawInput) -> SpeedDecision:
         av = self.config.avoidance
         scan = inp.scan
         vc = inp.mav_speed
-        d_stop = stopping_distance(vc, av.braking_acceleration, av.activation_distance, av.desired_distance)
+        tau = inp.reaction_delay
+        d_stop = stopping_distance(
+            vc, av.braking_acceleration, av.activation_distance, av.desired_distance, tau
+        )
         if not scan.found or scan.mav_distance > d_stop + av.desired_distance:
             return SpeedDecision(
                 inp.filtered_speed,
@@ -102,7 +140,7 @@ class AnalyticLaw(SpeedLaw):
                 av.activation_distance,
                 av.desired_distance,
             )
-            cap = envelope_speed(scan.mav_distance - av.desired_distance, a_env)
+            cap = envelope_speed(scan.mav_distance - av.desired_distance, a_env, tau)
         limited = abs(inp.filtered_speed) > cap
         speed = math.copysign(min(abs(inp.filtered_speed), cap), inp.filtered_speed)
         return SpeedDecision(

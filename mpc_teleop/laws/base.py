@@ -91,6 +91,10 @@ class LawInput:
         mav_position: xi_k, world ENU, m.
         tracking_lag: how far the MAV trails its reference along the path in direction s, m
             (negative when it is ahead of it).
+        reaction_delay: how old what the step acts on is by the time its command acts: the map's
+            age, the state estimate's delay and the command latency, s. The MAV covers
+            v_c * reaction_delay before any braking decided now begins, so both laws add it to
+            their stopping distance.
     """
 
     time: float
@@ -103,6 +107,7 @@ class LawInput:
     previous_speed: float
     mav_position: FloatArray
     tracking_lag: float
+    reaction_delay: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,7 @@ from ..obstacles import ellipsoid_weights
 from ..params import ControllerConfig, MpcParams
 from ..stopping import stop_distance
 from ..trajectory import Trajectory
-from .analytic import AnalyticLaw, stopping_distance
+from .analytic import AnalyticLaw, envelope_deceleration, stopping_distance
 from .base import FallbackKind, LawInput, Reason, SpeedDecision, SpeedLaw, Status
 from .qp import (
     ProgressQp,
@@ -132,11 +132,17 @@ class MpcLaw(SpeedLaw):
         self._reference = np.zeros(self.qp.n)
         self._refine_grid = np.linspace(0.0, 1.0, p.refine_points)
         self._path_steps = np.diff(trajectory.position, axis=0)
-        self._ellipsoid_weights = ellipsoid_weights(config.avoidance.desired_distance, config.avoidance.vertical_ratio)
+        self._ellipsoid_weights = ellipsoid_weights(
+            config.avoidance.desired_distance, config.avoidance.vertical_ratio
+        )
         self._vectors = cycle_vectors(
             self.qp, 0.0, 0.0, np.zeros(self.qp.n), math.inf, constant_vectors(self.qp)
         )
         self.solver.setup(self.qp, self._vectors)
+        self._times = np.asarray(self.qp.times, dtype=float)
+        self._a_env = envelope_deceleration(
+            spd.max_speed, av.braking_acceleration, av.activation_distance, av.desired_distance
+        )
         self.fallback = AnalyticLaw(config, trajectory)
         self.fallbacks: Counter[FallbackKind] = Counter()
         self.last: MpcStep | None = None
@@ -154,9 +160,32 @@ class MpcLaw(SpeedLaw):
         """b: progress from the current reference to the admissible region's end, m (inf if none).
 
         The scan's first hit is refined between it and the last free point before it, against the
-        obstacle point h_obs found at the hit (eq. 14 evaluated exactly on the path there), then
-        shortened by the MAV's lead over its reference when it runs ahead (tracking lag < 0).
+        obstacle point h_obs found at the hit (eq. 14 evaluated exactly on the path there); the
+        end of the observed path less d_des bounds it too (unknown space fails closed). It is then
+        shortened by the MAV's lead over its reference when it runs ahead (tracking lag < 0) and
+        by what the MAV covers during the reaction delay.
         """
+        b = min(self._obstacle_progress(inp), self._unseen_progress(inp))
+        if not math.isfinite(b):
+            return math.inf
+        if self.params.lag_compensation and math.isfinite(inp.tracking_lag):
+            b += min(inp.tracking_lag, 0.0)
+        # what the MAV covers before this step's braking acts (map age, estimate delay, latency)
+        b -= max(inp.mav_path_speed, 0.0) * inp.reaction_delay
+        return max(b, 0.0)
+
+    def _unseen_progress(self, inp: LawInput) -> float:
+        """Progress to d_des before the first point of the path ahead the map has not observed, m
+        (inf when the path ahead is known, or unknown space counts as free): unknown space fails
+        closed as if an obstacle stood there."""
+        av = self.config.avoidance
+        scan = inp.scan
+        if av.unseen_counts_as_free or not math.isfinite(scan.unseen_index):
+            return math.inf
+        return max(abs(scan.unseen_index - inp.index) * self._scale - av.desired_distance, 0.0)
+
+    def _obstacle_progress(self, inp: LawInput) -> float:
+        """Progress to where eq. (14) with d_des starts to hold on the obstacle found ahead, m."""
         scan = inp.scan
         if not scan.found:
             return math.inf
@@ -180,10 +209,7 @@ class MpcLaw(SpeedLaw):
                 i_b = float(idx[k - 1] + w * (idx[k] - idx[k - 1]))
             elif inside.size:
                 i_b = i_free
-        b = abs(i_b - inp.index) * self._scale
-        if self.params.lag_compensation and math.isfinite(inp.tracking_lag):
-            b += min(inp.tracking_lag, 0.0)
-        return max(b, 0.0)
+        return abs(i_b - inp.index) * self._scale
 
     def _positions(self, idx: np.ndarray) -> np.ndarray:
         """Path points at fractional trajectory indices ``idx`` (clamped to the trajectory), (len, 3)."""
@@ -215,6 +241,10 @@ class MpcLaw(SpeedLaw):
         np.multiply(self._decay, s * (inp.filtered_speed - v_op), out=reference)
         reference += s * v_op
         b = self.boundary(inp)
+        if self.params.early_braking and math.isfinite(b):
+            # the envelope of the analytic law, along the progress flown at v_0 (eq. 15's d_act)
+            reach = np.maximum(b - v0 * self._times, 0.0)
+            np.minimum(reference, np.sqrt(2.0 * self._a_env * reach), out=reference)
         vectors = cycle_vectors(self.qp, v0, a_prev, reference, b, self._vectors)
         return vectors, b, v0, a_prev, reference
 
@@ -264,7 +294,8 @@ class MpcLaw(SpeedLaw):
         if math.isfinite(b):
             # b - p_k (and the terminal's b - p_N - c v_N) with the slack given back
             margin = layout.boundary_margin(vectors.upper, qp.A_dense, x)
-            active = float(margin.min()) < 5e-3
+            # at or past the boundary (a MAV pushed in) the plan is the obstacle's even if it backs off
+            active = float(margin.min()) < 5e-3 or b < 5e-3
         if active and abs(v1) < self.config.speed.stabilize_below:
             status, reason = Status.HOLD, Reason.WITHIN_DESIRED
             detail = f"holding before the obstacle ({b:.2f} m of progress left)"
@@ -273,9 +304,16 @@ class MpcLaw(SpeedLaw):
             detail = f"plan limited by the obstacle: {b:.2f} m of path left to the stop point"
         else:
             status, reason, detail = Status.FREE, Reason.NO_OBSTACLE, "no obstacle limits the plan"
+        if active and self._unseen_progress(inp) < self._obstacle_progress(inp):
+            reason = Reason.PATH_NOT_SEEN
+            detail = f"path ahead not seen: plan limited to {b:.2f} m of progress"
         av = self.config.avoidance
         d_stop = stopping_distance(
-            inp.mav_speed, av.braking_acceleration, av.activation_distance, av.desired_distance
+            inp.mav_speed,
+            av.braking_acceleration,
+            av.activation_distance,
+            av.desired_distance,
+            inp.reaction_delay,
         )
         return SpeedDecision(
             speed=s * v1,

@@ -142,7 +142,7 @@ def test_two_worker_local_cluster(tmp_path) -> None:
     assert sorted(r["seed"] for r in recs) == [0, 1]
     assert all(r["law"] == "analytic" and "error" not in r for r in recs)
     # the same seed flown in this process gives the same flight
-    again, _ = cw.fly(cw.make_case(0), ControllerConfig(), "analytic")
+    again, _ = cw.fly(cw.make_case(0), ControllerConfig(law="analytic"), "analytic")
     mine = next(r for r in recs if r["seed"] == 0)
     assert again["min_obstacle_distance_m"] == pytest.approx(mine["min_obstacle_distance_m"], abs=1e-9)
 

@@ -1,11 +1,10 @@
 """Campaign cases that failed (2000-flight campaign, 2026-12-13), kept as regression tests.
 
-Every failing case started inside d_safe *and* flew in wind: the PD of eq. (9) has no integral
-action, so a steady wind leaves a position offset of about c w / K_p (0.15 m at 1.2 m/s with the
-simulator's drag), which carries a MAV that is already too close further in. Nominal cases (no
-wind, noise, latency or late map) had no breach for either law. These tests are expected to fail
-until the guidance rejects steady disturbances; they turn into failures of the suite (strict) the
-day they pass, so the marker is removed then.
+Every failing case started inside d_safe *and* flew in wind: eq. (9) alone has no integral action,
+so a steady wind left a position offset of about c w / K_p, which carried a MAV that was already too
+close further in. The external force is now estimated and fed forward (the disturbance observer of
+mpc_teleop.guidance, seeded at the start from the hovering attitude), and the cases fly in stronger
+wind than then (the campaign's wind now goes up to 3 m/s).
 """
 
 import dataclasses
@@ -15,12 +14,9 @@ import pytest
 from benchmarks.campaign import fly_case
 from mpc_teleop.params import ControllerConfig
 
-WIND_INSIDE_SAFE = [694, 390, 834]  # collision, collision, breach (analytic)
+WIND_INSIDE_SAFE = [694, 390, 834]  # were: collision, collision, breach (analytic)
 
 
-@pytest.mark.xfail(
-    strict=True, reason="no integral action in eq. (9): wind pushes a MAV that starts inside d_safe deeper"
-)
 @pytest.mark.parametrize("seed", WIND_INSIDE_SAFE)
 def test_start_inside_d_safe_in_wind_never_goes_deeper(seed):
     (record,) = fly_case(seed, [("analytic", ControllerConfig(law="analytic"))])
@@ -30,7 +26,7 @@ def test_start_inside_d_safe_in_wind_never_goes_deeper(seed):
 
 def test_the_same_case_without_wind_is_safe():
     """Seed 694 flown without wind, gusts, noise or latency (its obstacle inside d_safe at the start
-    kept): no breach, no collision. What fails above is the disturbance rejection, not the start."""
+    kept): no breach, no collision. What failed above was the disturbance rejection, not the start."""
     from benchmarks import campaign_worlds
 
     spec = dataclasses.replace(

@@ -154,8 +154,11 @@ def test_obstacle_found_too_late_for_a_stop_brakes_hard(straight_trajectory):
     d = out.diagnostics
     assert d.emergency and d.status is Status.LATE_OBSTACLE_STOP and d.reason is Reason.LATE_OBSTACLE
     assert d.speed == 0.0 and d.mav_distance > cfg.avoidance.safety_distance
+    # the hard-braking rate in all: what the drag gives is fed forward (eq. 9 with the observer)
     np.testing.assert_allclose(
-        out.command.acceleration[:2], [-cfg.avoidance.hard_braking_acceleration, 0.0], atol=1e-9
+        out.command.acceleration[:2] + d.disturbance[:2],
+        [-cfg.avoidance.hard_braking_acceleration, 0.0],
+        atol=1e-9,
     )
     assert abs(c.index - i) < 1.0  # the reference is where the MAV is, not ahead of it
     # still braking while it moves, released once nearly at rest
@@ -212,3 +215,29 @@ def test_absolute_yaw_starts_at_the_mav_yaw(straight_trajectory, given):
     out = c.step(start, OperatorInput(0.0, 0.0, YawMode.ABSOLUTE), EmptyField())
     assert out.diagnostics.yaw_desired == pytest.approx(1.2)
     assert out.command.yaw_rate == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("law", ["analytic", "mpc"])
+@pytest.mark.parametrize("start", [0.8, 0.5])  # from the wall: inside d_des (1.2 m), inside d_safe (0.6 m)
+def test_a_mav_pushed_in_is_brought_back_out_along_the_path(straight_trajectory, law, start):
+    # the operator pushes on towards the wall: the hold point is the path point at d_des, behind
+    # the MAV, and it never moves towards the wall (a double integrator follows the command)
+    tr = straight_trajectory
+    cfg = ControllerConfig(law=law)
+    i = float(tr.index_at_arc_length(12.0 - start))
+    p, _, _ = tr.sample(i)
+    p, v = p.copy(), np.zeros(3)
+    c = Controller(tr, cfg, initial_state=VehicleState(0.0, p, v))
+    c.reset(VehicleState(0.0, p, v), index=i)
+    field = field_of(wall_world(12.0))
+    refs, statuses = [], []
+    for k in range(450):
+        out = c.step(VehicleState(k * 0.01, p, v), OperatorInput(1.0), field)
+        refs.append(out.diagnostics.reference_position[0])
+        statuses.append(out.diagnostics.status)
+        v = v + out.command.acceleration * 0.01
+        p = p + v * 0.01
+    assert np.all(np.diff(refs) <= 1e-9)  # the hold point only moves away from the wall
+    assert (Status.EMERGENCY in statuses) == (start < cfg.avoidance.safety_distance)
+    assert 12.0 - p[0] == pytest.approx(cfg.avoidance.desired_distance, abs=0.1)
+    assert statuses[-1] is Status.HOLD and np.linalg.norm(v) < 0.05

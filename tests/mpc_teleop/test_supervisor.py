@@ -1,0 +1,117 @@
+import math
+
+import numpy as np
+import pytest
+
+from mpc_teleop.laws.base import Reason, Status
+from mpc_teleop.params import AvoidanceParams
+from mpc_teleop.supervisor import LAW_STATES, TRANSITIONS, Observation, ObstacleMemory, Supervisor
+
+AV = AvoidanceParams()
+
+
+def obs(t=0.0, **kw):
+    base = dict(time=t, law_status=Status.FREE, law_reason=Reason.NO_OBSTACLE, law_detail="")
+    base.update(kw)
+    return Observation(**base)
+
+
+def late(t, age, speed=1.0, distance=1.5):
+    # 1 m/s at 1.5 m from the obstacle: 0.3 m to d_des, a_stop = 1 m/s^2 needs 0.5 m
+    return obs(
+        t,
+        law_status=Status.BRAKING,
+        law_reason=Reason.BRAKING_ENVELOPE,
+        obstacle_ahead=True,
+        mav_distance=distance,
+        obstacle_age=age,
+        path_speed=speed,
+        mav_speed=speed,
+    )
+
+
+def test_every_state_is_in_the_table_and_a_law_state_is_always_reachable():
+    assert set(TRANSITIONS) == set(Status)
+    for source, targets in TRANSITIONS.items():
+        assert LAW_STATES <= targets | {source}
+    # a hard stop is for a moving MAV: not from a hold or another stop
+    assert Status.LATE_OBSTACLE_STOP not in TRANSITIONS[Status.HOLD]
+    assert Status.LATE_OBSTACLE_STOP not in TRANSITIONS[Status.EMERGENCY]
+
+
+def test_late_stop_only_for_an_obstacle_just_mapped():
+    sup = Supervisor(AV)
+    v = sup.step(late(0.0, age=5.0))
+    assert v.status is Status.BRAKING  # known for 5 s: the law's business, refused and recorded
+    refused = [e for e in sup.events if not e.accepted]
+    assert (
+        refused
+        and refused[-1].target is Status.LATE_OBSTACLE_STOP
+        and "in the map for 5.0 s" in refused[-1].detail
+    )
+    v = sup.step(late(0.01, age=0.2))
+    assert (v.status, v.reason, v.entered) == (Status.LATE_OBSTACLE_STOP, Reason.LATE_OBSTACLE, True)
+
+
+def test_hard_stop_lasts_until_rest_or_its_time_is_over():
+    sup = Supervisor(AV)
+    sup.step(late(0.0, age=0.0))
+    # still moving: leaving for the law's state is refused, one event counted for the repeats
+    for k in range(1, 11):
+        v = sup.step(obs(k * 0.01, law_status=Status.HOLD, law_reason=Reason.WITHIN_DESIRED, mav_speed=0.5))
+        assert v.status is Status.LATE_OBSTACLE_STOP and not v.entered
+    assert sup.events[-1].count == 10 and not sup.events[-1].accepted
+    v = sup.step(obs(0.11, law_status=Status.HOLD, law_reason=Reason.WITHIN_DESIRED, mav_speed=0.05))
+    assert v.status is Status.HOLD and sup.events[-1].accepted
+    # 1 m/s at 4 m/s^2: 0.25 s, plus 0.3 s of slack, then released even if gusts keep it moving
+    sup = Supervisor(AV)
+    sup.step(late(0.0, age=0.0))
+    assert sup.step(obs(0.54, mav_speed=0.4)).status is Status.LATE_OBSTACLE_STOP
+    assert sup.step(obs(0.56, mav_speed=0.4)).status is Status.FREE
+
+
+def test_emergency_has_hysteresis_and_reversing_releases_it():
+    sup = Supervisor(AV)
+    inside = dict(obstacle_ahead=True, law_status=Status.HOLD, law_reason=Reason.WITHIN_DESIRED)
+    assert sup.step(obs(0.0, mav_distance=0.55, **inside)).status is Status.EMERGENCY
+    assert sup.step(obs(0.01, mav_distance=0.62, **inside)).status is Status.EMERGENCY  # < d_safe + 0.05
+    assert sup.step(obs(0.02, mav_distance=0.66, **inside)).status is Status.HOLD
+    assert sup.step(obs(0.03, mav_distance=0.5, **inside)).status is Status.EMERGENCY
+    assert sup.step(obs(0.04)).status is Status.FREE  # nothing ahead in the new direction
+
+
+@pytest.mark.parametrize(
+    ("kw", "status", "reason"),
+    [
+        (dict(healthy=False), Status.ESTIMATE_LOST_STOP, Reason.ESTIMATE_LOST),
+        (dict(map_age=2.0), Status.STALE_MAP_STOP, Reason.MAP_TOO_OLD),
+        (dict(map_readable=False, map_error="gone"), Status.STALE_MAP_STOP, Reason.MAP_UNREADABLE),
+        (dict(law_failed=True, law_error="boom"), Status.LAW_FAILED_STOP, Reason.LAW_ERROR),
+    ],
+)
+def test_stops_take_one_status_and_one_reason_and_end_with_their_cause(kw, status, reason):
+    sup = Supervisor(AV)
+    v = sup.step(obs(0.0, **kw))
+    assert (v.status, v.reason) == (status, reason)
+    assert sup.step(obs(0.01)).status is Status.FREE
+    assert [(e.source, e.target, e.accepted) for e in sup.events] == [
+        (Status.FREE, status, True),
+        (status, Status.FREE, True),
+    ]
+
+
+def test_emergency_comes_before_any_other_stop():
+    sup = Supervisor(AV)
+    v = sup.step(obs(0.0, healthy=False, map_age=5.0, obstacle_ahead=True, mav_distance=0.3))
+    assert v.status is Status.EMERGENCY
+
+
+def test_obstacle_memory_ages_a_surface_and_keeps_a_sliding_wall_old():
+    mem = ObstacleMemory()
+    assert mem.age(np.array([1.0, 0.0, 1.0]), 0.0) == 0.0
+    for k in range(50):  # the nearest point slides along a wall at x = 5 as the MAV moves in y
+        mem.observe(np.array([[5.0, 0.02 * k, 1.0]]), 0.01 * k)
+    assert mem.age(np.array([5.0, 1.0, 1.0]), 0.5) == pytest.approx(0.5)  # as old as its first sighting
+    mem.observe(np.array([[9.0, 0.0, 1.0]]), 0.5)
+    assert mem.age(np.array([9.0, 0.0, 1.0]), 0.6) == pytest.approx(0.1)  # a new surface, apart
+    assert mem.age(np.array([math.nan, 0.0, 0.0]), 0.5) == 0.0
