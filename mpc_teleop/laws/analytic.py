@@ -143,6 +143,18 @@ class AnalyticLaw(SpeedLaw):
             cap = envelope_speed(scan.mav_distance - av.desired_distance, a_env, tau)
         limited = abs(inp.filtered_speed) > cap
         speed = math.copysign(min(abs(inp.filtered_speed), cap), inp.filtered_speed)
+        if limited and cap < self.config.speed.stabilize_below:
+            # the envelope has closed (a few mm short of d_des): held there, as under d_des
+            return SpeedDecision(
+                speed,
+                None,
+                True,
+                d_stop,
+                Status.HOLD,
+                Reason.WITHIN_DESIRED,
+                f"obstacle {scan.mav_distance:.2f} m ahead, at d_des",
+                self.name,
+            )
         return SpeedDecision(
             speed,
             None,
