@@ -494,7 +494,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         ]
     mpc = next((c for lab, c in variants if c.law == "mpc"), None)
     if mpc is not None:  # the MPC with the paper's early-braking zone (MpcParams.early_braking)
-        variants.append(("mpc/d_act", mpc.replace(mpc={**mpc.mpc, "early_braking": True})))
+        variants.append(("mpc/d_act", mpc.replace(mpc=mpc.mpc.replace(early_braking=True))))
     max_jerk = args.max_jerk if args.max_jerk is not None else default_max_jerk()
     jobs = [(d, v, lab, cfg) for d in activations for v in speeds for lab, cfg in variants]
     results: list[dict[str, Any]] = []

@@ -9,14 +9,16 @@ import pytest
 
 from hardware.sim import scenarios
 from hardware.sim.runner import SimOptions, Simulation
-from mpc_teleop.params import ControllerConfig
+from mpc_teleop.params import AvoidanceParams, ControllerConfig
 from perception.estimator import EstimatorParams
 
 
 @pytest.mark.slow
 def test_first_wall_approach_on_the_perceived_map_and_the_estimator_is_safe() -> None:
     sc = scenarios.wall_approach(start_x=9.0)
-    cfg = ControllerConfig()
+    # the single inspection pair faces the wall, so the path ahead is unknown space: by default that
+    # fails closed (the MAV waits); counted as free here, what is tested is the map and the estimator
+    cfg = ControllerConfig(avoidance=AvoidanceParams(unseen_counts_as_free=True))
     # the odometry at the mapping's 10 Hz: one 640x480 pair per 0.1 s serves both (half the renders)
     opts = SimOptions(map="perceived", state="estimated", estimator=EstimatorParams(camera_rate_hz=10.0))
     res = Simulation(sc, cfg, opts).run()

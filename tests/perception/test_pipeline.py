@@ -13,7 +13,7 @@ from hardware.sim.operators import Segment
 from hardware.sim.runner import SimOptions, Simulation
 from hardware.sim.world import Box, World
 from mpc_teleop.laws.base import STATUS_CODES, Status
-from mpc_teleop.params import ControllerConfig
+from mpc_teleop.params import AvoidanceParams, ControllerConfig
 from mpc_teleop.state import VehicleState
 from perception.messages import StereoFrame
 from perception.pipeline import NO_MAP_STAMP, PerceivedMap, PerceptionParams
@@ -40,9 +40,12 @@ def at(position, yaw: float = 0.0, t: float = 0.0) -> VehicleState:
 def test_wall_ahead_on_the_perceived_map_stops_before_the_wall() -> None:
     sc = scenario(wall_world(8.0), straight(), [Segment(0.5, 1.0)], 11.0, "wall-ahead")
     prov = PerceivedMap(REGION, dataclasses.replace(PARAMS, camera_rate_hz=5.0))
-    res = Simulation(sc, ControllerConfig(), SimOptions(seed=0, rig=RIG), field_provider=prov).run()
+    # the camera looks along the path but sees no free space at its height (nothing behind to
+    # return a ray): unknown space, which fails closed by default, counted as free here
+    cfg = ControllerConfig(avoidance=AvoidanceParams(unseen_counts_as_free=True))
+    res = Simulation(sc, cfg, SimOptions(seed=0, rig=RIG), field_provider=prov).run()
     s = res.summary
-    av = ControllerConfig().avoidance
+    av = cfg.avoidance
     assert s["collisions"] == 0 and s["safety_breaches"] == 0
     assert s["min_obstacle_distance_m"] > av.safety_distance
     x_final = res.series["x"][-1]
@@ -66,7 +69,10 @@ def test_a_map_that_stops_updating_brings_the_mav_to_rest() -> None:
     cam.broken = dataclasses.replace(first, left=first.left[:-1, :-1], right=first.right[:-1, :-1])
     prov = PerceivedMap(REGION, PARAMS)
     sc = scenario(world, straight(), [Segment(0.5, 1.0)], 9.0, "stale")
-    sim = Simulation(sc, ControllerConfig(), SimOptions(seed=0, rig=RIG), field_provider=prov)
+    # a floor only: nothing returns a ray at the path's height, so the path ahead is never observed;
+    # counted as free here (what is tested is the stale map)
+    cfg = ControllerConfig(avoidance=AvoidanceParams(unseen_counts_as_free=True))
+    sim = Simulation(sc, cfg, SimOptions(seed=0, rig=RIG), field_provider=prov)
     assert sim.sensors.camera is not None
     sim.sensors.camera.camera = cam  # the rig starts sending images of the wrong size at 3 s
     res = sim.run()
