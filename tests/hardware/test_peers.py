@@ -16,7 +16,6 @@ GUI dependencies); on CI a missing peer is a failure, elsewhere the test is skip
 from __future__ import annotations
 
 import asyncio
-import csv
 import importlib.util
 import json
 import os
@@ -37,6 +36,7 @@ from hardware.sim import scenarios
 from hardware.sim.runner import stop_distances
 from mpc_teleop.params import ControllerConfig
 from tests.hardware.net import cli, free_port
+from tests.hardware.sitl_helpers import read_csv, with_truth
 
 TELEOP = 16.0  # into the crates, the stop in front of them, the hold
 
@@ -66,10 +66,15 @@ def sitl_args(onboard: str, out: Path, *extra: str) -> list[str]:
                "100", "--exit-after-landing", "--out", str(out), *extra)  # fmt: skip
 
 
-def stops_of(out: Path) -> tuple[list[float], float]:
-    rows = list(csv.DictReader((out / "fly_series.csv").open()))
-    s = {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
-    s["clearance_true"] = scenarios.get("wall").world.signed_distance(np.c_[s["x"], s["y"], s["z"]])
+def stops_of(tmp_path: Path, run: str) -> tuple[list[float], float]:
+    """Stop distances and final progress of one run, from fly's series with the autopilot's truth."""
+    s = with_truth(
+        read_csv(tmp_path / f"{run}-fly" / "fly_series.csv"),
+        read_csv(tmp_path / f"{run}-sitl" / "sitl_series.csv"),
+        scenarios.get("wall").world,
+    )
+    teleop = np.isfinite(s["teleop_time"])
+    s = {k: v[teleop] for k, v in s.items()}
     return stop_distances(s, ControllerConfig().timestep), float(s["progress"][-1])
 
 
@@ -155,8 +160,8 @@ def test_wall_mission_through_mavproxy_stops_as_the_signed_direct_flight(tmp_pat
             "landing",
             "landed",
         ]
-    d_stops, d_progress = stops_of(tmp_path / "d-fly")
-    m_stops, m_progress = stops_of(tmp_path / "m-fly")
+    d_stops, d_progress = stops_of(tmp_path, "d")
+    m_stops, m_progress = stops_of(tmp_path, "m")
     assert len(d_stops) == len(m_stops) >= 1
     for a, b in zip(d_stops, m_stops, strict=True):
         assert abs(a - b) < 0.02
