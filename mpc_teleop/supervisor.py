@@ -321,9 +321,9 @@ class ObstacleMemory:
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         if not len(pts) or len(self.first_seen) >= _MEMORY_CAP:
             return
-        cells = np.unique(np.floor(pts / _MEMORY_CELL).astype(np.int64), axis=0).tolist()
-        new = [(int(c[0]), int(c[1]), int(c[2])) for c in cells]
-        new = [c for c in new if c not in self.first_seen]
+        # the distinct cells (a set of tuples: np.unique over rows sorts, ten times dearer here)
+        cells = {(c[0], c[1], c[2]) for c in np.floor(pts / _MEMORY_CELL).astype(np.int64).tolist()}
+        new = sorted(c for c in cells if c not in self.first_seen)
         times = [min(self._oldest_around(c), now) for c in new]  # from the cells known before
         self.first_seen.update(zip(new, times, strict=True))
 
