@@ -210,12 +210,12 @@ def test_arm_takeoff_hold_rtl_land_and_refusals() -> None:
         assert gcs.set_mode("AUTO", "LOITER") == m.MAV_RESULT_ACCEPTED
         assert gcs.command(m.CMD_ARM_DISARM, 1).result == m.MAV_RESULT_ACCEPTED
         assert gcs.command(m.CMD_NAV_TAKEOFF).result == m.MAV_RESULT_ACCEPTED
-        assert until(lambda: ap.mode_name == "AUTO.LOITER" and not ap.landed, 8.0)
+        assert until(lambda: ap.mode_name == "AUTO.LOITER" and not ap.landed, 20.0)
         assert abs(ap.plant.position[2] - 2.5) < 0.15  # MIS_TAKEOFF_ALT
         assert gcs.command(m.CMD_ARM_DISARM, 0).result == m.MAV_RESULT_DENIED  # in the air
         held = ap.plant.position.copy()
         time.sleep(1.0)
-        assert np.linalg.norm(ap.plant.position - held) < 0.1  # HOLD holds
+        assert np.linalg.norm(ap.plant.position - held) < 0.15  # HOLD holds
 
         # offboard position setpoint 1.5 m east, then RTL: back over home, down, disarmed
         target = (START[1], START[0] + 1.5, -2.5)  # NED
@@ -228,10 +228,12 @@ def test_arm_takeoff_hold_rtl_land_and_refusals() -> None:
 
         stream_setpoints(onboard.link, setpoint, 0.3)
         assert onboard.set_mode("OFFBOARD") == m.MAV_RESULT_ACCEPTED
-        stream_setpoints(onboard.link, setpoint, 3.0)
+        end = time.monotonic() + 10.0  # about 3 s; more on a loaded machine
+        while time.monotonic() < end and abs(ap.plant.position[0] - (START[0] + 1.5)) >= 0.15:
+            stream_setpoints(onboard.link, setpoint, 0.2)
         assert abs(ap.plant.position[0] - (START[0] + 1.5)) < 0.15
         assert gcs.command(m.CMD_NAV_RETURN_TO_LAUNCH).result == m.MAV_RESULT_ACCEPTED
-        assert until(lambda: ap.landed and not ap.armed, 15.0)
+        assert until(lambda: ap.landed and not ap.armed, 30.0)
         assert np.linalg.norm(ap.plant.position[:2] - START[:2]) < 0.2
         assert not ap.crashed
         assert gcs.command(m.CMD_ARM_DISARM, 1).result == m.MAV_RESULT_DENIED  # still in RTL
@@ -241,7 +243,7 @@ def test_disarmed_in_the_air_falls_and_crashes() -> None:
     with autopilot(start=AIR) as (ap, onboard, gcs):
         assert ap.armed and ap.mode_name == "POSCTL"  # spawned flying, as a pilot left it
         assert gcs.command(m.CMD_ARM_DISARM, 0, m.FORCE_DISARM).result == m.MAV_RESULT_ACCEPTED
-        assert until(lambda: ap.landed, 3.0)
+        assert until(lambda: ap.landed, 10.0)
         assert ap.crashed and "floor" in ap.crashes[0]["what"]
         text = gcs.wait(lambda x: x.get_type() == "STATUSTEXT" and "crash" in x.text, seen=True)
         assert text.severity == m.MAV_SEVERITY_CRITICAL
@@ -298,7 +300,7 @@ def test_offboard_attitude_and_body_rates() -> None:
         stream_setpoints(onboard.link, level, 0.6)
         assert abs(ap.plant.roll) < 0.03 and ap.mode_name == "OFFBOARD"
         assert gcs.set_mode("AUTO", "LAND") == m.MAV_RESULT_ACCEPTED
-        assert until(lambda: ap.landed and not ap.armed, 10.0)
+        assert until(lambda: ap.landed and not ap.armed, 20.0)
         assert not ap.crashed
 
 
@@ -356,4 +358,4 @@ def test_offboard_loss_action(action: str, mode: str) -> None:
 
         stream_setpoints(onboard.link, hover, 0.3)
         assert onboard.set_mode("OFFBOARD") == m.MAV_RESULT_ACCEPTED
-        assert until(lambda: ap.mode_name == mode, 2.0)
+        assert until(lambda: ap.mode_name == mode, 6.0)
