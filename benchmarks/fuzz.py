@@ -242,7 +242,7 @@ def fuzz_steps(law: str, steps: int, seed: int, trajectory: Any = None) -> dict[
             state, bad = _bad_state(rng, t, pos)
         elif roll < 0.4:
             field, bad = _bad_field(rng, t)
-        elif roll < 0.45:
+        elif roll < 0.45 and k % 3000 not in (0, 2999):  # (a clock going back is seen after a first step)
             now = rng.choice([float("nan"), math.inf, "now", t - 50.0])
             bad = "bad_now"
         elif roll < 0.5:
@@ -880,8 +880,14 @@ def cli_cases(tmp: Path) -> list[tuple[str, list[str]]]:
             kind = getattr(action.type, "__name__", "")
             if kind in ("number", "integer", "duration"):
                 cases += [(name, [name, *base, opt, v]) for v in bad_numbers]
-            elif kind == "input_file" or opt in ("--out", "--log"):
+            elif kind == "input_file":
                 cases += [(name, [name, *base, opt, v]) for v in bad_paths]
+            elif opt == "--out":  # an output directory: a FIFO, a file, a path under a file
+                cases += [
+                    (name, [name, *base, opt, v]) for v in (str(fifo), str(plain), str(plain / "under"))
+                ]
+            elif opt == "--log":  # an output file: a directory, a FIFO, a path under a file
+                cases += [(name, [name, *base, opt, v]) for v in (str(tmp), str(fifo), str(plain / "under"))]
             elif action.choices:
                 cases.append((name, [name, *base, opt, "no-such-choice"]))
     cases += [
@@ -905,7 +911,7 @@ def cli_cases(tmp: Path) -> list[tuple[str, list[str]]]:
     return cases
 
 
-def fuzz_cli(seed: int, limit: int | None = None, timeout: float = 60.0) -> dict[str, Any]:
+def fuzz_cli(seed: int, limit: int | None = None, timeout: float = 60.0, workers: int = 2) -> dict[str, Any]:
     """Every case of :func:`cli_cases` as a real process: exit status 2, one line on stderr of at
     most 300 characters, no traceback, within ``timeout``."""
     rng = random.Random(seed)
@@ -917,10 +923,8 @@ def fuzz_cli(seed: int, limit: int | None = None, timeout: float = 60.0) -> dict
         if limit is not None and limit < len(cases):
             cases = rng.sample(cases, limit)
         env = {**os.environ, "MPC_TELEOP_REPORT_DIR": str(Path(tmp) / "reports")}
-        for command, argv in cases:
-            c["cases"] += 1
-            c["invalid"] += 1
-            per_command[command or "(none)"] += 1
+
+        def run(argv: list[str]) -> tuple[list[str], subprocess.CompletedProcess[str] | None]:
             try:
                 done = subprocess.run(
                     [sys.executable, "-m", "hardware", *argv],
@@ -931,23 +935,35 @@ def fuzz_cli(seed: int, limit: int | None = None, timeout: float = 60.0) -> dict
                     env=env,
                 )
             except subprocess.TimeoutExpired:
-                c["hangs"] += 1
-                if len(examples) < 8:
-                    examples.append(f"{argv}: hang")
-                continue
-            err = done.stderr.strip()
-            if "Traceback" in err or done.returncode == 1:
-                c["raises"] += 1
-                if len(examples) < 8:
-                    examples.append(f"{argv}: {err[-200:]}")
-            elif done.returncode != 2:
-                c["invalid_accepted"] += 1
-                if len(examples) < 8:
-                    examples.append(f"{argv}: exit {done.returncode}")
-            elif "\n" in err or len(err) > 300:
-                c["long_messages"] += 1
-                if len(examples) < 8:
-                    examples.append(f"{argv}: {len(err.splitlines())} lines, {len(err)} chars")
+                return argv, None
+            return argv, done
+
+        from concurrent.futures import ThreadPoolExecutor
+
+        for command, _ in cases:
+            c["cases"] += 1
+            c["invalid"] += 1
+            per_command[command or "(none)"] += 1
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            for argv, done in pool.map(run, [argv for _, argv in cases]):
+                if done is None:
+                    c["hangs"] += 1
+                    if len(examples) < 8:
+                        examples.append(f"{argv}: hang")
+                    continue
+                err = done.stderr.strip()
+                if "Traceback" in err or done.returncode == 1:
+                    c["raises"] += 1
+                    if len(examples) < 8:
+                        examples.append(f"{argv}: {err[-200:]}")
+                elif done.returncode != 2:
+                    c["invalid_accepted"] += 1
+                    if len(examples) < 8:
+                        examples.append(f"{argv}: exit {done.returncode}")
+                elif "\n" in err or len(err) > 300:
+                    c["long_messages"] += 1
+                    if len(examples) < 8:
+                        examples.append(f"{argv}: {len(err.splitlines())} lines, {len(err)} chars")
     return {"entry": "mpc-teleop CLI", **_counts(c), "per_command": dict(per_command), "examples": examples}
 
 
