@@ -12,7 +12,7 @@ small counts (``tests/robustness``); this runs them at scale::
     python -m benchmarks.fuzz --quick             # a tenth
     python -m benchmarks.fuzz --only steps,cli    # some entry points
 
-It prints a table and writes ``benchmarks/results/fuzz.json``.
+It prints a table and writes ``OUT/fuzz.json`` and ``OUT/fuzz.md`` (``--out``, default ``runs/benchmarks``).
 """
 
 from __future__ import annotations
@@ -34,8 +34,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-RESULTS = Path(__file__).resolve().parent / "results" / "fuzz.json"
 
 # ------------------------------------------------------------------------------------ control step
 
@@ -248,6 +246,8 @@ def fuzz_steps(law: str, steps: int, seed: int, trajectory: Any = None) -> dict[
         elif roll < 0.5:
             op = _bad_operator(rng)
             kinds["operator"] += 1
+        if bad == "back_time" and k % 3000 in (0, 2999):
+            bad = None  # the first step of a tele-operation may start at any time
         if bad:
             kinds[bad] += 1
         try:
@@ -367,7 +367,7 @@ def _mutate_trajectory(rng: random.Random, lines: list[str]) -> tuple[bytes, boo
         return _join(h, d).encode(), False, kind
     if kind == "huge_limit":
         key = rng.choice(["reference_speed", "max_acceleration", "max_jerk", "timestep"])
-        return _join(_header(head, key, rng.choice(["1e6", "1e300", "inf", "500"])), d).encode(), False, kind
+        return _join(_header(head, key, rng.choice(["1e6", "1e300", "inf", "5000"])), d).encode(), False, kind
     if kind == "zero_limit":
         key = rng.choice(["reference_speed", "max_acceleration", "max_jerk"])
         return _join(_header(head, key, rng.choice(["0", "-1", "nan", "-inf"])), d).encode(), False, kind
@@ -977,12 +977,48 @@ def _step_row(law: str, steps: int, seed: int) -> dict[str, Any]:
 SCALE = {"trajectories": 2200, "configs": 1200, "steps": 100_000, "logs": 420, "replays": 40}
 
 
+def table(rows: list[dict[str, Any]]) -> str:
+    """The counts as a Markdown table (one row per entry point), with an example of each violation."""
+    lines = [
+        "| entry point | cases | malformed | invalid accepted | valid refused | undocumented raises | hangs "
+        "| non-finite commands | malformed flown free | s |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['entry']} | {r.get('cases', r.get('steps'))} | {r.get('invalid', r.get('bad_steps'))} "
+            f"| {r.get('invalid_accepted', '-')} | {r.get('valid_refused', '-')} | {r['raises']} "
+            f"| {r.get('hangs', 0)} | {r.get('non_finite_commands', '-')} | {r.get('bad_input_flown_free', '-')} "
+            f"| {r.get('seconds', '-')} |"
+        )
+    examples = [f"- {r['entry']}: {e}" for r in rows for e in r.get("examples", [])]
+    if examples:
+        lines += ["", "Violations (first of each entry point):", "", *examples]
+    return "\n".join(lines) + "\n"
+
+
+def violations(rows: list[dict[str, Any]]) -> int:
+    """Everything the contract forbids, summed over the rows."""
+    return sum(
+        r["raises"]
+        + r.get("hangs", 0)
+        + r.get("invalid_accepted", 0)
+        + r.get("valid_refused", 0)
+        + r.get("long_messages", 0)
+        + r.get("non_finite_commands", 0)
+        + r.get("bad_input_flown_free", 0)
+        for r in rows
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="a tenth of the counts")
     parser.add_argument("--only", default="trajectories,configs,steps,logs,cli", help="comma-separated parts")
     parser.add_argument("--seed", type=int, default=2026)
-    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--out", type=Path, default=Path("runs/benchmarks"), help="writes OUT/fuzz.json, OUT/fuzz.md"
+    )
     args = parser.parse_args(argv)
     scale = {k: max(v // 10, 20) if args.quick else v for k, v in SCALE.items()}
     parts = set(args.only.split(","))
@@ -994,7 +1030,7 @@ def main(argv: list[str] | None = None) -> int:
         row = fn()
         row["seconds"] = round(time.perf_counter() - t0, 1)
         rows.append(row)
-        print(f"  {row.get('entry', row.get('law'))}: {row['seconds']} s", file=sys.stderr, flush=True)
+        print(f"  {row['entry']}: {row['seconds']} s", file=sys.stderr, flush=True)
 
     if "trajectories" in parts:
         timed(lambda: fuzz_trajectories(scale["trajectories"], args.seed))
@@ -1007,41 +1043,27 @@ def main(argv: list[str] | None = None) -> int:
         timed(lambda: fuzz_logs(scale["logs"], args.seed, scale["replays"]))
     if "cli" in parts:
         timed(lambda: fuzz_cli(args.seed, limit=30 if args.quick else None))
-    header = f"{'entry point':32} {'cases':>7} {'invalid':>7} {'inv.acc':>7} {'val.ref':>7} {'raises':>6} {'hangs':>5} {'non-fin':>7} {'free':>5}"
-    print(header)
-    print("-" * len(header))
-    for r in rows:
-        cases = r.get("cases", r.get("steps"))
-        invalid = r.get("invalid", r.get("bad_steps"))
-        print(
-            f"{r['entry']:32} {cases:>7} {invalid:>7} {r.get('invalid_accepted', '-'):>7} "
-            f"{r.get('valid_refused', '-'):>7} {r['raises']:>6} {r.get('hangs', 0):>5} "
-            f"{r.get('non_finite_commands', '-'):>7} {r.get('bad_input_flown_free', '-'):>5}"
-        )
-        for e in r.get("examples", []):
-            print(f"    e.g. {e}")
+    md = table(rows)
+    print(md)
     result = {
         "command": "python -m benchmarks.fuzz"
         + (" --quick" if args.quick else "")
         + (f" --only {args.only}" if args.only != parser.get_default("only") else ""),
-        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "machine": {
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "cpus": os.cpu_count(),
+            "load_average": os.getloadavg(),
+        },
         "seed": args.seed,
         "seconds": round(time.perf_counter() - started, 1),
-        "load_average": os.getloadavg(),
+        "violations": violations(rows),
         "rows": rows,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2, default=str) + "\n")
-    print(f"\nwrote {args.out}")
-    bad = sum(
-        r["raises"]
-        + r.get("hangs", 0)
-        + r.get("invalid_accepted", 0)
-        + r.get("non_finite_commands", 0)
-        + r.get("bad_input_flown_free", 0)
-        for r in rows
-    )
-    return 0 if bad == 0 else 1
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "fuzz.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
+    (args.out / "fuzz.md").write_text(md)
+    print(f"wrote {args.out / 'fuzz.json'}, {args.out / 'fuzz.md'}")
+    return 0 if result["violations"] == 0 else 1
 
 
 if __name__ == "__main__":
