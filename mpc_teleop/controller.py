@@ -444,16 +444,6 @@ def _brake_to_rest(
 
 
 def _blind_scan(s: int, index: float, why: str) -> PathScan:
-    scan = PathScan(
-        found=False,
-        direction=s,
-        index=float("nan"),
-        path_distance=float("inf"),
-        obstacle=np.full(3, np.nan),
-        mav_distance=float("inf"),
-        clearance=float("nan"),
-        free_index=index,
-        status_blind=True,
-        reason_blind=f"distance field failed: {why}",
+    return PathScan.nothing_ahead(
+        s, index, math.nan, status_blind=True, reason_blind=f"distance field failed: {why}"
     )
-    return scan

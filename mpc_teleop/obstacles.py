@@ -106,6 +106,12 @@ class PathScan:
     unseen_distance: float = float("inf")
     unseen_index: float = float("nan")  # fractional index of that point (nan: none)
 
+    @classmethod
+    def nothing_ahead(cls, direction: int, free_index: float, clearance: float, **rest: Any) -> PathScan:
+        """A scan that found no collision point ahead (``rest``: the optional fields)."""
+        no_point = np.full(3, np.nan)
+        return cls(False, direction, math.nan, math.inf, no_point, math.inf, clearance, free_index, **rest)
+
 
 class PathScanner:
     """Scans the path ahead for eq. (14); built once per trajectory, called every control step."""
@@ -177,15 +183,10 @@ class PathScanner:
         unseen = float(abs(s[unknown[0]] - s[0])) if unknown.size else float("inf")
         unseen_index = float(idx[unknown[0]]) if unknown.size else float("nan")
         if hits.size == 0:
-            return PathScan(
-                found=False,
-                direction=direction,
-                index=float("nan"),
-                path_distance=float("inf"),
-                obstacle=np.full(3, np.nan),
-                mav_distance=float("inf"),
-                clearance=clearance,
-                free_index=float(idx[-1]),
+            return PathScan.nothing_ahead(
+                direction,
+                float(idx[-1]),
+                clearance,
                 collision_points=seen,
                 unseen_distance=unseen,
                 unseen_index=unseen_index,
