@@ -36,7 +36,7 @@ from mpc_teleop.field import DistanceField
 from mpc_teleop.guidance import acceleration_to_attitude, pd_feedforward
 from mpc_teleop.laws.base import REASON_CODES, STATUS_CODES
 from mpc_teleop.operator import OperatorInput
-from mpc_teleop.params import ControllerConfig, VehicleParams
+from mpc_teleop.params import ControllerConfig, VehicleParams, check_range
 from mpc_teleop.state import AttitudeCommand, VehicleState, wrap_angle
 from mpc_teleop.trajectory import Trajectory
 from perception.distance_field import GridDistanceField
@@ -257,21 +257,19 @@ class RuntimeParams:
     pose_hold_time: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in (
-            "takeoff_speed",
-            "takeoff_tolerance",
-            "land_speed",
-            "flare_height",
-            "touchdown_height",
-            "touchdown_time",
-            "range_timeout",
-            "pose_hold_time",
+        for name, hi in (
+            ("takeoff_speed", 3.0),
+            ("takeoff_tolerance", 2.0),
+            ("land_speed", 3.0),
+            ("flare_height", 5.0),
+            ("touchdown_height", 2.0),
+            ("touchdown_time", 10.0),
+            ("range_timeout", 10.0),
+            ("pose_hold_time", 600.0),
         ):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0):
-                raise ValueError(f"RuntimeParams.{name} = {v!r}: must be a positive number")
-        if self.duration is not None and not (math.isfinite(self.duration) and self.duration >= 0):
-            raise ValueError(f"RuntimeParams.duration = {self.duration!r}: must be >= 0 s or None")
+            check_range(self, name, 0.0, hi, lo_open=True)
+        if self.duration is not None:
+            check_range(self, "duration", 0.0, 1e6)
 
 
 SERIES = (
