@@ -113,14 +113,7 @@ class MpcLaw(SpeedLaw):
             * stop_distance(spd.max_speed, a_max, p.max_jerk)
             / spd.max_speed,
         )
-        self.weights = QpWeights(
-            speed=p.speed_weight,
-            acceleration=p.acceleration_weight,
-            jerk=p.jerk_weight,
-            discount_time=p.discount_time,
-            slack_position=p.slack_price,
-            slack_speed=p.slack_price,
-        )
+        self.weights = QpWeights.from_params(p)
         self.qp: ProgressQp = build_qp(self.steps, self.weights, self.limits)
         self.solver: QpSolver = solver or make_solver(
             p.solver,

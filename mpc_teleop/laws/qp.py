@@ -51,7 +51,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from ..errors import ConfigError
-from ..params import check_range
+from ..params import MpcParams, check_range
 
 FloatArray = NDArray[np.float64]
 
@@ -77,17 +77,29 @@ class QpWeights:
             its bounds allow.
     """
 
-    speed: float = 10.0
-    acceleration: float = 0.1
-    jerk: float = 0.02
-    slack_position: float = 1e4
-    slack_speed: float = 1e4
+    speed: float
+    acceleration: float
+    jerk: float
+    slack_position: float
+    slack_speed: float
+    discount_time: float
     slack_quadratic: float = 1.0
-    discount_time: float = 0.3
 
     def __post_init__(self) -> None:
         for f in fields(self):
             check_range(self, f.name, 0.0, math.inf, lo_open=True, convert=False)
+
+    @classmethod
+    def from_params(cls, p: MpcParams) -> QpWeights:
+        """The weights the MPC law's options set (their defaults live in :class:`MpcParams` only)."""
+        return cls(
+            speed=p.speed_weight,
+            acceleration=p.acceleration_weight,
+            jerk=p.jerk_weight,
+            slack_position=p.slack_price,
+            slack_speed=p.slack_price,
+            discount_time=p.discount_time,
+        )
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ from mpc_teleop.laws.qp import (
 from mpc_teleop.laws.reference_nlp import solve_reference
 from mpc_teleop.laws.solvers import make_solver
 from mpc_teleop.obstacles import PathScanner
-from mpc_teleop.params import ControllerConfig
+from mpc_teleop.params import ControllerConfig, MpcParams
 from tests.conftest import field_of, straight, wall_world
 
 LIMITS = QpLimits(max_speed=1.0, max_acceleration=1.0, max_jerk=5.0, terminal_coefficient=0.6)
@@ -50,7 +50,7 @@ def simulate(steps, v0, u):
 
 
 def test_layout_rows_reproduce_the_dynamics_and_are_named():
-    qp = build_qp(horizon_steps(0.01, 0.1, 8), QpWeights(), LIMITS)
+    qp = build_qp(horizon_steps(0.01, 0.1, 8), QpWeights.from_params(MpcParams()), LIMITS)
     lay = qp.layout
     rng = np.random.default_rng(3)
     u = rng.uniform(-1, 1, qp.n)
@@ -92,7 +92,7 @@ def test_first_input_bounds_are_never_empty():
     )
 )
 def test_incremental_update_equals_a_full_rebuild(cycles):
-    qp = build_qp(horizon_steps(0.01, 0.1, 10), QpWeights(), LIMITS)
+    qp = build_qp(horizon_steps(0.01, 0.1, 10), QpWeights.from_params(MpcParams()), LIMITS)
     vec = constant_vectors(qp)
     for v0, a_prev, r, b in cycles:
         ref = np.full(qp.n, r)
@@ -100,7 +100,7 @@ def test_incremental_update_equals_a_full_rebuild(cycles):
         fresh = cycle_vectors(qp, v0, a_prev, ref, b)
         assert np.array_equal(vec.q, fresh.q)
         assert np.array_equal(vec.lower, fresh.lower) and np.array_equal(vec.upper, fresh.upper)
-    again = build_qp(horizon_steps(0.01, 0.1, 10), QpWeights(), LIMITS)
+    again = build_qp(horizon_steps(0.01, 0.1, 10), QpWeights.from_params(MpcParams()), LIMITS)
     assert (again.P != qp.P).nnz == 0 and (again.A != qp.A).nnz == 0
     assert np.array_equal(again.H, qp.H) and np.array_equal(again.A_dense, qp.A_dense)
 
@@ -178,7 +178,7 @@ def test_daqp_starts_from_the_previous_active_set():
     """The warm start: a step like the previous one takes no more active-set changes than a cold solve."""
     from mpc_teleop.laws.solvers import DaqpSolver
 
-    qp = build_qp(horizon_steps(0.01, 0.1, 25), QpWeights(), LIMITS)
+    qp = build_qp(horizon_steps(0.01, 0.1, 25), QpWeights.from_params(MpcParams()), LIMITS)
     warm = DaqpSolver()
     cycles = [(0.8 - 0.01 * k, -0.2, 1.0, 2.0 - 0.01 * k) for k in range(20)]
     warm.setup(qp, cycle_vectors(qp, *cycles[0][:2], np.full(qp.n, 1.0), cycles[0][3]))
