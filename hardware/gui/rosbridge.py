@@ -511,16 +511,25 @@ class RosbridgeServer:
             return None
         return topic
 
-    def _op_advertise(self, client: _Client, msg: dict[str, Any]) -> None:
+    def _client_topic(self, client: _Client, msg: dict[str, Any]) -> tuple[str, _Topic | None] | None:
+        """The topic a client wants to write and what is known of it; None (refused) for a bad
+        name or one of the ground station's own topics."""
         topic = self._topic_name(client, msg)
         if topic is None:
-            return
-        if not client.authorized:
-            self._refuse(client, f"advertise {topic}: access token required", message_id(msg))
-            return
+            return None
         known = self._topics.get(topic)
         if known is not None and known.server_owned:
             self._refuse(client, f"{topic} is published by the ground station", message_id(msg))
+            return None
+        return topic, known
+
+    def _op_advertise(self, client: _Client, msg: dict[str, Any]) -> None:
+        named = self._client_topic(client, msg)
+        if named is None:
+            return
+        topic, known = named
+        if not client.authorized:
+            self._refuse(client, f"advertise {topic}: access token required", message_id(msg))
             return
         if len(client.advertised) >= self.config.max_subscriptions:
             self._refuse(client, "too many advertised topics", message_id(msg))
@@ -537,16 +546,13 @@ class RosbridgeServer:
             client.advertised.pop(topic, None)
 
     def _op_publish(self, client: _Client, msg: dict[str, Any]) -> None:
-        topic = self._topic_name(client, msg)
-        if topic is None:
+        named = self._client_topic(client, msg)
+        if named is None:
             return
+        topic, known = named
         body = msg.get("msg")
         if not isinstance(body, dict):
             self._refuse(client, f"publish {topic}: 'msg' must be an object", message_id(msg))
-            return
-        known = self._topics.get(topic)
-        if known is not None and known.server_owned:
-            self._refuse(client, f"{topic} is published by the ground station", message_id(msg))
             return
         if not client.authorized and (known is None or known.protected):
             self._refuse(client, f"publish {topic}: access token required", message_id(msg))
