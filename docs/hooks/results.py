@@ -54,8 +54,9 @@ def snapshot(name: str) -> str:
     # the snapshot's own headings sit one level under the page's section
     body = re.sub(r"^(#+) ", lambda m: "#" * min(len(m.group(1)) + 1, 6) + " ", table.read_text(), flags=re.M)
     lines.append(body.strip())
-    for figure in meta.get("figures", []) or []:
-        png = Path(figure).name
+    named = [Path(figure).name for figure in meta.get("figures", []) or []]
+    kept = [png.name for png in sorted(RESULTS.glob(f"{name}*.png"))]  # a snapshot's own figures
+    for png in dict.fromkeys(named + kept):
         if (RESULTS / png).exists():
             lines += ["", f"![{png}](results/{png})"]
     return "\n".join(lines) + "\n"
