@@ -19,7 +19,7 @@ import pytest
 from hardware.sim import scenarios
 from hardware.sim.camera import StereoRig
 from hardware.sim.runner import SimOptions, Simulation
-from mpc_teleop.params import ControllerConfig
+from mpc_teleop.params import AvoidanceParams, ControllerConfig
 from perception.estimator import EstimatorParams
 from tests.hardware.net import cli
 from tests.hardware.sitl_helpers import free_port_pair, read_csv, with_truth
@@ -29,8 +29,15 @@ SCALE = 1.0  # the default 640x480 rig
 RATE = 10.0  # Hz: one pair per 0.1 s serves the map and the odometry (half the renders)
 
 
+#: the single inspection pair faces the wall, so the path ahead is unknown space, which fails closed
+#: by default (the MAV waits): counted as free here, what is tested is the stack over MAVLink
+UNSEEN_FREE = ControllerConfig(avoidance=AvoidanceParams(unseen_counts_as_free=True))
+
+
 def start_full_stack(tmp_path, teleop: float, *sitl_extra: str) -> tuple[subprocess.Popen, subprocess.Popen]:
     port = free_port_pair()
+    config = tmp_path / "controller.toml"
+    config.write_text("[avoidance]\nunseen_counts_as_free = true\n")
     sitl = subprocess.Popen(
         cli("sitl", "--world", "wall", "--onboard", f"udpin:127.0.0.1:{port}", "--gcs", "none", "--lockstep",
             "--lockstep-timeout", "3", "--position-hz", "100", "--exit-after-landing",
@@ -43,7 +50,7 @@ def start_full_stack(tmp_path, teleop: float, *sitl_extra: str) -> tuple[subproc
             "--operator", "script:wall", "--duration", str(teleop), "--request-mode", "--lockstep",
             "--connect-timeout", "60", "--mode-timeout", "60", "--vo-rate", str(RATE),
             "--map", "perceived", "--state", "estimated", "--camera", f"sim://127.0.0.1:{port + 1}",
-            "--out", str(tmp_path / "fly")),
+            "--config", str(config), "--out", str(tmp_path / "fly")),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     return sitl, fly
@@ -64,7 +71,7 @@ def finish(sitl: subprocess.Popen, fly: subprocess.Popen, timeout: float) -> tup
 @pytest.mark.slow
 def test_full_stack_wall_first_approach_matches_in_process(tmp_path):
     sc = scenarios.get("wall")
-    cfg = ControllerConfig()
+    cfg = UNSEEN_FREE
     sitl, fly = start_full_stack(tmp_path, TELEOP)
     # the in-process reference, same seed and cameras, while the two processes fly
     opts = SimOptions(
