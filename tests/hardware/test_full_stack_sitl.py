@@ -96,8 +96,8 @@ def test_full_stack_wall_first_approach_matches_in_process(tmp_path):
     s = with_truth(read_csv(tmp_path / "fly" / "fly_series.csv"), truth, sc.world)
     teleop = np.isfinite(s["teleop_time"])
     ref_teleop = np.isfinite(ref.series["teleop_time"])
-    # the stop: at rest before the crates over the last second of tele-operation, the operator still
-    # pushing at full speed; its distance is the median true clearance there
+    # the stop: where the MAV first comes to rest before the crates, the operator still pushing at
+    # full speed; its distance is the median true clearance over the next 0.2 s
     stop, ref_stop = _stop(s, teleop, cfg.timestep), _stop(ref.series, ref_teleop, cfg.timestep)
     assert cfg.avoidance.safety_distance < stop < cfg.avoidance.desired_distance + 0.1, stop
     assert abs(stop - ref_stop) < 0.1, (stop, ref_stop)
@@ -107,9 +107,17 @@ def test_full_stack_wall_first_approach_matches_in_process(tmp_path):
 
 
 def _stop(s: dict[str, np.ndarray], teleop: np.ndarray, ts: float) -> float:
-    last = np.flatnonzero(teleop)[-int(round(1.0 / ts)) :]
-    assert float(np.max(s["speed"][last])) < 0.1 and float(np.min(s["operator_speed"][last])) > 0.5
-    return float(np.median(s["clearance_true"][last]))
+    """True clearance where the MAV, having flown towards the crates, first comes to rest
+    (|speed| < 0.1 m/s) while the operator pushes on (the supervisor may then still move it, e.g.
+    back out to d_des, so the end of tele-operation is not the stop)."""
+    pushed = np.flatnonzero(teleop & (s["operator_speed"] > 0.5))
+    fast = pushed[s["speed"][pushed] > 0.5]
+    assert fast.size, "the MAV never flew towards the crates"
+    after = pushed[pushed > fast[0]]
+    rest = after[np.abs(s["speed"][after]) < 0.1]
+    assert rest.size, "the MAV never came to rest before the crates"
+    k = int(rest[0])
+    return float(np.median(s["clearance_true"][k : k + int(round(0.2 / ts))]))
 
 
 @pytest.mark.slow
