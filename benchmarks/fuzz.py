@@ -440,19 +440,28 @@ def fuzz_trajectories(count: int, seed: int) -> dict[str, Any]:
         ),
         _trajectory_text(from_path(polyline([[0, 0, 1], [3, 0, 1]], corner_radius=1.0), reference_speed=0.5)),
     ]
+    cases = (_mutate_trajectory(rng, rng.choice(bases)) for _ in range(count))
+    return _fuzz_files("Trajectory.load", cases, "t.csv", Trajectory.load, TrajectoryError)
+
+
+
+def _fuzz_files(
+    entry: str, cases: Any, name: str, load: Any, error: type[Exception]
+) -> dict[str, Any]:
+    """Each ``(content, valid, kind)`` case written to a file and loaded: counts of the oracle's
+    disagreements, undocumented raises and error messages over one line or 300 characters."""
     c: Counter[str] = Counter()
     examples: list[str] = []
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "t.csv"
-        for _ in range(count):
-            content, valid, kind = _mutate_trajectory(rng, rng.choice(bases))
+        path = Path(tmp) / name
+        for content, valid, kind in cases:
             path.write_bytes(content)
             c["cases"] += 1
             c["valid" if valid else "invalid"] += 1
             try:
-                Trajectory.load(path)
+                load(path)
                 ok = True
-            except TrajectoryError as exc:
+            except error as exc:
                 ok = False
                 if len(str(exc)) > 300 or "\n" in str(exc):
                     c["long_messages"] += 1
@@ -461,16 +470,11 @@ def fuzz_trajectories(count: int, seed: int) -> dict[str, Any]:
                 if len(examples) < 5:
                     examples.append(f"{kind}: {type(exc).__name__}: {str(exc)[:100]}")
                 continue
-            if ok and not valid:
-                c["invalid_accepted"] += 1
+            if ok != valid:
+                c["invalid_accepted" if ok else "valid_refused"] += 1
                 if len(examples) < 5:
-                    examples.append(f"{kind}: accepted")
-            if not ok and valid:
-                c["valid_refused"] += 1
-                if len(examples) < 5:
-                    examples.append(f"{kind}: refused")
-    return {"entry": "Trajectory.load", **_counts(c), "examples": examples}
-
+                    examples.append(f"{kind}: {'accepted' if ok else 'refused'}")
+    return {"entry": entry, **_counts(c), "examples": examples}
 
 def _counts(c: Counter[str]) -> dict[str, int]:
     keys = (
@@ -588,32 +592,8 @@ def fuzz_configs(count: int, seed: int) -> dict[str, Any]:
     from mpc_teleop.params import ControllerConfig
 
     rng = random.Random(seed)
-    c: Counter[str] = Counter()
-    examples: list[str] = []
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "c.toml"
-        for _ in range(count):
-            content, valid, kind = _config_case(rng)
-            path.write_bytes(content)
-            c["cases"] += 1
-            c["valid" if valid else "invalid"] += 1
-            try:
-                ControllerConfig.from_toml(path)
-                ok = True
-            except ConfigError as exc:
-                ok = False
-                if len(str(exc)) > 300 or "\n" in str(exc):
-                    c["long_messages"] += 1
-            except Exception as exc:
-                c["raises"] += 1
-                if len(examples) < 5:
-                    examples.append(f"{kind}: {type(exc).__name__}: {str(exc)[:100]}")
-                continue
-            if ok != valid:
-                c["invalid_accepted" if ok else "valid_refused"] += 1
-                if len(examples) < 5:
-                    examples.append(f"{kind}: {'accepted' if ok else 'refused'}")
-    return {"entry": "ControllerConfig.from_toml", **_counts(c), "examples": examples}
+    cases = (_config_case(rng) for _ in range(count))
+    return _fuzz_files("ControllerConfig.from_toml", cases, "c.toml", ControllerConfig.from_toml, ConfigError)
 
 
 # -------------------------------------------------------------------------------- logs and replay
