@@ -3,14 +3,17 @@
 Frames: world ENU (x east, y north, z up), body FLU (x forward, y left, z up). Angles are Z-Y-X
 Euler (yaw, pitch, roll), so R = Rz(yaw) Ry(pitch) Rx(roll). Positive pitch tilts the nose down
 (thrust toward +x body); positive roll tilts the left side up (thrust toward -y body).
-Quaternions are [w, x, y, z]. Rotations go through :class:`scipy.spatial.transform.Rotation` (its
-intrinsic ``"ZYX"`` sequence is this Z-Y-X convention); the functions below fix the order of the
-angles and of the quaternion's components once for the project. Conversion to NED/FRD happens only
-in ``hardware``.
+Quaternions are [w, x, y, z]. The functions below fix the order of the angles and of the
+quaternion's components once for the project: the matrix and the quaternion of a set of Euler
+angles are written out (a few trigonometric products; they run several times per control step, and
+:class:`scipy.spatial.transform.Rotation` costs about 15 times as much per call), the conversions
+back go through :class:`~scipy.spatial.transform.Rotation` (its intrinsic ``"ZYX"`` sequence is this
+Z-Y-X convention). Conversion to NED/FRD happens only in ``hardware``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -66,12 +69,37 @@ class AttitudeCommand:
 
 def rotation(roll: float, pitch: float, yaw: float) -> FloatArray:
     """R = Rz(yaw) Ry(pitch) Rx(roll), body FLU to world ENU (angles in rad)."""
-    return Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 def quaternion(roll: float, pitch: float, yaw: float) -> FloatArray:
-    """Unit quaternion [w, x, y, z] (w >= 0) of R = Rz(yaw) Ry(pitch) Rx(roll), rad."""
-    return Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_quat(canonical=True, scalar_first=True)
+    """Unit quaternion [w, x, y, z] (w >= 0) of R = Rz(yaw) Ry(pitch) Rx(roll), rad: the product
+    qz(yaw) qy(pitch) qx(roll) of the three half-angle quaternions."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    q = np.array(
+        [
+            cy * cp * cr + sy * sp * sr,
+            cy * cp * sr - sy * sp * cr,
+            cy * sp * cr + sy * cp * sr,
+            sy * cp * cr - cy * sp * sr,
+        ]
+    )
+    q /= math.sqrt(float(q @ q))
+    nonzero = q[np.abs(q) > 0.0]
+    if nonzero.size and nonzero[0] < 0:  # the canonical sign: w >= 0 (the first non-zero component)
+        q = -q
+    return q
 
 
 def quaternion_matrix(q: ArrayLike) -> FloatArray:
