@@ -10,12 +10,13 @@ generator.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mpc_teleop.state import AttitudeCommand, VehicleState, rotation, wrap_angle
+from mpc_teleop.state import AttitudeCommand, VehicleState, wrap_angle
 
 FloatArray = NDArray[np.float64]
 
@@ -80,34 +81,60 @@ class QuadrotorPlant:
         return np.asarray(self.p.wind_mean) + self.gust
 
     def step(self, command: AttitudeCommand, dt: float) -> None:
-        """Advance by ``dt`` seconds holding ``command``."""
+        """Advance by ``dt`` seconds holding ``command``.
+
+        The integration runs on Python floats (a control step is ``substeps`` small updates of a
+        dozen numbers, where numpy's per-call cost would dominate); the thrust axis is the third
+        column of :func:`~mpc_teleop.state.rotation`, written out."""
         p = self.p
         h = dt / p.substeps
-        roll_c = float(np.clip(command.roll, -p.max_tilt, p.max_tilt))
-        pitch_c = float(np.clip(command.pitch, -p.max_tilt, p.max_tilt))
+        roll_c = min(max(float(command.roll), -p.max_tilt), p.max_tilt)
+        pitch_c = min(max(float(command.pitch), -p.max_tilt), p.max_tilt)
         thrust_c = (
-            p.thrust_gain * float(max(command.thrust, 0.0)) if np.isfinite(command.thrust) else self.thrust
+            p.thrust_gain * float(max(command.thrust, 0.0)) if math.isfinite(command.thrust) else self.thrust
         )
-        yaw_rate_c = float(command.yaw_rate) if np.isfinite(command.yaw_rate) else 0.0
+        yaw_rate_c = float(command.yaw_rate) if math.isfinite(command.yaw_rate) else 0.0
         wn, z = p.attitude_frequency, p.attitude_damping
+        mass, gravity, drag = p.mass, p.gravity, p.drag
+        wmx, wmy, wmz = (float(w) for w in p.wind_mean)
+        gx, gy, gz = (float(g) for g in self.gust)
+        px, py, pz = (float(c) for c in self.position)
+        vx, vy, vz = (float(c) for c in self.velocity)
+        roll, pitch, yaw = self.roll, self.pitch, self.yaw
+        roll_rate, pitch_rate, yaw_rate, thrust = self.roll_rate, self.pitch_rate, self.yaw_rate, self.thrust
+        ax = ay = az = 0.0
+        two_pi = 2 * math.pi
         for _ in range(p.substeps):
             if p.gust_std > 0:
                 # Ornstein-Uhlenbeck: stationary std gust_std, correlation time gust_time
                 a = h / p.gust_time
                 self.gust += -a * self.gust + p.gust_std * np.sqrt(2 * a) * self.rng.standard_normal(3)
-            self.roll_rate += h * (wn * wn * (roll_c - self.roll) - 2 * z * wn * self.roll_rate)
-            self.pitch_rate += h * (wn * wn * (pitch_c - self.pitch) - 2 * z * wn * self.pitch_rate)
-            self.roll += h * self.roll_rate
-            self.pitch += h * self.pitch_rate
-            self.yaw_rate += h / p.yaw_rate_lag * (yaw_rate_c - self.yaw_rate)
-            self.yaw = float(wrap_angle(self.yaw + h * self.yaw_rate))
-            self.thrust += h / p.thrust_lag * (thrust_c - self.thrust)
-            r = rotation(self.roll, self.pitch, self.yaw)
-            acc = self.thrust / p.mass * r[:, 2] - np.array([0.0, 0.0, p.gravity])
-            acc -= p.drag * (self.velocity - self.wind())
-            self.acceleration = acc
-            self.velocity += h * acc
-            self.position += h * self.velocity
+                gx, gy, gz = (float(g) for g in self.gust)
+            roll_rate += h * (wn * wn * (roll_c - roll) - 2 * z * wn * roll_rate)
+            pitch_rate += h * (wn * wn * (pitch_c - pitch) - 2 * z * wn * pitch_rate)
+            roll += h * roll_rate
+            pitch += h * pitch_rate
+            yaw_rate += h / p.yaw_rate_lag * (yaw_rate_c - yaw_rate)
+            yaw = (yaw + h * yaw_rate + math.pi) % two_pi - math.pi  # wrap_angle
+            thrust += h / p.thrust_lag * (thrust_c - thrust)
+            cr, sr = math.cos(roll), math.sin(roll)
+            cp, sp = math.cos(pitch), math.sin(pitch)
+            cy, sy = math.cos(yaw), math.sin(yaw)
+            f = thrust / mass  # along the body's z axis, R e3
+            ax = f * (cy * sp * cr + sy * sr) - drag * (vx - (wmx + gx))
+            ay = f * (sy * sp * cr - cy * sr) - drag * (vy - (wmy + gy))
+            az = f * (cp * cr) - gravity - drag * (vz - (wmz + gz))
+            vx += h * ax
+            vy += h * ay
+            vz += h * az
+            px += h * vx
+            py += h * vy
+            pz += h * vz
+        self.roll, self.pitch, self.yaw = roll, pitch, yaw
+        self.roll_rate, self.pitch_rate, self.yaw_rate, self.thrust = roll_rate, pitch_rate, yaw_rate, thrust
+        self.acceleration = np.array([ax, ay, az])
+        self.velocity[:] = (vx, vy, vz)
+        self.position[:] = (px, py, pz)
         self.time += dt
 
     def true_state(self) -> VehicleState:
