@@ -18,7 +18,7 @@ import numpy as np
 from mpc_teleop.state import rotation
 from perception.messages import RangeSample
 
-from .camera import ray_box, ray_cylinder
+from .camera import ray_cylinder
 from .imu import SampleClock, SensorConfigError
 from .world import Box, World
 
@@ -45,18 +45,43 @@ class RangefinderParams:
             )
 
 
-def cast(world: World, origin: np.ndarray, direction: np.ndarray) -> float:
-    """Distance from ``origin`` along the unit ``direction`` to the first surface (inf: none)."""
+def _box_arrays(world: World) -> tuple[np.ndarray, np.ndarray]:
+    """The world's boxes as (B, 3) arrays of their lower and upper corners, m."""
+    boxes = [o for o in world.obstacles if isinstance(o, Box)]
+    lo = np.array([b.lo for b in boxes], dtype=float).reshape(-1, 3)
+    hi = np.array([b.hi for b in boxes], dtype=float).reshape(-1, 3)
+    return lo, hi
+
+
+def cast(
+    world: World,
+    origin: np.ndarray,
+    direction: np.ndarray,
+    boxes: tuple[np.ndarray, np.ndarray] | None = None,
+) -> float:
+    """Distance from ``origin`` along the unit ``direction`` to the first surface (inf: none).
+
+    The boxes go through one slab test together (the per-element arithmetic of
+    :func:`~hardware.sim.camera.ray_box`, over the boxes instead of the rays); ``boxes`` are
+    their corners (:func:`_box_arrays`) when the caller keeps them."""
     dirs = np.asarray(direction, dtype=float).reshape(1, 3)
     with np.errstate(divide="ignore"):
         inv = 1.0 / dirs
+    lo, hi = boxes if boxes is not None else _box_arrays(world)
     best = math.inf
+    if len(lo):
+        with np.errstate(invalid="ignore"):
+            a = (lo - origin) * inv
+            b = (hi - origin) * inv
+            # a ray parallel to a slab gives nan (0 * inf) when it grazes a face: count it as inside
+            t_near = np.fmax.reduce(np.fmin(a, b), axis=1, initial=-np.inf)
+            t_far = np.fmin.reduce(np.fmax(a, b), axis=1, initial=np.inf)
+        hit = (t_far >= np.maximum(t_near, 0.0)) & (t_far > 0)
+        if np.any(hit):
+            best = float(np.min(np.maximum(t_near, 0.0)[hit]))
     for o in world.obstacles:
-        if isinstance(o, Box):
-            t = ray_box(origin, inv, np.asarray(o.lo), np.asarray(o.hi))
-        else:
-            t = ray_cylinder(origin, dirs, o)
-        best = min(best, float(t[0]))
+        if not isinstance(o, Box):
+            best = min(best, float(ray_cylinder(origin, dirs, o)[0]))
     return best
 
 
@@ -74,13 +99,14 @@ class Rangefinder:
         self.params = params or RangefinderParams()
         self.rng = np.random.default_rng(seed)
         self._clock = SampleClock(1.0 / self.params.rate_hz)
+        self._boxes = _box_arrays(world)
 
     def read(self, plant: Any) -> RangeSample | None:
         """The reading of the plant's current pose (None: out of range)."""
         p = self.params
         s = plant.true_state()
         beam = rotation(s.roll, s.pitch, s.yaw) @ np.array([0.0, 0.0, -1.0])
-        r = cast(self.world, np.asarray(s.position, dtype=float), beam) + p.noise * float(
+        r = cast(self.world, np.asarray(s.position, dtype=float), beam, self._boxes) + p.noise * float(
             self.rng.standard_normal()
         )
         if not p.min_range <= r <= p.max_range:
