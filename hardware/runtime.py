@@ -348,7 +348,7 @@ class Runtime:
         self.mission = Mission(guards={State.TELEOP: self._guard_teleop}, listeners=list(listeners))
         self.stop_requested = False
         self.now = 0.0
-        self.rows: dict[str, list[float]] = {k: [] for k in SERIES}
+        self._rows: list[tuple[float, ...]] = []  # one per control period, in SERIES' order
         self.counts = {"operator_stale_steps": 0, "pose_lost_steps": 0, "teleop_steps": 0}
         self.last_field: DistanceField | None = None
         self._status = VehicleStatus(0.0)
@@ -654,14 +654,15 @@ class Runtime:
             float(STATUS_CODES[d.status]) if d is not None else nan,
             float(REASON_CODES[d.reason]) if d is not None else nan, float(self._stale),
         )  # fmt: skip
-        for key, value in zip(SERIES, values, strict=True):
-            self.rows[key].append(float(value))
+        self._rows.append(values)
         rec = StepRecord(self.now, teleop_t, self.mission.state, state, d, cmd, height)
         for observer in self.observers:
             observer(rec)
 
     def series(self) -> dict[str, FloatArray]:
-        return {k: np.asarray(v, dtype=float) for k, v in self.rows.items()}
+        """The series so far, one array per column of :data:`SERIES`."""
+        a = np.asarray(self._rows, dtype=float).reshape(-1, len(SERIES))
+        return {k: a[:, i].copy() for i, k in enumerate(SERIES)}
 
     def _event_time(self, target: State, source: State | None = None) -> float | None:
         for e in self.mission.events:

@@ -55,37 +55,53 @@ class Evaluator:
         self.world = world
         self.trajectory = trajectory
         self.estimator = estimator
-        keys = TRUTH_SERIES + (ESTIMATION_SERIES if estimator is not None else ())
-        self.rows: dict[str, list[float]] = {k: [] for k in keys}
+        self.keys = TRUTH_SERIES + (ESTIMATION_SERIES if estimator is not None else ())
+        self._rows: list[tuple[float, ...]] = []  # one per step, every key but clearance_true
 
     def observe(self, record: StepRecord) -> None:
-        truth = self.plant.true_state()
-        p, v = truth.position, truth.velocity
-        clear = float(self.world.signed_distance(p[None, :])[0])
+        plant = self.plant
+        p, v = plant.position, plant.velocity
+        px, py, pz = float(p[0]), float(p[1]), float(p[2])
+        vx, vy, vz = float(v[0]), float(v[1]), float(v[2])
         d = record.diagnostics
         path_speed = (
             float(v @ path_tangent(self.trajectory.sample(d.index)[1])) if d is not None else math.nan
         )
-        values: list[float] = [
-            *p, *v, float(np.linalg.norm(v)), truth.yaw, truth.roll, truth.pitch, clear, path_speed,
-        ]  # fmt: skip
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        row: tuple[float, ...] = (
+            px, py, pz, vx, vy, vz, speed, float(plant.yaw), float(plant.roll), float(plant.pitch),
+            path_speed,
+        )  # fmt: skip
         if self.estimator is not None:
             cov = np.asarray(self.estimator.position_covariance, dtype=float)
             est = record.vehicle
             if est is None:
-                values += [math.nan] * 4
+                row += (math.nan,) * 4
             else:
-                err = np.asarray(est.position, dtype=float) - p
+                err = np.asarray(est.position, dtype=float) - np.array([px, py, pz])
                 try:
                     nees = float(err @ np.linalg.solve(cov, err))
                 except np.linalg.LinAlgError:
                     nees = math.nan
-                values += [*np.sqrt(np.maximum(np.diag(cov), 0.0)), nees]
-        for key, value in zip(self.rows, values, strict=True):
-            self.rows[key].append(float(value))
+                sx, sy, sz = np.sqrt(np.maximum(np.diag(cov), 0.0))
+                row += (float(sx), float(sy), float(sz), nees)
+        self._rows.append(row)
 
-    def series(self) -> dict[str, FloatArray]:
-        return {k: np.asarray(v, dtype=float) for k, v in self.rows.items()}
+    def series(self, chunk: int = 4096) -> dict[str, FloatArray]:
+        """The columns of :data:`TRUTH_SERIES` (and :data:`ESTIMATION_SERIES`), one row per step.
+
+        The true distance to the closest surface is computed here, for all the steps' true
+        positions at once (:meth:`World.signed_distance` is exact and per point, so this is what
+        a call per step gives, at a fraction of its cost), ``chunk`` points at a time."""
+        others = [k for k in self.keys if k != "clearance_true"]
+        a = np.asarray(self._rows, dtype=float).reshape(-1, len(others))
+        out = {k: a[:, i].copy() for i, k in enumerate(others)}
+        pts = a[:, 0:3]
+        clear = np.empty(len(a))
+        for i in range(0, len(a), chunk):
+            clear[i : i + chunk] = self.world.signed_distance(pts[i : i + chunk])
+        out["clearance_true"] = clear
+        return {k: out[k] for k in self.keys}
 
     def estimation_metrics(self, series: dict[str, FloatArray], estimator: Any) -> dict[str, Any]:
         """Figures of the estimate against the truth, for ``summary.json``.
