@@ -3,11 +3,14 @@
 The rig (section IV-A) is two synchronised cameras with a 22 cm baseline and about 100 degrees of
 field of view, looking along the body +x axis (optionally pitched). Each pixel's ray is cast against
 the world's :class:`~hardware.sim.world.Box` and :class:`~hardware.sim.world.Cylinder` primitives
-by Intel Embree (through ``embreex``) over a triangle mesh of the world, the hit refined exactly on
-the primitive it belongs to; a numpy caster over the primitives themselves is kept as the reference
-(``backend="numpy"``, 20-50 times slower). The grey level is a procedural texture evaluated at the 3-D hit point (so it is fixed to the world's
-surfaces and stable from frame to frame, as feature tracking needs), shaded by a directional light,
-plus Gaussian image noise. The images come out rectified (ideal pinholes with parallel axes, no
+by Intel Embree over a triangle mesh of the world, the hit refined exactly on the primitive it
+belongs to; a numpy caster over the primitives themselves is kept as the reference
+(``backend="numpy"``, with the image model in numpy). The grey level is a procedural texture
+evaluated at the 3-D hit point (so it is fixed to the world's surfaces and stable from frame to
+frame, as feature tracking needs), shaded by a directional light, plus Gaussian image noise. With
+Embree, the rays, the refinement, texture, shading and noise of both images run in one compiled
+kernel on every core (:mod:`hardware.sim.render_kernel`), operation for operation the numpy image
+model of :meth:`StereoCamera._image`. The images come out rectified (ideal pinholes with parallel axes, no
 distortion); the calibration is written in OpenCV's FileStorage format so the stereo chain loads it
 as it would a real rig's.
 
@@ -23,6 +26,7 @@ import zlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -222,8 +226,9 @@ class _Texture:
         self.size = size
         wrap = np.arange(size + 1) % size
         self.pairs = []
-        for t in tables:
-            padded = t[np.ix_(wrap, wrap, wrap)]  # (S+1)^3, periodic
+        # the padded lattices as they are, for the compiled kernel's three-index gathers
+        self.padded = np.stack([t[np.ix_(wrap, wrap, wrap)] for t in tables])  # (octaves, S+1, S+1, S+1)
+        for padded in self.padded:  # (S+1)^3, periodic
             pair = np.stack([padded[:, :, :-1], padded[:, :, 1:]], axis=-1)  # (S+1, S+1, S, 2)
             self.pairs.append(np.ascontiguousarray(pair).view(np.float64).reshape(-1))
 
@@ -299,12 +304,14 @@ class CameraRays:
         y: (N,) ``(v - cy) / f``.
         x32: ``x`` as float32.
         y32: ``y`` as float32.
+        width: image width, px (the rays are ``height`` rows of ``width``).
     """
 
     x: FloatArray
     y: FloatArray
     x32: NDArray[np.float32]
     y32: NDArray[np.float32]
+    width: int
 
     @classmethod
     def of(cls, rig: StereoRig) -> CameraRays:
@@ -312,7 +319,7 @@ class CameraRays:
         u, v = np.meshgrid(np.arange(rig.width, dtype=float), np.arange(rig.height, dtype=float))
         x = ((u - K[0, 2]) / K[0, 0]).ravel()
         y = ((v - K[1, 2]) / K[1, 1]).ravel()
-        return cls(x, y, x.astype(np.float32), y.astype(np.float32))
+        return cls(x, y, x.astype(np.float32), y.astype(np.float32), rig.width)
 
     def xyz(self) -> FloatArray:
         """(N, 3) rays."""
@@ -497,68 +504,157 @@ class WorldMesh:
         )
 
 
-class EmbreeCaster:
-    """Rays cast by Intel Embree (``embreex``) against :class:`WorldMesh`; each hit is then moved
-    onto the exact primitive in float64: a plane for box faces and caps, the quadratic for cylinder
-    sides. Depth is exact wherever the mesh and the primitive agree on what is hit; they disagree only
-    in the cylinders' silhouette slivers, thinner than the tessellation tolerance (1 mm)."""
+@dataclass(frozen=True)
+class Shading:
+    """What the render kernel needs of the image model besides the hits.
 
-    def __init__(self, world: World, rig: StereoRig, tolerance: float = 1e-3) -> None:
-        from embreex import rtcore_scene
-        from embreex.mesh_construction import TriangleMesh
+    Attributes:
+        albedo: (O,) float32 albedo of each obstacle.
+        tables: (octaves, S+1, S+1, S+1) float32 periodic texture lattices (:attr:`_Texture.padded`).
+        inv_scales: (octaves,) float32 ``1 / s`` of each octave's cell size s, 1/m.
+        half_scales: (octaves,) float32 ``s / 2``, m.
+        inv_focal: 1 / f, 1/px.
+        noise_std: float32 standard deviation of the image noise, grey levels.
+    """
+
+    albedo: NDArray[np.float32]
+    tables: NDArray[np.float32]
+    inv_scales: NDArray[np.float32]
+    half_scales: NDArray[np.float32]
+    inv_focal: float
+    noise_std: np.float32
+
+    @classmethod
+    def unused(cls) -> Shading:
+        """Placeholders for a launch that casts only."""
+        one = np.ones(1, dtype=np.float32)
+        return cls(one, np.zeros((1, 2, 2, 2), dtype=np.float32), one, one, 1.0, np.float32(0.0))
+
+    @classmethod
+    def of(cls, texture: _Texture, albedo: NDArray[np.float32], rig: StereoRig) -> Shading:
+        return cls(
+            albedo=albedo,
+            tables=texture.padded,
+            inv_scales=np.array([1.0 / s for s in texture.scales], dtype=np.float32),
+            half_scales=np.array([s / 2.0 for s in texture.scales], dtype=np.float32),
+            inv_focal=1.0 / rig.focal,
+            noise_std=np.float32(rig.noise_std),
+        )
+
+
+class EmbreeCaster:
+    """Rays cast by Intel Embree against :class:`WorldMesh`; each hit is then moved onto the exact
+    primitive in float64: a plane for box faces and caps, the quadratic for cylinder sides. Depth is
+    exact wherever the mesh and the primitive agree on what is hit; they disagree only in the
+    cylinders' silhouette slivers, thinner than the tessellation tolerance (1 mm).
+
+    The rays, the refinement and (for images) the texture, shading and noise run in one compiled
+    kernel over the image rows on every core (:mod:`hardware.sim.render_kernel`), with Embree's C
+    API opened from the library that ``embreex`` ships (:mod:`hardware.sim.embree`). Where that
+    library cannot be opened, ``embreex`` itself casts the rays (holding the GIL, one image at a
+    time) and the kernel does the rest; ``direct`` says which.
+    """
+
+    def __init__(self, world: World, rig: StereoRig, tolerance: float = 1e-3, direct: bool = True) -> None:
+        from .embree import EmbreeScene, load_library
 
         self.mesh = WorldMesh.of(world, tolerance)
-        self.scene = rtcore_scene.EmbreeScene()
-        if len(self.mesh.vertices):
-            TriangleMesh(self.scene, self.mesh.vertices)
+        library = load_library() if direct else None
+        self._scene = EmbreeScene(library, self.mesh.vertices) if library is not None else None
+        self._embreex: Any = None
+        if self._scene is None:
+            from embreex import rtcore_scene
+            from embreex.mesh_construction import TriangleMesh
+
+            self._embreex = rtcore_scene.EmbreeScene()
+            if len(self.mesh.vertices):
+                TriangleMesh(self._embreex, self.mesh.vertices)
+        self._intersect8 = library.intersect8 if library is not None else None
+
+    @property
+    def direct(self) -> bool:
+        """True when the kernel calls Embree itself (on every core), False when ``embreex`` casts."""
+        return self._scene is not None
+
+    def render(
+        self,
+        poses: list[FloatArray],
+        rays: CameraRays,
+        light: FloatArray,
+        shading: Shading | None,
+        noise: NDArray[np.float32] | None = None,
+        images: NDArray[np.uint8] | None = None,
+        threads: int | None = None,
+    ) -> Hits:
+        """Cast (and, with ``shading``, render into ``images``) the cameras at 4x4 ``poses``.
+
+        Args:
+            poses: camera to world poses, one per camera (camera axes x right, y down, z forward).
+            rays: the camera-frame pixel rays.
+            light: (3,) unit light direction.
+            shading: the image model; None casts only.
+            noise: (C, N) float32 standard normal draws per camera and pixel (None: no noise).
+            images: (C, H, W) uint8 output, written when ``shading`` is given.
+            threads: numba threads for this call (None: all).
+
+        Returns:
+            The first camera's hits.
+        """
+        from . import render_kernel as rk
+
+        mesh = self.mesh
+        n = len(rays.x)
+        c = len(poses)
+        origins = np.array([T[:3, 3] for T in poses], dtype=float)
+        Rs = np.array([T[:3, :3] for T in poses], dtype=float)
+        # per-triangle terms in each camera's frame: n . (o + t R r) = offset
+        n_cams = np.ascontiguousarray(np.einsum("tk,ckj->ctj", mesh.normal, Rs))
+        nums = np.ascontiguousarray(mesh.offset[None, :] - origins @ mesh.normal.T)
+        tri_lambert = np.abs(mesh.normal @ light).astype(np.float32)
+        height = n // rays.width
+        sh = Shading.unused() if shading is None else shading
+        noise = np.empty((c, 0), dtype=np.float32) if noise is None else noise
+        images = np.empty((c, height, rays.width), dtype=np.uint8) if images is None else images
+        depth = np.empty(n)
+        owner = np.empty(n, dtype=np.intp)
+        lam = np.empty(n, dtype=np.float32)
+        geometry = (
+            rays.x,
+            rays.y,
+            rays.x32,
+            rays.y32,
+            origins,
+            origins.astype(np.float32),
+            Rs,
+            Rs.astype(np.float32),
+            n_cams,
+            nums,
+            mesh.owner,
+            tri_lambert,
+            mesh.cylinder,
+            mesh.cylinders,
+            np.asarray(light, dtype=float),
+        )
+        shade = shading is not None
+        mask = sh.tables.shape[1] - 2
+        model = (sh.albedo, sh.tables, sh.inv_scales, sh.half_scales, mask, sh.inv_focal, shade, noise, sh.noise_std)
+        out = (images, depth, owner, lam)
+        common = (height, rays.width, geometry, model, out)
+        if self._scene is not None:
+            rk.launch(rk.render_embree, self._intersect8, self._scene.handle, *common, threads=threads)
+        else:  # embreex casts (holding the GIL), the kernel does the rest
+            prims = np.full((c, n), -1, dtype=np.intp)
+            for k, T in enumerate(poses):
+                origin = np.empty((n, 3), dtype=np.float32)
+                origin[:] = T[:3, 3]
+                if len(mesh.vertices):
+                    prims[k] = self._embreex.run(origin, rays.world(T[:3, :3]))
+            rk.launch(rk.render_given, prims, *common, threads=threads)
+        return Hits(depth, owner, lam)
 
     def cast(self, T_wc: FloatArray, rays: CameraRays, light: FloatArray) -> Hits:
         """Cast the camera-frame ``rays`` from pose ``T_wc``."""
-        mesh = self.mesh
-        n = len(rays.x)
-        if not len(mesh.vertices):
-            return Hits(np.full(n, np.inf), np.full(n, -1, dtype=np.intp), np.zeros(n, dtype=np.float32))
-        origin, R = T_wc[:3, 3], T_wc[:3, :3]
-        # fresh buffers: the two images of a pair are cast from two threads
-        origins = np.empty((n, 3), dtype=np.float32)
-        origins[:] = origin
-        prim = self.scene.run(origins, rays.world(R)).astype(np.intp)
-        # per-triangle terms, with one extra row standing for "no hit" (index -1)
-        n_cam = mesh.normal @ R  # triangle normals in the camera frame
-        num = np.append(mesh.offset - mesh.normal @ origin, np.inf)
-        a, b, c = (np.append(n_cam[:, k], 1.0) for k in range(3))
-        owner = np.take(np.append(mesh.owner, -1), prim)
-        lam = np.take(np.append(np.abs(mesh.normal @ light), 0.0).astype(np.float32), prim)
-        # exact plane hit in float64: n . (o + t R r) = offset, with r = (x, y, 1) the camera ray
-        den = np.take(a, prim) * rays.x
-        den += np.take(b, prim) * rays.y
-        den += np.take(c, prim)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.take(num, prim) / den
-        side = np.flatnonzero(np.take(np.append(mesh.cylinder, -1), prim) >= 0)
-        if side.size:
-            cx, cy, r = mesh.cylinders[mesh.cylinder[prim[side]]].T
-            d = _rotate(np.stack([rays.x[side], rays.y[side], np.ones(side.size)], axis=-1), R)
-            ox, oy = origin[0] - cx, origin[1] - cy
-            dx, dy = d[:, 0], d[:, 1]
-            qa = dx * dx + dy * dy
-            qb = ox * dx + oy * dy
-            qc = ox * ox + oy * oy - r * r
-            disc = qb * qb - qa * qc
-            with np.errstate(divide="ignore", invalid="ignore"):
-                ts = (-qb - np.sqrt(np.maximum(disc, 0.0))) / qa
-            # the inscribed prism lies inside the cylinder: its hits always meet the true side first
-            ok = (disc >= 0) & (qa > 1e-12) & (ts > 0) & (qc > 0)
-            ts = np.where(ok, ts, t[side])
-            t[side] = ts
-            px, py = ox + ts * dx, oy + ts * dy
-            rr = np.maximum(np.hypot(px, py), 1e-9)
-            lam[side] = np.abs((px * light[0] + py * light[1]) / rr)
-        bad = ~(t > 0) & (owner >= 0)  # degenerate: a ray in a face's plane
-        if bad.any():
-            t[bad], owner[bad], lam[bad] = np.inf, -1, 0.0
-        t[owner < 0] = np.inf
-        return Hits(t, owner, lam)
+        return self.render([T_wc], rays, light, None)
 
 
 BACKENDS = ("embree", "numpy")
@@ -573,9 +669,9 @@ class StereoCamera:
         seed: seed of the texture and the image noise.
         backend: the ray caster: ``"embree"`` (Intel Embree over the world's mesh, the default) or
             ``"numpy"`` (the reference, exact on the primitives, several times slower).
-        parallel: render the right image in a worker thread while this one renders the left (the
-            engine and numpy's array operations release the GIL, so the pair takes about one image's
-            time on two free cores).
+        parallel: use every core: with ``"embree"`` the compiled kernel runs the pair's rows on all
+            of numba's threads (else on one); with ``"numpy"`` the right image renders in a worker
+            thread while this one renders the left (numpy's array operations release the GIL).
     """
 
     def __init__(
@@ -606,6 +702,7 @@ class StereoCamera:
         self.caster: EmbreeCaster | NumpyCaster = (
             EmbreeCaster(world, self.rig) if backend == "embree" else NumpyCaster(world, self.rig)
         )
+        self._shading = Shading.of(self.texture, self._albedo32, self.rig)
 
     def poses(
         self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0
@@ -658,12 +755,37 @@ class StereoCamera:
         img = np.rint(grey, out=grey).astype(np.uint8).reshape(r.height, r.width)
         return img, depth.astype(np.float32).reshape(r.height, r.width)
 
+    def _pair(
+        self, caster: EmbreeCaster, T_left: FloatArray, T_right: FloatArray
+    ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.float32]]:
+        """Both images and the left depth in one launch of the compiled kernel (the same image
+        model as :meth:`_image`, operation for operation, and the same noise streams)."""
+        r = self.rig
+        noise = None
+        if r.noise_std > 0:
+            noise = np.empty((2, r.width * r.height), dtype=np.float32)
+            for k in range(2):
+                self._rngs[k].standard_normal(out=noise[k], dtype=np.float32)
+        images = np.empty((2, r.height, r.width), dtype=np.uint8)
+        hits = caster.render(
+            [T_left, T_right],
+            self.rays,
+            self._light,
+            self._shading,
+            noise,
+            images,
+            threads=None if self.parallel else 1,
+        )
+        return images[0], images[1], hits.t.astype(np.float32).reshape(r.height, r.width)
+
     def render(
         self, position: FloatArray, yaw: float, pitch: float = 0.0, roll: float = 0.0, time: float = 0.0
     ) -> StereoFrame:
         """The stereo pair seen from a body pose (world ENU position, m; ZYX Euler angles, rad)."""
         T_left, T_right = self.poses(position, yaw, pitch, roll)
-        if self.parallel:
+        if isinstance(self.caster, EmbreeCaster):
+            left, right, depth = self._pair(self.caster, T_left, T_right)
+        elif self.parallel:
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(1, thread_name_prefix="stereo-render")
             job = self._pool.submit(self._image, T_right, self._rngs[1])

@@ -187,6 +187,49 @@ def test_engine_images_keep_the_stereo_statistics_of_the_reference() -> None:
             assert abs(e[key] - n[key]) < 0.01, (key, e[key], n[key])
 
 
+def _close(a: np.ndarray, b: np.ndarray) -> bool:
+    """Equal grey levels but for a rounding tie flipped here and there (one level, < 0.1 % of pixels)."""
+    diff = np.abs(a.astype(int) - b.astype(int))
+    return bool(diff.max() <= 1 and (diff > 0).mean() < 1e-3)
+
+
+def test_compiled_pair_is_the_image_model_applied_to_the_engine_hits() -> None:
+    """The kernel's images are what the numpy image model (texture, shading, the same noise streams)
+    makes of the engine's hits; the width is not a multiple of the 8-ray packets."""
+    from hardware.sim.scenarios import warehouse
+
+    rig = StereoRig(width=164, height=90)
+    cam = StereoCamera(warehouse(), rig, seed=5)
+    model = StereoCamera(warehouse(), rig, seed=5)
+    for pos, yaw, pitch, roll in WALL_POSES:
+        f = cam.render(pos, yaw, pitch, roll)
+        T_left, T_right = model.poses(pos, yaw, pitch, roll)
+        left, depth = model._image(T_left, model._rngs[0])
+        right, _ = model._image(T_right, model._rngs[1])
+        assert _close(f.left, left) and _close(f.right, right)
+        assert np.array_equal(f.depth, depth)
+        assert f.left.std() > 10 and f.right.std() > 10
+
+
+def test_embreex_casting_and_one_thread_render_the_same_pair() -> None:
+    """Embree's C API from the kernel, embreex's own caster and a single thread agree."""
+    from hardware.sim.camera import EmbreeCaster
+    from hardware.sim.scenarios import warehouse
+
+    rig = StereoRig(width=96, height=72)
+    direct = StereoCamera(warehouse(), rig, seed=4)
+    assert isinstance(direct.caster, EmbreeCaster) and direct.caster.direct
+    fallback = StereoCamera(warehouse(), rig, seed=4, parallel=False)
+    fallback.caster = EmbreeCaster(warehouse(), rig, direct=False)
+    assert not fallback.caster.direct
+    for pos, yaw, pitch, roll in WALL_POSES:
+        a = direct.render(pos, yaw, pitch, roll)
+        b = fallback.render(pos, yaw, pitch, roll)
+        assert _close(a.left, b.left) and _close(a.right, b.right)
+        same = np.isfinite(a.depth) == np.isfinite(b.depth)
+        assert same.mean() > 0.999 and np.allclose(a.depth[same], b.depth[same], atol=1e-6)
+
+
 def test_unknown_backend_is_rejected() -> None:
     with pytest.raises(CameraError, match="available: embree, numpy"):
         StereoCamera(wall_world(), StereoRig(width=32, height=24), backend="optix")

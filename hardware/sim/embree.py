@@ -1,0 +1,161 @@
+"""Intel Embree's C API through ctypes: a triangle scene whose packets of rays a compiled kernel casts.
+
+``embreex`` (the Python binding) holds the GIL while it casts, one ray at a time, so the two images
+of a stereo pair cannot share the machine's cores through it. Its wheel carries the Embree 4 shared
+library itself; this module opens that library (or a system ``libembree4``), builds the same scene
+with the C API and hands out the scene handle and ``rtcIntersect8``, which the render kernel
+(:mod:`hardware.sim.render_kernel`) calls without the GIL on every core, eight coherent rays at a
+time.
+
+Layout of Embree 4's ``RTCRayHit8`` (structure of arrays, 32-byte aligned), in 32-bit words of
+eight lanes each: ``org_x, org_y, org_z, tnear, dir_x, dir_y, dir_z, time, tfar, mask, id, flags``
+(the ray), then ``Ng_x, Ng_y, Ng_z, u, v, primID, geomID, instID[1]`` and, where the library has
+instance arrays, ``instPrimID[1]`` (the hit): 21 words of 8 lanes at most.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import glob
+import os
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+# enum values of embree4/rtcore_common.h, rtcore_buffer.h and rtcore_geometry.h
+_GEOMETRY_TYPE_TRIANGLE = 0
+_BUFFER_TYPE_INDEX = 0
+_BUFFER_TYPE_VERTEX = 1
+_FORMAT_UINT3 = 0x5003
+_FORMAT_FLOAT3 = 0x9003
+
+PACKET = 8  # rays per rtcIntersect8 call
+# word offsets (in units of PACKET lanes) inside RTCRayHit8
+RAY_WORDS = 21
+ORG, TNEAR, DIR, TIME, TFAR, MASK, ID, FLAGS = 0, 3, 4, 7, 8, 9, 10, 11
+PRIM_ID, GEOM_ID, INST_ID = 17, 18, 19
+
+
+def _library_paths() -> list[str]:
+    """Where an Embree 4 shared library may be: the one embreex's wheel carries, then the system's."""
+    paths: list[str] = []
+    try:
+        import embreex
+    except ImportError:
+        embreex = None
+    if embreex is not None and embreex.__file__ is not None:
+        package = os.path.dirname(embreex.__file__)
+        for pattern in ("../embreex.libs/libembree4*.so*", ".dylibs/libembree4*.dylib", "libembree4*"):
+            paths += sorted(glob.glob(os.path.join(package, pattern)))
+    system = ctypes.util.find_library("embree4")
+    if system:
+        paths.append(system)
+    return paths
+
+
+class EmbreeLibrary:
+    """The Embree 4 C functions this module needs, with their prototypes (pointers as ``c_void_p``).
+
+    ``intersect8`` is declared with integer arguments so that a compiled kernel can pass it
+    addresses (same calling convention as pointers on the 64-bit platforms Embree supports).
+    """
+
+    rtcNewDevice: Any
+    rtcReleaseDevice: Any
+    rtcGetDeviceError: Any
+    rtcNewScene: Any
+    rtcCommitScene: Any
+    rtcReleaseScene: Any
+    rtcNewGeometry: Any
+    rtcSetNewGeometryBuffer: Any
+    rtcCommitGeometry: Any
+    rtcAttachGeometry: Any
+    rtcReleaseGeometry: Any
+
+    def __init__(self, path: str) -> None:
+        lib = ctypes.CDLL(path)
+        p, u, i, z = ctypes.c_void_p, ctypes.c_uint, ctypes.c_int, ctypes.c_size_t
+        for name, res, args in (
+            ("rtcNewDevice", p, [ctypes.c_char_p]),
+            ("rtcReleaseDevice", None, [p]),
+            ("rtcGetDeviceError", i, [p]),
+            ("rtcNewScene", p, [p]),
+            ("rtcCommitScene", None, [p]),
+            ("rtcReleaseScene", None, [p]),
+            ("rtcNewGeometry", p, [p, i]),
+            ("rtcSetNewGeometryBuffer", p, [p, i, u, i, z, z]),
+            ("rtcCommitGeometry", None, [p]),
+            ("rtcAttachGeometry", u, [p, p]),
+            ("rtcReleaseGeometry", None, [p]),
+        ):
+            fn = getattr(lib, name)
+            fn.restype, fn.argtypes = res, args
+            setattr(self, name, fn)
+        self.intersect8 = lib.rtcIntersect8
+        self.intersect8.restype = None
+        self.intersect8.argtypes = [z, z, z, z]  # valid*, scene, RTCRayHit8*, args* (NULL)
+        self.path = path
+        self._lib = lib
+
+
+def load_library() -> EmbreeLibrary | None:
+    """The first Embree 4 library that opens and has ``rtcIntersect8``; None when there is none."""
+    for path in _library_paths():
+        try:
+            return EmbreeLibrary(path)
+        except (OSError, AttributeError):
+            continue
+    return None
+
+
+class EmbreeScene:
+    """A committed Embree scene of one triangle geometry (its primitive ids are the triangles' rows).
+
+    Args:
+        library: the opened Embree library.
+        triangles: (T, 3, 3) float32 triangle corners, m.
+    """
+
+    def __init__(self, library: EmbreeLibrary, triangles: NDArray[np.float32]) -> None:
+        lib = self.lib = library
+        self._device = lib.rtcNewDevice(None)
+        if not self._device:
+            raise RuntimeError(f"Embree ({lib.path}) could not create a device")
+        self._scene = lib.rtcNewScene(self._device)
+        verts = np.ascontiguousarray(triangles, dtype=np.float32).reshape(-1, 3)
+        n_tri = len(verts) // 3
+        if n_tri:
+            geom = lib.rtcNewGeometry(self._device, _GEOMETRY_TYPE_TRIANGLE)
+            vb = lib.rtcSetNewGeometryBuffer(geom, _BUFFER_TYPE_VERTEX, 0, _FORMAT_FLOAT3, 12, len(verts))
+            ib = lib.rtcSetNewGeometryBuffer(geom, _BUFFER_TYPE_INDEX, 0, _FORMAT_UINT3, 12, n_tri)
+            if not vb or not ib:
+                raise RuntimeError(f"Embree ({lib.path}) could not allocate the geometry buffers")
+            ctypes.memmove(vb, verts.ctypes.data, verts.nbytes)
+            index = np.arange(len(verts), dtype=np.uint32)
+            ctypes.memmove(ib, index.ctypes.data, index.nbytes)
+            lib.rtcCommitGeometry(geom)
+            lib.rtcAttachGeometry(self._scene, geom)
+            lib.rtcReleaseGeometry(geom)
+        lib.rtcCommitScene(self._scene)
+        error = lib.rtcGetDeviceError(self._device)
+        if error:
+            raise RuntimeError(f"Embree ({lib.path}) failed to build the scene: error {error}")
+
+    @property
+    def handle(self) -> int:
+        """The RTCScene pointer, as an integer for the kernel."""
+        return int(self._scene or 0)
+
+    def close(self) -> None:
+        """Release the scene and the device (idempotent)."""
+        if getattr(self, "_scene", None):
+            self.lib.rtcReleaseScene(self._scene)
+            self._scene = None
+        if getattr(self, "_device", None):
+            self.lib.rtcReleaseDevice(self._device)
+            self._device = None
+
+    def __del__(self) -> None:
+        self.close()

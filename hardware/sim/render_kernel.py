@@ -1,0 +1,265 @@
+"""The simulated stereo rig's per-pixel work in one compiled kernel (numba), on every core.
+
+For each image row of each camera of a pair: Embree casts the row's rays eight at a time
+(``rtcIntersect8``, :mod:`hardware.sim.embree`), each hit is moved onto the exact primitive in float64
+(the plane of a box face or cap, the quadratic of a cylinder side), then the procedural texture, the
+Lambert shading, the camera's Gaussian noise (drawn by numpy beforehand, one stream per camera) and
+the rounding to grey levels. The arithmetic is that of the numpy path of
+:mod:`hardware.sim.camera` operation for operation (float32 where it is float32 there, no fused
+multiply-adds: ``fastmath=False``), so the two give the same images from the same hits.
+
+Rows run in parallel (``prange``) without the GIL. Compiled code is cached on disk
+(``cache=True``; numba picks ``__pycache__`` beside this file, else its user-wide cache directory or
+``NUMBA_CACHE_DIR``); where no cache directory is writable the kernel is compiled in memory
+at every start instead (a few seconds).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import numba as nb
+import numpy as np
+
+from .embree import DIR, FLAGS, GEOM_ID, ID, INST_ID, MASK, ORG, PACKET, PRIM_ID, RAY_WORDS, TFAR, TIME, TNEAR
+
+# one parallel launch at a time: numba's workqueue threading layer (the fallback where OpenMP and TBB
+# are missing) aborts the process on concurrent launches, and one launch already uses every core
+LAUNCH_LOCK = threading.Lock()
+
+
+def launch(kernel: Any, *args: Any, threads: int | None = None) -> None:
+    """Run a parallel kernel of this module on ``threads`` of numba's threads (None: all of them),
+    one launch at a time."""
+    with LAUNCH_LOCK:
+        previous = nb.get_num_threads()
+        if threads is not None:
+            nb.set_num_threads(max(1, min(threads, nb.config.NUMBA_NUM_THREADS)))  # type: ignore[attr-defined]
+        try:
+            kernel(*args)
+        finally:
+            nb.set_num_threads(previous)
+
+
+def _jit(**options: Any) -> Callable[[Any], Any]:
+    """``numba.njit`` with the on-disk cache where a cache directory is writable, without it elsewhere."""
+
+    def wrap(fn: Any) -> Any:
+        try:
+            return nb.njit(cache=True, fastmath=False, error_model="numpy", **options)(fn)
+        except RuntimeError:  # "no locator available": nowhere to write the cache
+            return nb.njit(cache=False, fastmath=False, error_model="numpy", **options)(fn)
+
+    return wrap
+
+
+@_jit(nogil=True)
+def _cylinder(
+    t: float, lam: Any, c: int, x: float, y: float, origin: Any, R: Any, cylinders: Any, light: Any
+) -> tuple[float, Any]:
+    """The camera ray r = (x, y, 1) that hit a side of cylinder ``c``'s inscribed prism at ``t``, moved
+    onto the true side (the quadratic, in float64): its ray parameter, m, and float32 Lambert term."""
+    dx = x * R[0, 0] + y * R[0, 1] + R[0, 2]
+    dy = x * R[1, 0] + y * R[1, 1] + R[1, 2]
+    ox = origin[0] - cylinders[c, 0]
+    oy = origin[1] - cylinders[c, 1]
+    r = cylinders[c, 2]
+    qa = dx * dx + dy * dy
+    qb = ox * dx + oy * dy
+    qc = ox * ox + oy * oy - r * r
+    disc = qb * qb - qa * qc
+    ts = (-qb - math.sqrt(max(disc, 0.0))) / qa
+    # the prism lies inside the cylinder: its hits always meet the true side first
+    if disc >= 0 and qa > 1e-12 and ts > 0 and qc > 0:
+        t = ts
+    px = ox + t * dx
+    py = oy + t * dy
+    rr = max(math.hypot(px, py), 1e-9)
+    return t, np.float32(abs((px * light[0] + py * light[1]) / rr))
+
+
+@_jit(nogil=True, inline="always")
+def _texture(
+    x: Any, y: Any, z: Any, fp: Any, tables: Any, inv_scales: Any, half_scales: Any, mask: int
+) -> Any:
+    """The world texture at the float32 point (x, y, z), m, for a float32 pixel footprint ``fp``, m:
+    the octaves' trilinear smoothstep value noise, each faded out below two pixels per cell."""
+    one = np.float32(1.0)
+    total = np.float32(0.0)
+    weight_sum = np.float32(0.0)
+    for o in range(tables.shape[0]):
+        w = half_scales[o] / fp - one
+        w = min(max(w, np.float32(0.0)), one)
+        if w == 0:
+            continue
+        qx = x * inv_scales[o]
+        qy = y * inv_scales[o]
+        qz = z * inv_scales[o]
+        bx = np.float32(np.floor(qx))
+        by = np.float32(np.floor(qy))
+        bz = np.float32(np.floor(qz))
+        fx = qx - bx
+        fy = qy - by
+        fz = qz - bz
+        fx = (fx * np.float32(-2.0) + np.float32(3.0)) * (fx * fx)  # smoothstep: C1 texture
+        fy = (fy * np.float32(-2.0) + np.float32(3.0)) * (fy * fy)
+        fz = (fz * np.float32(-2.0) + np.float32(3.0)) * (fz * fz)
+        ix = int(bx) & mask
+        iy = int(by) & mask
+        iz = int(bz) & mask
+        t = tables[o]
+        lo = t[ix, iy, iz]
+        c0 = lo + fz * (t[ix, iy, iz + 1] - lo)
+        lo = t[ix, iy + 1, iz]
+        c1 = lo + fz * (t[ix, iy + 1, iz + 1] - lo)
+        lo = t[ix + 1, iy, iz]
+        c2 = lo + fz * (t[ix + 1, iy, iz + 1] - lo)
+        lo = t[ix + 1, iy + 1, iz]
+        c3 = lo + fz * (t[ix + 1, iy + 1, iz + 1] - lo)
+        v0 = c0 + fy * (c1 - c0)
+        v1 = c2 + fy * (c3 - c2)
+        v = v0 + fx * (v1 - v0)
+        total += v * w
+        weight_sum += w
+    if weight_sum > 0:
+        return total / max(weight_sum, np.float32(1e-9))
+    return np.float32(0.5)
+
+
+@_jit(nogil=True)
+def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: Any) -> None:
+    """Refine, texture, shade, add noise and round one row of camera ``cam`` given its triangle ids
+    (the tuples are those of :func:`render_embree`)."""
+    rx, ry, rx32, ry32, origins, origins32, Rs, Rs32, n_cams, nums, tri_owner, tri_lambert = geometry[:12]
+    tri_cylinder, cylinders, light = geometry[12:]
+    albedo, tables, inv_scales, half_scales, mask, inv_focal, shade, noise, noise_std = model
+    images, depth, owner_out, lambert_out = out
+    origin = origins[cam]
+    R = Rs[cam]
+    o32 = origins32[cam]
+    R32 = Rs32[cam]
+    n_cam = n_cams[cam]
+    num = nums[cam]
+    noisy = noise.shape[1] > 0
+    for col in range(W):
+        i = row * W + col
+        # the exact hit on the primitive behind triangle p, in float64 (written out here: an inlined
+        # helper with several returns compiled to code several times slower)
+        p = prim[col]
+        t = np.inf
+        owner = -1
+        lam = np.float32(0.0)
+        if p >= 0:
+            # the triangle's plane n . (o + t R r) = offset
+            t = num[p] / (n_cam[p, 0] * rx[i] + n_cam[p, 1] * ry[i] + n_cam[p, 2])
+            owner = tri_owner[p]
+            lam = tri_lambert[p]
+            if tri_cylinder[p] >= 0:
+                t, lam = _cylinder(t, lam, tri_cylinder[p], rx[i], ry[i], origin, R, cylinders, light)
+            if not t > 0:  # degenerate: a ray in a face's plane
+                t = np.inf
+                owner = -1
+                lam = np.float32(0.0)
+        if cam == 0:
+            depth[i] = t
+            owner_out[i] = owner
+            lambert_out[i] = lam
+        if not shade:
+            continue
+        grey = np.float32(0.0)
+        if owner >= 0:
+            # the hit point in float32 (the texture lattice needs ~1e-4 of a 4 cm cell)
+            d32 = np.float32(t)
+            px = o32[0] + d32 * (R32[0, 0] * rx32[i] + R32[0, 1] * ry32[i] + R32[0, 2])
+            py = o32[1] + d32 * (R32[1, 0] * rx32[i] + R32[1, 1] * ry32[i] + R32[1, 2])
+            pz = o32[2] + d32 * (R32[2, 0] * rx32[i] + R32[2, 1] * ry32[i] + R32[2, 2])
+            fp = np.float32(max(t * inv_focal, 1e-9))
+            tex = _texture(px, py, pz, fp, tables, inv_scales, half_scales, mask)
+            grey = albedo[owner] * (np.float32(0.35) + np.float32(0.65) * lam)
+            grey *= np.float32(0.15) + np.float32(0.8) * tex
+            grey *= np.float32(255.0)
+        if noisy:
+            grey += noise_std * noise[cam, i]
+        grey = min(max(grey, np.float32(0.0)), np.float32(255.0))
+        images[cam, row, col] = np.uint8(np.rint(grey))
+
+
+@_jit(parallel=True, nogil=True)
+def render_embree(intersect8: Any, scene: int, H: int, W: int, geometry: Any, model: Any, out: Any) -> None:
+    """The images (and camera 0's hits) of C cameras, rows in parallel; Embree casts the rays.
+
+    Args (N = H W pixels, T triangles):
+        intersect8: ``rtcIntersect8`` (ctypes); scene: its RTCScene.
+        H, W: image height and width, px.
+        geometry: ``(rx, ry, rx32, ry32, origins, origins32, Rs, Rs32, n_cams, nums, tri_owner,
+            tri_lambert, tri_cylinder, cylinders, light)``: (N,) camera rays (x, y, 1) in float64 and
+            float32; (C, 3) camera centres, m, and (C, 3, 3) camera to world rotations, in float64 and
+            float32; (C, T, 3) triangle plane normals in each camera's frame and (C, T) plane offsets
+            minus ``normal . origin``, m; (T,) obstacle index, float32 ``|n . light|`` and cylinder
+            row of each triangle (-1: planar); (K, 3) cylinder axes x, y and radii, m; (3,) unit
+            light direction.
+        model: ``(albedo, tables, inv_scales, half_scales, mask, inv_focal, shade, noise,
+            noise_std)``: (O,) float32 albedo per obstacle; (octaves, S+1, S+1, S+1) float32 periodic
+            lattices; float32 ``1 / s`` and ``s / 2`` per octave; S - 1; 1 / f, 1/px; False to
+            compute the hits only; (C, N) float32 standard normal draws (or (C, 0): no noise); the
+            float32 noise standard deviation, grey levels.
+        out: ``(images, depth, owner, lambert)``: (C, H, W) uint8 images; camera 0's (N,) depth, m
+            (inf: no hit), obstacle index (-1) and float32 Lambert term.
+    """
+    lanes = PACKET
+    origins32, Rs32 = geometry[5], geometry[7]
+    rx32, ry32 = geometry[2], geometry[3]
+    for job in nb.prange(len(origins32) * H):
+        cam = job // H
+        row = job - cam * H
+        o32 = origins32[cam]
+        R32 = Rs32[cam]
+        # 64-byte aligned RTCRayHit8 and valid mask inside plain arrays
+        raw = np.empty(RAY_WORDS * lanes + 16, np.float32)
+        off = ((64 - raw.ctypes.data % 64) % 64) // 4
+        ray = raw[off : off + RAY_WORDS * lanes]
+        ray_i = ray.view(np.int32)
+        raw_valid = np.empty(lanes + 16, np.int32)
+        voff = ((64 - raw_valid.ctypes.data % 64) % 64) // 4
+        valid = raw_valid[voff : voff + lanes]
+        prim = np.empty(W, np.int64)
+        for c0 in range(0, W, lanes):
+            for j in range(lanes):
+                col = c0 + j
+                if col >= W:
+                    valid[j] = 0
+                    continue
+                valid[j] = -1
+                i = row * W + col
+                for k in range(3):  # the direction as CameraRays.world computes it
+                    d = rx32[i] * R32[k, 0]
+                    d += ry32[i] * R32[k, 1]
+                    d += R32[k, 2]
+                    ray[(ORG + k) * lanes + j] = o32[k]
+                    ray[(DIR + k) * lanes + j] = d
+                ray[TNEAR * lanes + j] = 0.0
+                ray[TIME * lanes + j] = 0.0
+                ray[TFAR * lanes + j] = np.inf
+                ray_i[MASK * lanes + j] = -1
+                ray_i[ID * lanes + j] = 0
+                ray_i[FLAGS * lanes + j] = 0
+                ray_i[PRIM_ID * lanes + j] = -1
+                ray_i[GEOM_ID * lanes + j] = -1
+                ray_i[INST_ID * lanes + j] = -1
+            intersect8(valid.ctypes.data, scene, ray.ctypes.data, 0)
+            for j in range(min(lanes, W - c0)):
+                hit = ray_i[GEOM_ID * lanes + j] != -1
+                prim[c0 + j] = ray_i[PRIM_ID * lanes + j] if hit else -1
+        _row(cam, row, prim, W, geometry, model, out)
+
+
+@_jit(parallel=True, nogil=True)
+def render_given(prims: Any, H: int, W: int, geometry: Any, model: Any, out: Any) -> None:
+    """As :func:`render_embree`, from triangle ids already cast: ``prims`` (C, N), -1 where none."""
+    for job in nb.prange(len(prims) * H):
+        cam = job // H
+        row = job - cam * H
+        _row(cam, row, prims[cam, row * W : (row + 1) * W], W, geometry, model, out)
