@@ -22,6 +22,7 @@ forward). The rig's centre is the body origin; the left camera sits ``baseline /
 from __future__ import annotations
 
 import math
+import warnings
 import zlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -552,14 +553,43 @@ class EmbreeCaster:
     kernel over the image rows on every core (:mod:`hardware.sim.render_kernel`), with Embree's C
     API opened from the library that ``embreex`` ships (:mod:`hardware.sim.embree`). Where that
     library cannot be opened, ``embreex`` itself casts the rays (holding the GIL, one image at a
-    time) and the kernel does the rest; ``direct`` says which.
+    time) and the kernel does the rest; ``direct`` says which. Where numba cannot be imported
+    (``compiled`` False), embreex casts and numpy refines, several times slower.
+
+    Args:
+        world: the scene.
+        rig: the stereo rig (unused but for its type: the rays come with each call).
+        tolerance: the cylinders' tessellation tolerance, m.
+        direct: call Embree's C API from the kernel when the library opens (False: embreex casts).
+        compiled: use the numba kernel (None: when numba imports).
     """
 
-    def __init__(self, world: World, rig: StereoRig, tolerance: float = 1e-3, direct: bool = True) -> None:
+    def __init__(
+        self,
+        world: World,
+        rig: StereoRig,
+        tolerance: float = 1e-3,
+        direct: bool = True,
+        compiled: bool | None = None,
+    ) -> None:
         from .embree import EmbreeScene, load_library
 
+        if compiled is None:
+            try:
+                from . import render_kernel  # noqa: F401
+            except ImportError as exc:
+                warnings.warn(
+                    f"{exc}: the stereo rig renders without its compiled kernel, several times slower "
+                    "(numba is a dependency of this project: reinstall it)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+                compiled = False
+            else:
+                compiled = True
+        self.compiled = compiled
         self.mesh = WorldMesh.of(world, tolerance)
-        library = load_library() if direct else None
+        library = load_library() if direct and compiled else None
         self._scene = EmbreeScene(library, self.mesh.vertices) if library is not None else None
         self._embreex: Any = None
         if self._scene is None:
@@ -600,6 +630,8 @@ class EmbreeCaster:
         Returns:
             The first camera's hits.
         """
+        if not self.compiled:
+            raise CameraError("EmbreeCaster.render needs the compiled kernel (numba is not installed)")
         from . import render_kernel as rk
 
         mesh = self.mesh
@@ -643,18 +675,67 @@ class EmbreeCaster:
         if self._scene is not None:
             rk.launch(rk.render_embree, self._intersect8, self._scene.handle, *common, threads=threads)
         else:  # embreex casts (holding the GIL), the kernel does the rest
-            prims = np.full((c, n), -1, dtype=np.intp)
-            for k, T in enumerate(poses):
-                origin = np.empty((n, 3), dtype=np.float32)
-                origin[:] = T[:3, 3]
-                if len(mesh.vertices):
-                    prims[k] = self._embreex.run(origin, rays.world(T[:3, :3]))
+            prims = np.stack([self._embreex_prims(T, rays) for T in poses])
             rk.launch(rk.render_given, prims, *common, threads=threads)
         return Hits(depth, owner, lam)
 
+    def _embreex_prims(self, T_wc: FloatArray, rays: CameraRays) -> NDArray[np.intp]:
+        """Triangle ids hit by the rays, cast by embreex (-1: none)."""
+        n = len(rays.x)
+        if not len(self.mesh.vertices):
+            return np.full(n, -1, dtype=np.intp)
+        origins = np.empty((n, 3), dtype=np.float32)
+        origins[:] = T_wc[:3, 3]
+        return np.asarray(self._embreex.run(origins, rays.world(T_wc[:3, :3])), dtype=np.intp)
+
     def cast(self, T_wc: FloatArray, rays: CameraRays, light: FloatArray) -> Hits:
         """Cast the camera-frame ``rays`` from pose ``T_wc``."""
-        return self.render([T_wc], rays, light, None)
+        if self.compiled:
+            return self.render([T_wc], rays, light, None)
+        return self._refine_numpy(T_wc, rays, light, self._embreex_prims(T_wc, rays))
+
+    def _refine_numpy(
+        self, T_wc: FloatArray, rays: CameraRays, light: FloatArray, prim: NDArray[np.intp]
+    ) -> Hits:
+        """The exact hits behind triangle ids ``prim`` in numpy (where numba is missing)."""
+        mesh = self.mesh
+        origin, R = T_wc[:3, 3], T_wc[:3, :3]
+        # per-triangle terms, with one extra row standing for "no hit" (index -1)
+        n_cam = mesh.normal @ R  # triangle normals in the camera frame
+        num = np.append(mesh.offset - mesh.normal @ origin, np.inf)
+        a, b, c = (np.append(n_cam[:, k], 1.0) for k in range(3))
+        owner = np.take(np.append(mesh.owner, -1), prim)
+        lam = np.take(np.append(np.abs(mesh.normal @ light), 0.0).astype(np.float32), prim)
+        # exact plane hit in float64: n . (o + t R r) = offset, with r = (x, y, 1) the camera ray
+        den = np.take(a, prim) * rays.x
+        den += np.take(b, prim) * rays.y
+        den += np.take(c, prim)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.take(num, prim) / den
+        side = np.flatnonzero(np.take(np.append(mesh.cylinder, -1), prim) >= 0)
+        if side.size:
+            cx, cy, r = mesh.cylinders[mesh.cylinder[prim[side]]].T
+            d = _rotate(np.stack([rays.x[side], rays.y[side], np.ones(side.size)], axis=-1), R)
+            ox, oy = origin[0] - cx, origin[1] - cy
+            dx, dy = d[:, 0], d[:, 1]
+            qa = dx * dx + dy * dy
+            qb = ox * dx + oy * dy
+            qc = ox * ox + oy * oy - r * r
+            disc = qb * qb - qa * qc
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ts = (-qb - np.sqrt(np.maximum(disc, 0.0))) / qa
+            # the inscribed prism lies inside the cylinder: its hits always meet the true side first
+            ok = (disc >= 0) & (qa > 1e-12) & (ts > 0) & (qc > 0)
+            ts = np.where(ok, ts, t[side])
+            t[side] = ts
+            px, py = ox + ts * dx, oy + ts * dy
+            rr = np.maximum(np.hypot(px, py), 1e-9)
+            lam[side] = np.abs((px * light[0] + py * light[1]) / rr)
+        bad = ~(t > 0) & (owner >= 0)  # degenerate: a ray in a face's plane
+        if bad.any():
+            t[bad], owner[bad], lam[bad] = np.inf, -1, 0.0
+        t[owner < 0] = np.inf
+        return Hits(t, owner, lam)
 
 
 BACKENDS = ("embree", "numpy")
@@ -783,7 +864,7 @@ class StereoCamera:
     ) -> StereoFrame:
         """The stereo pair seen from a body pose (world ENU position, m; ZYX Euler angles, rad)."""
         T_left, T_right = self.poses(position, yaw, pitch, roll)
-        if isinstance(self.caster, EmbreeCaster):
+        if isinstance(self.caster, EmbreeCaster) and self.caster.compiled:
             left, right, depth = self._pair(self.caster, T_left, T_right)
         elif self.parallel:
             if self._pool is None:

@@ -211,20 +211,26 @@ def test_compiled_pair_is_the_image_model_applied_to_the_engine_hits() -> None:
         assert f.left.std() > 10 and f.right.std() > 10
 
 
-def test_embreex_casting_and_one_thread_render_the_same_pair() -> None:
-    """Embree's C API from the kernel, embreex's own caster and a single thread agree."""
+@pytest.mark.parametrize(
+    ("direct", "compiled", "parallel"),
+    [(False, True, False), (False, False, True)],
+    ids=["embreex-casts-one-thread", "without-numba"],
+)
+def test_fallback_paths_render_the_same_pair(direct: bool, compiled: bool, parallel: bool) -> None:
+    """Embree's C API from the kernel, embreex's own caster on one thread, and embreex with the
+    numpy image model (where numba is missing) give the same pair."""
     from hardware.sim.camera import EmbreeCaster
     from hardware.sim.scenarios import warehouse
 
     rig = StereoRig(width=96, height=72)
-    direct = StereoCamera(warehouse(), rig, seed=4)
-    assert isinstance(direct.caster, EmbreeCaster) and direct.caster.direct
-    fallback = StereoCamera(warehouse(), rig, seed=4, parallel=False)
-    fallback.caster = EmbreeCaster(warehouse(), rig, direct=False)
-    assert not fallback.caster.direct
+    main = StereoCamera(warehouse(), rig, seed=4)
+    assert isinstance(main.caster, EmbreeCaster) and main.caster.direct and main.caster.compiled
+    other = StereoCamera(warehouse(), rig, seed=4, parallel=parallel)
+    other.caster = EmbreeCaster(warehouse(), rig, direct=direct, compiled=compiled)
+    assert not other.caster.direct and other.caster.compiled == compiled
     for pos, yaw, pitch, roll in WALL_POSES:
-        a = direct.render(pos, yaw, pitch, roll)
-        b = fallback.render(pos, yaw, pitch, roll)
+        a = main.render(pos, yaw, pitch, roll)
+        b = other.render(pos, yaw, pitch, roll)
         assert _close(a.left, b.left) and _close(a.right, b.right)
         same = np.isfinite(a.depth) == np.isfinite(b.depth)
         assert same.mean() > 0.999 and np.allclose(a.depth[same], b.depth[same], atol=1e-6)
