@@ -52,6 +52,9 @@ class OccupancyParams:
         occupancy_threshold: a voxel is occupied above this probability.
         max_range: rays are cut at this length from the sensor, m (<= 0: no limit).
         ray_step: sampling step along the rays, as a fraction of the resolution.
+        segment_ratio: rays are cut into segments at distances shrinking by this factor from the
+            longest ray; within a segment, rays whose segment ends in the same voxel are cast once
+            (1: one segment, only rays ending in the same voxel are merged).
     """
 
     resolution: float = 0.1
@@ -62,6 +65,7 @@ class OccupancyParams:
     occupancy_threshold: float = 0.5
     max_range: float = 6.0
     ray_step: float = 1.0
+    segment_ratio: float = 0.3
 
     def __post_init__(self) -> None:
         def bad(name: str, allowed: str) -> MapError:
@@ -82,6 +86,8 @@ class OccupancyParams:
             raise bad("max_range", "(-inf, 1000] m")
         if not 0.05 <= self.ray_step <= 1.0:
             raise bad("ray_step", "[0.05, 1]")
+        if not 0.2 <= self.segment_ratio <= 1.0:
+            raise bad("segment_ratio", "[0.2, 1]")
 
 
 @dataclass(frozen=True)
@@ -124,6 +130,10 @@ class OccupancyMap:
         self._strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], dtype=np.int64)
         self._mark = np.zeros(size, dtype=np.int32)  # half the memory traffic of int64 in _unique
         self._is_hit = np.zeros(size, dtype=bool)
+        # write every page now: zeroed pages the kernel hands out lazily would otherwise be faulted
+        # in by the first clouds that reach them, making those insertions several times slower
+        for a in (self.logodds, self.observed, self._mark, self._is_hit):
+            a.fill(0)
         self.updates = 0
 
     @property
@@ -184,7 +194,6 @@ class OccupancyMap:
         if len(pts) == 0:
             return InsertStats(0, 0, 0)
         p = self.params
-        res = self.resolution
         d = pts - o
         r = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + d[:, 2] ** 2)
         keep = r > 1e-9
@@ -200,38 +209,9 @@ class OccupancyMap:
         hit_flat = hit_flat[hit_in]
         hits = hit_flat[self._unique(hit_flat)]
 
-        # misses: one ray per distinct end voxel (rays into the same voxel cross the same ones,
-        # as OctoMap's discretized insertion), sampled short of that end voxel
+        # misses: the free voxels crossed short of each ray's end voxel (see _free_voxels)
         end_flat, end_in = self._flat(end)
-        inner = np.flatnonzero(end_in)
-        rep = np.concatenate([inner[self._unique(end_flat[inner])], np.flatnonzero(~end_in)])
-        unit, length, end_flat = unit[rep], length[rep], end_flat[rep]
-        step = p.ray_step * res
-        # sample each ray only where it crosses the mapped volume: a far point (or no max_range)
-        # costs what the map's size allows, not what the ray's length asks
-        start, stop = self._span(o, unit, length)
-        n = np.maximum(np.floor((stop - start) / step).astype(np.int64), 0)
-        total = int(n.sum())
-        if total:
-            ray = np.repeat(np.arange(len(n)), n)
-            first = np.cumsum(n) - n
-            s = (start[ray] + (np.arange(total, dtype=np.int64) - np.repeat(first, n)) * step).astype(
-                np.float32
-            )
-            u32 = unit.astype(np.float32)
-            samples = np.empty((total, 3), dtype=np.float32)
-            for k in range(3):
-                samples[:, k] = np.float32(o[k]) + u32[ray, k] * s
-            flat, inside = self._flat(samples)
-            # consecutive samples of a ray often share a voxel: drop those repeats first (cheap,
-            # sequential) before the random-access de-duplication over the whole grid
-            valid = inside & (flat != end_flat[ray])
-            repeat = np.zeros_like(valid)
-            repeat[1:] = (flat[1:] == flat[:-1]) & valid[:-1]
-            flat = flat[valid & ~repeat]
-            free = flat[self._unique(flat)]
-        else:
-            free = np.zeros(0, dtype=np.int64)
+        free = self._free_voxels(o, unit, length, end_flat, end_in)
         if free.size and hits.size:
             self._is_hit[hits] = True
             free = free[~self._is_hit[free]]
@@ -247,6 +227,88 @@ class OccupancyMap:
             obs[hits] = True
         self.updates += 1
         return InsertStats(len(pts), int(hits.size), int(free.size))
+
+    def _free_voxels(
+        self,
+        o: FloatArray,
+        unit: FloatArray,
+        length: FloatArray,
+        end_flat: NDArray[np.int64],
+        end_in: NDArray[np.bool_],
+    ) -> NDArray[np.int64]:
+        """Distinct flat indices of the voxels the rays ``o + t unit``, 0 <= t < length, cross
+        before their end voxel (``end_flat``), sampled every ``ray_step`` voxel inside the grid.
+
+        Each ray is cut into segments at the distances b_0 = the longest ray, b_1 = ratio b_0, ...
+        (``segment_ratio``) down to two voxels, the last segment reaching the origin. Within a
+        segment [a, b), rays whose segment ends in the same voxel (their end voxel, or the voxel
+        they cross at b) are cast once: OctoMap's discretized insertion, applied per segment. Near
+        the sensor, where many rays of a cloud run through the same voxels, this casts one ray per
+        voxel of the sphere of radius b instead of one per end point.
+        """
+        p = self.params
+        inv = 1.0 / self.resolution
+        oq = (o - self.origin) * inv  # the origin in voxel units
+        lq = length * inv  # ray lengths in voxels
+        step = p.ray_step
+        # one ray per distinct end voxel (rays into the same voxel cross the same ones, as
+        # OctoMap's discretized insertion), and only where it crosses the mapped volume: a far point
+        # (or no max_range) costs what the map's size allows, not what the ray's length asks
+        inner = np.flatnonzero(end_in)
+        rep = np.concatenate([inner[self._unique(end_flat[inner])], np.flatnonzero(~end_in)])
+        unit, lq, end_flat, end_in = unit[rep], lq[rep], end_flat[rep], end_in[rep]
+        start, stop = self._span(o, unit, length[rep])
+        start, stop = start * inv, stop * inv
+        live = stop > start
+        if not live.all():
+            unit, lq, start, stop = unit[live], lq[live], start[live], stop[live]
+            end_flat, end_in = end_flat[live], end_in[live]
+        if lq.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        shape = np.asarray(self.shape)
+        top = (shape - 1).astype(np.float32)
+        o32 = oq.astype(np.float32)
+        u32 = unit.astype(np.float32)
+        strides = self._strides.astype(np.int32)
+        bounds = [float(lq.max())]
+        if p.segment_ratio < 1.0:
+            while bounds[-1] * p.segment_ratio >= 2.0:
+                bounds.append(bounds[-1] * p.segment_ratio)
+        bounds.append(0.0)
+        out = []
+        for b, a in zip(bounds[:-1], bounds[1:], strict=True):
+            sel = np.flatnonzero((lq > a) & (stop > a) & (start < b))
+            if sel.size == 0:
+                continue
+            if b < bounds[0]:
+                # one ray per voxel where the segments end (a ray's end voxel, or the voxel it crosses
+                # at b); a key outside the grid is kept as it is
+                seg_end = np.minimum(lq[sel], b)
+                key, key_in = self._flat(o + unit[sel] * (seg_end[:, None] * self.resolution))
+                inner = np.flatnonzero(key_in)
+                sel = np.concatenate([sel[inner[self._unique(key[inner])]], sel[~key_in]])
+            seg_end = np.minimum(lq[sel], b)
+            lo_t = np.maximum(start[sel], a)
+            hi_t = np.minimum(stop[sel], seg_end)
+            # samples at t = a + k step (one lattice per segment), those inside the grid and the segment
+            k_max = int(np.ceil((b - a) / step)) + 1
+            t = (a + np.arange(k_max, dtype=np.float32) * np.float32(step))[None, :]
+            valid = (t >= lo_t[:, None]) & (t < hi_t[:, None])
+            flat = np.zeros(valid.shape, dtype=np.int32)
+            for k in range(3):
+                c = o32[k] + u32[sel, k, None] * t
+                np.clip(c, 0.0, top[k], out=c)
+                flat += c.astype(np.int32) * strides[k]
+            valid &= flat != end_flat[sel, None]
+            # consecutive samples of a ray often share a voxel: drop those repeats first (cheap,
+            # sequential) before the random-access de-duplication over the whole grid
+            repeat = (flat[:, 1:] == flat[:, :-1]) & valid[:, :-1]
+            valid[:, 1:] &= ~repeat
+            out.append(flat[valid])
+        if not out:
+            return np.zeros(0, dtype=np.int64)
+        flat_all = np.concatenate(out).astype(np.int64)
+        return flat_all[self._unique(flat_all)]
 
     # --- reading the map -------------------------------------------------------------------------
 

@@ -95,3 +95,30 @@ def test_random_clouds_keep_the_log_odds_clamped_and_the_states_consistent(seed:
     assert np.all(lo[~m.observed] == 0)
     s = m.state()
     assert np.array_equal(s == OCCUPIED, m.occupied()) and np.array_equal(s == UNKNOWN, ~m.observed)
+
+
+def test_merging_rays_per_segment_keeps_every_hit_and_nearly_every_free_voxel() -> None:
+    # a dense fan of rays onto a wall 4.5 m away and a crate 1.5 m away, as a stereo cloud gives
+    rng = np.random.default_rng(3)
+    origin = np.array([0.3, 2.5, 1.5])
+    az, el = rng.uniform(-0.8, 0.8, 20_000), rng.uniform(-0.5, 0.5, 20_000)
+    direction = np.c_[np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]
+    t = (4.8 - origin[0]) / direction[:, 0]
+    crate = (np.abs(az) < 0.2) & (np.abs(el) < 0.2)
+    t[crate] = (1.8 - origin[0]) / direction[crate, 0]
+    pts = origin + direction * t[:, None]
+    maps = {}
+    for ratio in (1.0, 0.3):
+        m = OccupancyMap((0.0, 0.0, 0.0), (6.0, 5.0, 3.0), OccupancyParams(segment_ratio=ratio))
+        m.insert_point_cloud(pts, origin)
+        maps[ratio] = m.state()
+    whole, merged = maps[1.0], maps[0.3]
+    assert np.array_equal(whole == OCCUPIED, merged == OCCUPIED)
+    free_whole, free_merged = whole == FREE, merged == FREE
+    assert free_whole.sum() > 10_000
+    assert np.mean(free_merged[free_whole]) > 0.95  # near the sensor one ray per voxel suffices
+    assert np.sum(free_merged & ~free_whole) < 0.02 * free_whole.sum()
+    assert not np.any(free_merged & (whole == OCCUPIED))
+    # the voxels next to the sensor, crossed by thousands of rays, are free in both
+    i, j, k = (origin / 0.1).astype(int)
+    assert merged[i + 1, j, k] == FREE and merged[i + 3, j, k] == FREE
