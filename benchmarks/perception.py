@@ -20,6 +20,7 @@ from typing import Any
 from benchmarks.common import base_parser, markdown_table, restrict_cpus, write_json, write_markdown
 
 NAME = "perception"
+STAGES = ("disparity", "cloud", "insertion", "edt", "insertion+edt", "sum")
 
 
 def _legs(quick: bool) -> list[tuple[str, list[tuple[tuple[float, float, float], float]]]]:
@@ -70,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = base_parser(NAME, __doc__ or "")
     args = parser.parse_args(argv)
     cpu = restrict_cpus(2)
+    load_start = ", ".join(f"{x:.1f}" for x in os.getloadavg())
 
     import time
 
@@ -91,16 +93,26 @@ def main(argv: list[str] | None = None) -> int:
     occ_params = OccupancyParams()
     map_params = MappingParams()
     region = ((-0.5, 2.0, -0.5), (25.5, 30.0, 4.5))
-    stage_t: dict[str, list[float]] = {
-        k: [] for k in ("disparity", "cloud", "insertion", "edt", "insertion+edt", "sum")
-    }
+    stage_t: dict[str, list[float]] = {k: [] for k in STAGES}
+    stage_cpu: dict[str, list[float]] = {k: [] for k in STAGES}
     bm_t: list[float] = []
     ref_t: dict[str, list[float]] = {k: [] for k in ("insertion", "edt", "insertion+edt", "sum")}
     ref_nodisc: list[float] = []
-    rates: dict[str, list[dict[str, float]]] = {"sgbm": [], "bm": []}
     per_leg: dict[str, Any] = {}
     sgbm = StereoProcessor(calib, StereoParams(matcher="sgbm"))
     bm = StereoProcessor(calib, StereoParams(matcher="bm"))
+    # the default matcher's alternatives, on the same images: OpenCV's other SGBM modes (MODE_SGBM
+    # is single-threaded, HH4 runs in parallel) and shorter disparity searches
+    variants: list[tuple[str, StereoProcessor]] = []
+    for mode in ("sgbm", "hh4"):
+        variants.append((f"sgbm mode {mode}, 0-95 px", StereoProcessor(calib, StereoParams(sgbm_mode=mode))))
+    for nd, mind in ((80, 2), (64, 2)):
+        variants.append(
+            (f"sgbm 3way, {mind}-{mind + nd - 1} px", StereoProcessor(calib, StereoParams(num_disparities=nd, min_disparity=mind)))
+        )
+    variant_t: dict[str, list[float]] = {name: [] for name, _ in variants}
+    variant_cpu: dict[str, list[float]] = {name: [] for name, _ in variants}
+    rates: dict[str, list[dict[str, float]]] = {"sgbm": [], "bm": [], **{name: [] for name, _ in variants}}
     n_points: list[int] = []
     for leg, poses in _legs(args.quick):
         frames = [cam.render(np.array(p), yaw, time=k * 0.1) for k, (p, yaw) in enumerate(poses)]
@@ -112,11 +124,11 @@ def main(argv: list[str] | None = None) -> int:
         fld = None
         for f, (p, _) in zip(frames, poses, strict=True):
             out = sgbm.process(f.left, f.right, f.T_world_cam, f.time)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             ours.insert_point_cloud(out.points, out.origin)
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.process_time()
             fld, st = dt.refresh(p, f.time)
-            t2 = time.perf_counter()
+            t2, c2 = time.perf_counter(), time.process_time()
             d, c = out.timings["disparity"] + out.timings["rectify"], out.timings["cloud"]
             for k, v in (
                 ("disparity", d),
@@ -127,6 +139,22 @@ def main(argv: list[str] | None = None) -> int:
                 ("sum", d + c + (t2 - t0)),
             ):
                 stage_t[k].append(v)
+            dc, cc = out.timings["cpu_disparity"], out.timings["cpu_cloud"]
+            for k, v in (
+                ("disparity", dc),
+                ("cloud", cc),
+                ("insertion", c1 - c0),
+                ("edt", c2 - c1),
+                ("insertion+edt", c2 - c0),
+                ("sum", dc + cc + (c2 - c0)),
+            ):
+                stage_cpu[k].append(v)
+            for name, proc in variants:
+                v0, w0 = time.process_time(), time.perf_counter()
+                vd = proc.disparity(f.left, f.right)
+                variant_t[name].append(time.perf_counter() - w0)
+                variant_cpu[name].append(time.process_time() - v0)
+                rates[name].append(bad_pixel_rates(vd, f.depth, proc.focal, proc.baseline))
             n_points.append(len(out.points))
             rates["sgbm"].append(bad_pixel_rates(out.disparity, f.depth, sgbm.focal, sgbm.baseline))
             ob = bm.process(f.left, f.right, f.T_world_cam, f.time)
@@ -181,12 +209,15 @@ def main(argv: list[str] | None = None) -> int:
         return float(np.mean([r[k] for r in rs]))
 
     stages = {k: _pct(v) for k, v in stage_t.items()}
+    stages_cpu = {k: _pct(v) for k, v in stage_cpu.items()}
     ref_stages = {k: _pct(v) for k, v in ref_t.items()}
     rows = [
         {
             "stage": k,
             "ours p50 ms": stages[k]["p50_ms"],
             "ours p95 ms": stages[k]["p95_ms"],
+            "ours CPU p50 ms": stages_cpu[k]["p50_ms"],
+            "ours CPU p95 ms": stages_cpu[k]["p95_ms"],
             "octomap p50 ms": ref_stages[k]["p50_ms"] if k in ref_stages else "",
             "octomap p95 ms": ref_stages[k]["p95_ms"] if k in ref_stages else "",
             "ratio p50 (octomap/ours)": ref_stages[k]["p50_ms"] / stages[k]["p50_ms"]
@@ -196,20 +227,22 @@ def main(argv: list[str] | None = None) -> int:
             if k in ref_stages
             else "",
         }
-        for k in ("disparity", "cloud", "insertion", "edt", "insertion+edt", "sum")
+        for k in STAGES
     ]
+    matcher_cpu = {"sgbm": stage_cpu["disparity"], **variant_cpu}
     matcher_rows = [
         {
             "matcher": m,
             "p50 ms": _pct(t)["p50_ms"],
             "p95 ms": _pct(t)["p95_ms"],
+            "CPU p50 ms": _pct(matcher_cpu[m])["p50_ms"] if m in matcher_cpu else "",
             "density": mean_rate(rates[m], "density"),
             "bad 1px": mean_rate(rates[m], "bad_1px"),
             "bad 3px": mean_rate(rates[m], "bad_3px"),
             "bad 1px (valid)": mean_rate(rates[m], "bad_1px_valid"),
             "bad 3px (valid)": mean_rate(rates[m], "bad_3px_valid"),
         }
-        for m, t in (("sgbm", stage_t["disparity"]), ("bm", bm_t))
+        for m, t in (("sgbm", stage_t["disparity"]), ("bm", bm_t), *variant_t.items())
     ]
     acc_rows = []
     for leg, r in per_leg.items():
@@ -229,7 +262,9 @@ def main(argv: list[str] | None = None) -> int:
     reuse = ", ".join(f"{k} {v['edt_reused']} of {v['frames']}" for k, v in per_leg.items())
     text = "\n\n".join(
         [
-            f"## Perception per 640x480 frame ({len(stage_t['sum'])} frames, {int(np.median(n_points))} points per cloud, 2 CPUs, load average {', '.join(f'{x:.1f}' for x in os.getloadavg())} at the end)",
+            f"## Perception per 640x480 frame ({len(stage_t['sum'])} frames, {int(np.median(n_points))} points per cloud, 2 CPUs, load average {load_start} at the start, {', '.join(f'{x:.1f}' for x in os.getloadavg())} at the end)",
+            "Latency of one frame through the chain, stage after stage (wall clock), and the CPU time of "
+            "each stage (all threads of the process: SGBM and the EDT run on both cores).",
             markdown_table(rows),
             f"OctoMap insertion without discretize (every ray cast): p50 {_pct(ref_nodisc)['p50_ms']:.1f} ms, p95 {_pct(ref_nodisc)['p95_ms']:.1f} ms. "
             f"EDT reused (window and obstacles unchanged): {reuse}",
@@ -244,12 +279,14 @@ def main(argv: list[str] | None = None) -> int:
     data = {
         "cpu": cpu,
         "stages_ours": stages,
+        "stages_ours_cpu": stages_cpu,
         "stages_octomap": ref_stages,
         "octomap_insert_no_discretize": _pct(ref_nodisc),
         "matchers": matcher_rows,
         "accuracy": per_leg,
         "points_per_cloud_median": int(np.median(n_points)),
         "raw_ms": {k: (np.asarray(v) * 1e3).tolist() for k, v in stage_t.items()},
+        "raw_cpu_ms": {k: (np.asarray(v) * 1e3).tolist() for k, v in stage_cpu.items()},
     }
     write_json(args.out, NAME, data)
     _plot(args.out, stage_t, ref_t)

@@ -52,9 +52,6 @@ class OccupancyParams:
         occupancy_threshold: a voxel is occupied above this probability.
         max_range: rays are cut at this length from the sensor, m (<= 0: no limit).
         ray_step: sampling step along the rays, as a fraction of the resolution.
-        segment_ratio: rays are cut into segments at distances shrinking by this factor from the
-            longest ray; within a segment, rays whose segment ends in the same voxel are cast once
-            (1: one segment, only rays ending in the same voxel are merged).
     """
 
     resolution: float = 0.1
@@ -65,7 +62,6 @@ class OccupancyParams:
     occupancy_threshold: float = 0.5
     max_range: float = 6.0
     ray_step: float = 1.0
-    segment_ratio: float = 0.3
 
     def __post_init__(self) -> None:
         def bad(name: str, allowed: str) -> MapError:
@@ -86,8 +82,6 @@ class OccupancyParams:
             raise bad("max_range", "(-inf, 1000] m")
         if not 0.05 <= self.ray_step <= 1.0:
             raise bad("ray_step", "[0.05, 1]")
-        if not 0.2 <= self.segment_ratio <= 1.0:
-            raise bad("segment_ratio", "[0.2, 1]")
 
 
 @dataclass(frozen=True)
@@ -239,65 +233,46 @@ class OccupancyMap:
         """Distinct flat indices of the voxels the rays ``o + t unit``, 0 <= t < length, cross
         before their end voxel (``end_flat``), sampled every ``ray_step`` voxel inside the grid.
 
-        Each ray is cut into segments at the distances b_0 = the longest ray, b_1 = ratio b_0, ...
-        (``segment_ratio``) down to two voxels, the last segment reaching the origin. Within a
-        segment [a, b), rays whose segment ends in the same voxel (their end voxel, or the voxel
-        they cross at b) are cast once: OctoMap's discretized insertion, applied per segment. Near
-        the sensor, where many rays of a cloud run through the same voxels, this casts one ray per
-        voxel of the sphere of radius b instead of one per end point.
+        The samples are computed in voxel units as int32 keys, ray by ray in a 2-D block per
+        class of lengths (rays up to 8, 16, 32, ... voxels), so that a short ray does not pay
+        for the longest one's samples.
         """
-        p = self.params
         inv = 1.0 / self.resolution
-        oq = (o - self.origin) * inv  # the origin in voxel units
-        lq = length * inv  # ray lengths in voxels
-        step = p.ray_step
+        step = self.params.ray_step
         # one ray per distinct end voxel (rays into the same voxel cross the same ones, as
         # OctoMap's discretized insertion), and only where it crosses the mapped volume: a far point
         # (or no max_range) costs what the map's size allows, not what the ray's length asks
         inner = np.flatnonzero(end_in)
         rep = np.concatenate([inner[self._unique(end_flat[inner])], np.flatnonzero(~end_in)])
-        unit, lq, end_flat, end_in = unit[rep], lq[rep], end_flat[rep], end_in[rep]
+        unit, end_flat = unit[rep], end_flat[rep]
         start, stop = self._span(o, unit, length[rep])
-        start, stop = start * inv, stop * inv
+        start, stop = start * inv, stop * inv  # in voxels
         live = stop > start
         if not live.all():
-            unit, lq, start, stop = unit[live], lq[live], start[live], stop[live]
-            end_flat, end_in = end_flat[live], end_in[live]
-        if lq.size == 0:
+            unit, start, stop, end_flat = unit[live], start[live], stop[live], end_flat[live]
+        if stop.size == 0:
             return np.zeros(0, dtype=np.int64)
-        shape = np.asarray(self.shape)
-        top = (shape - 1).astype(np.float32)
-        o32 = oq.astype(np.float32)
+        top = (np.asarray(self.shape) - 1).astype(np.float32)
+        o32 = ((o - self.origin) * inv).astype(np.float32)  # the origin in voxel units
         u32 = unit.astype(np.float32)
         strides = self._strides.astype(np.int32)
-        bounds = [float(lq.max())]
-        if p.segment_ratio < 1.0:
-            while bounds[-1] * p.segment_ratio >= 2.0:
-                bounds.append(bounds[-1] * p.segment_ratio)
-        bounds.append(0.0)
         out = []
-        for b, a in zip(bounds[:-1], bounds[1:], strict=True):
-            sel = np.flatnonzero((lq > a) & (stop > a) & (start < b))
+        edge = 8.0
+        lower = 0.0
+        longest = float(stop.max())
+        while lower < longest:
+            sel = np.flatnonzero((stop > lower) & (stop <= edge))
+            lower, edge = edge, 2.0 * edge
             if sel.size == 0:
                 continue
-            if b < bounds[0]:
-                # one ray per voxel where the segments end (a ray's end voxel, or the voxel it crosses
-                # at b); a key outside the grid is kept as it is
-                seg_end = np.minimum(lq[sel], b)
-                key, key_in = self._flat(o + unit[sel] * (seg_end[:, None] * self.resolution))
-                inner = np.flatnonzero(key_in)
-                sel = np.concatenate([sel[inner[self._unique(key[inner])]], sel[~key_in]])
-            seg_end = np.minimum(lq[sel], b)
-            lo_t = np.maximum(start[sel], a)
-            hi_t = np.minimum(stop[sel], seg_end)
-            # samples at t = a + k step (one lattice per segment), those inside the grid and the segment
-            k_max = int(np.ceil((b - a) / step)) + 1
-            t = (a + np.arange(k_max, dtype=np.float32) * np.float32(step))[None, :]
-            valid = (t >= lo_t[:, None]) & (t < hi_t[:, None])
+            first = float(np.floor(start[sel].min() / step))
+            k_max = int(np.ceil(stop[sel].max() / step)) + 1 - int(first)
+            t = ((first + np.arange(k_max, dtype=np.float32)) * np.float32(step))[None, :]
+            valid = (t >= start[sel, None]) & (t < stop[sel, None])
             flat = np.zeros(valid.shape, dtype=np.int32)
             for k in range(3):
                 c = o32[k] + u32[sel, k, None] * t
-                np.clip(c, 0.0, top[k], out=c)
+                np.clip(c, 0.0, top[k], out=c)  # the span keeps samples inside, up to rounding
                 flat += c.astype(np.int32) * strides[k]
             valid &= flat != end_flat[sel, None]
             # consecutive samples of a ray often share a voxel: drop those repeats first (cheap,

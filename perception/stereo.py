@@ -28,6 +28,14 @@ from .errors import CalibrationError, FrameError, PerceptionError
 FloatArray = NDArray[np.float64]
 
 MATCHERS = ("sgbm", "bm")
+#: OpenCV's StereoSGBM modes: "3way" runs on all of OpenCV's threads (horizontal stripes), "sgbm"
+#: (5 directions) on one, "hh" and "hh4" (8 directions, full-image or 4-path parallel) slower still
+SGBM_MODES = {
+    "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
+    "hh": cv2.STEREO_SGBM_MODE_HH,
+    "hh4": cv2.STEREO_SGBM_MODE_HH4,
+}
 
 
 @dataclass(frozen=True)
@@ -144,7 +152,9 @@ class StereoParams:
     """Disparity and point-cloud settings.
 
     Attributes:
-        matcher: "sgbm" (StereoSGBM, MODE_SGBM_3WAY) or "bm" (StereoBM).
+        matcher: "sgbm" (StereoSGBM) or "bm" (StereoBM).
+        sgbm_mode: StereoSGBM's mode, one of :data:`SGBM_MODES` ("3way": MODE_SGBM_3WAY, the
+            fastest measured and the only one that uses both cores at the same accuracy).
         num_disparities: disparity search range, px, a multiple of 16 (96 at f = 268 px and b = 0.22 m
             resolves depths down to 0.62 m, about d_safe).
         min_disparity: smallest disparity searched, px (negative where doffs > 0 puts far points at
@@ -172,6 +182,7 @@ class StereoParams:
     """
 
     matcher: str = "sgbm"
+    sgbm_mode: str = "3way"
     num_disparities: int = 96
     min_disparity: int = 0
     block_size: int = 5
@@ -188,6 +199,8 @@ class StereoParams:
     def __post_init__(self) -> None:
         if self.matcher not in MATCHERS:
             raise PerceptionError(f"StereoParams.matcher = {self.matcher!r}: choose one of {MATCHERS}")
+        if self.sgbm_mode not in SGBM_MODES:
+            raise PerceptionError(f"StereoParams.sgbm_mode = {self.sgbm_mode!r}: choose one of {tuple(SGBM_MODES)}")
         if self.num_disparities < 16 or self.num_disparities % 16:
             raise PerceptionError(
                 f"StereoParams.num_disparities = {self.num_disparities}: a positive multiple of 16"
@@ -227,7 +240,9 @@ class StereoOutput:
         ranges: (N,) distance of each point from the camera centre, m.
         origin: the left camera centre in the world, m (the sensor origin of every ray).
         time: image time, s.
-        timings: seconds spent in "rectify", "disparity", "cloud".
+        timings: seconds spent in "rectify", "disparity", "cloud" (wall clock), and the process's
+            CPU time (all its threads) in rectification and disparity ("cpu_disparity") and in the
+            cloud ("cpu_cloud").
     """
 
     disparity: NDArray[np.float32]
@@ -322,7 +337,7 @@ class StereoProcessor:
             uniquenessRatio=p.uniqueness_ratio,
             speckleWindowSize=p.speckle_window,
             speckleRange=p.speckle_range,
-            mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+            mode=SGBM_MODES[p.sgbm_mode],
         )
 
     def check_images(self, left: np.ndarray, right: np.ndarray) -> None:
@@ -392,15 +407,20 @@ class StereoProcessor:
             raise FrameError(f"camera pose must be a finite 4x4 matrix, got shape {T.shape}")
         if not math.isfinite(time_s) or time_s <= self.last_time:
             raise FrameError(f"frame time {time_s} is not after the previous frame's {self.last_time}")
-        timings: dict[str, float] = {}
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rl, rr = self.rectify(left, right)
         t1 = time.perf_counter()
         disp = self.disparity(rl, rr)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         points, ranges, origin = self.cloud(disp, T)
-        t3 = time.perf_counter()
-        timings.update(rectify=t1 - t0, disparity=t2 - t1, cloud=t3 - t2)
+        t3, c3 = time.perf_counter(), time.process_time()
+        timings = {
+            "rectify": t1 - t0,
+            "disparity": t2 - t1,
+            "cloud": t3 - t2,
+            "cpu_disparity": c2 - c0,
+            "cpu_cloud": c3 - c2,
+        }
         self.last_time = float(time_s)
         return StereoOutput(disp, points, ranges, origin, float(time_s), timings)
 

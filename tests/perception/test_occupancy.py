@@ -97,28 +97,30 @@ def test_random_clouds_keep_the_log_odds_clamped_and_the_states_consistent(seed:
     assert np.array_equal(s == OCCUPIED, m.occupied()) and np.array_equal(s == UNKNOWN, ~m.observed)
 
 
-def test_merging_rays_per_segment_keeps_every_hit_and_nearly_every_free_voxel() -> None:
-    # a dense fan of rays onto a wall 4.5 m away and a crate 1.5 m away, as a stereo cloud gives
+
+def test_free_space_is_every_voxel_sampled_along_each_ray() -> None:
+    # rays of every length class to distinct end voxels, against a plain per-ray, per-sample walk
     rng = np.random.default_rng(3)
-    origin = np.array([0.3, 2.5, 1.5])
-    az, el = rng.uniform(-0.8, 0.8, 20_000), rng.uniform(-0.5, 0.5, 20_000)
-    direction = np.c_[np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)]
-    t = (4.8 - origin[0]) / direction[:, 0]
-    crate = (np.abs(az) < 0.2) & (np.abs(el) < 0.2)
-    t[crate] = (1.8 - origin[0]) / direction[crate, 0]
-    pts = origin + direction * t[:, None]
-    maps = {}
-    for ratio in (1.0, 0.3):
-        m = OccupancyMap((0.0, 0.0, 0.0), (6.0, 5.0, 3.0), OccupancyParams(segment_ratio=ratio))
-        m.insert_point_cloud(pts, origin)
-        maps[ratio] = m.state()
-    whole, merged = maps[1.0], maps[0.3]
-    assert np.array_equal(whole == OCCUPIED, merged == OCCUPIED)
-    free_whole, free_merged = whole == FREE, merged == FREE
-    assert free_whole.sum() > 10_000
-    assert np.mean(free_merged[free_whole]) > 0.95  # near the sensor one ray per voxel suffices
-    assert np.sum(free_merged & ~free_whole) < 0.02 * free_whole.sum()
-    assert not np.any(free_merged & (whole == OCCUPIED))
-    # the voxels next to the sensor, crossed by thousands of rays, are free in both
-    i, j, k = (origin / 0.1).astype(int)
-    assert merged[i + 1, j, k] == FREE and merged[i + 3, j, k] == FREE
+    origin = np.array([0.33, 2.47, 1.52])
+    ends = np.unique(np.floor(rng.uniform([0.0, 0.0, 0.0], [6.0, 5.0, 3.0], (3000, 3)) / 0.1), axis=0)
+    pts = (ends + rng.uniform(0.2, 0.8, ends.shape)) * 0.1
+    # (no ray longer than max_range: cut rays would end in shared voxels, which are merged)
+    m = OccupancyMap((0.0, 0.0, 0.0), (6.0, 5.0, 3.0), OccupancyParams(max_range=10.0))
+    m.insert_point_cloud(pts, origin)
+    shape = np.array(m.shape)
+    free, hits = set(), set()
+    for p in pts:
+        d = p - origin
+        r = float(np.linalg.norm(d))
+        end_key = tuple(np.floor(p / 0.1).astype(int))
+        hits.add(end_key)
+        for t in np.arange(0.0, r / 0.1, 1.0):
+            key = tuple(np.floor((origin + d / r * t * 0.1) / 0.1).astype(int))
+            if key != end_key and np.all(np.array(key) >= 0) and np.all(np.array(key) < shape):
+                free.add(key)
+    free -= hits
+    ours_free = set(map(tuple, np.argwhere(m.state() == FREE)))
+    ours_hits = set(map(tuple, np.argwhere(m.state() == OCCUPIED)))
+    assert ours_hits == hits and len(free) > 5000
+    # float32 samples on a voxel face may fall on the other side of it
+    assert len(ours_free ^ free) < 0.002 * len(free)

@@ -68,7 +68,7 @@ def test_inconsistent_calibration_is_rejected(changes, match) -> None:
 
 
 def test_bad_params_are_rejected() -> None:
-    for kw in ({"matcher": "elas"}, {"num_disparities": 40}, {"block_size": 4}, {"stride": 0}):
+    for kw in ({"matcher": "elas"}, {"sgbm_mode": "fast"}, {"num_disparities": 40}, {"block_size": 4}, {"stride": 0}):
         with pytest.raises(PerceptionError):
             StereoParams(**kw)
 
@@ -80,11 +80,11 @@ def test_depth_is_f_b_over_d() -> None:
     assert z[0, 0] == pytest.approx(RIG.focal * 0.22 / 10.0) and np.isnan(z[0, 1])
 
 
-@pytest.mark.parametrize("matcher", ["sgbm", "bm"])
-def test_disparity_of_a_wall_matches_the_truth(matcher: str) -> None:
+@pytest.mark.parametrize("matcher, mode", [("sgbm", "3way"), ("sgbm", "sgbm"), ("sgbm", "hh4"), ("bm", "3way")])
+def test_disparity_of_a_wall_matches_the_truth(matcher: str, mode: str) -> None:
     cam = StereoCamera(wall_world(3.0), RIG, seed=4)
     f = cam.render(np.array([0.0, 0.0, 3.0]), yaw=0.0, time=0.0)
-    sp = StereoProcessor(cam.calibration(), StereoParams(matcher=matcher, num_disparities=48))
+    sp = StereoProcessor(cam.calibration(), StereoParams(matcher=matcher, sgbm_mode=mode, num_disparities=48))
     out = sp.process(f.left, f.right, f.T_world_cam, 0.0)
     true_d = RIG.focal * 0.22 / 3.0  # 9.84 px
     assert np.nanmedian(out.disparity[:100]) == pytest.approx(true_d, abs=0.25)
