@@ -129,26 +129,24 @@ def main(argv: list[str] | None = None) -> int:
             t1, c1 = time.perf_counter(), time.process_time()
             fld, st = dt.refresh(p, f.time)
             t2, c2 = time.perf_counter(), time.process_time()
-            d, c = out.timings["disparity"] + out.timings["rectify"], out.timings["cloud"]
-            for k, v in (
-                ("disparity", d),
-                ("cloud", c),
-                ("insertion", t1 - t0),
-                ("edt", t2 - t1),
-                ("insertion+edt", t2 - t0),
-                ("sum", d + c + (t2 - t0)),
-            ):
-                stage_t[k].append(v)
-            dc, cc = out.timings["cpu_disparity"], out.timings["cpu_cloud"]
-            for k, v in (
-                ("disparity", dc),
-                ("cloud", cc),
-                ("insertion", c1 - c0),
-                ("edt", c2 - c1),
-                ("insertion+edt", c2 - c0),
-                ("sum", dc + cc + (c2 - c0)),
-            ):
-                stage_cpu[k].append(v)
+            wall = {
+                "disparity": out.timings["disparity"] + out.timings["rectify"],
+                "cloud": out.timings["cloud"],
+                "insertion": t1 - t0,
+                "edt": t2 - t1,
+            }
+            cpu_s = {
+                "disparity": out.timings["cpu_disparity"],
+                "cloud": out.timings["cpu_cloud"],
+                "insertion": c1 - c0,
+                "edt": c2 - c1,
+            }
+            for rec, v in ((stage_t, wall), (stage_cpu, cpu_s)):
+                for k, x in v.items():
+                    rec[k].append(x)
+                rec["insertion+edt"].append(v["insertion"] + v["edt"])
+                rec["sum"].append(sum(v.values()))
+            d, c = wall["disparity"], wall["cloud"]
             for name, proc in variants:
                 v0, w0 = time.process_time(), time.perf_counter()
                 vd = proc.disparity(f.left, f.right)
