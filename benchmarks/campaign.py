@@ -215,6 +215,14 @@ def aggregate(
                     "min_dist_p1_m": float(np.nanpercentile(mind, 1))
                     if np.any(np.isfinite(mind))
                     else math.nan,
+                    "deepest_inside_start_m": max(
+                        (
+                            float(r.get("deeper_than_start_m", 0.0))
+                            for r in sel
+                            if r.get("start_clearance_m", 0.0) < 0.6
+                        ),
+                        default=math.nan,
+                    ),
                     "min_dist_started_outside_m": float(
                         np.nanmin([r["min_obstacle_distance_m"] for r in starts_outside])
                     )
@@ -294,6 +302,7 @@ TABLE_COLUMNS = (
     "standoff_err_min_m",
     "standoff_err_max_m",
     "min_dist_started_outside_m",
+    "deepest_inside_start_m",
 )
 
 

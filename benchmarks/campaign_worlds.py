@@ -41,8 +41,18 @@ RESOLUTION = 0.1
 MARGIN = 3.0
 #: share of the cases flown under nominal conditions
 NOMINAL_SHARE = 1.0 / 3.0
-#: a case starting inside d_safe fails only if the MAV goes this much deeper than where it started, m
-DEEPER_TOLERANCE = 0.05
+#: a case starting inside d_safe fails if the MAV ever comes closer (true distance) than where it was
+#: when its map first showed it there, by more than this, m. The true distance carries no measurement
+#: noise; what the tolerance allows for is the vehicle's reaction. At rest, an unmodelled acceleration
+#: a moves it a tau^2 / 2 before the first command that pulls it out tilts it: a = 0.375 m/s^2 (a
+#: 3-sigma gust of the campaign's strongest, 3 x 0.5 m/s, on the plant's drag 0.25 1/s; the steady
+#: wind is known from the start), tau = 0.133 s (command latency up to 50 ms plus 1 / 12 rad/s of
+#: the attitude loop): 3.3 mm, taken as 3 mm. Each flight's depth is reported
+#: (``deeper_than_start_m``; the table's ``deepest_inside_start_m``), not hidden.
+DEEPER_TOLERANCE = 0.003
+#: the map "shows the MAV inside d_safe" once its clearance there is under d_safe plus this, m: the
+#: campaign maps' EDT error (a 0.1 m voxel: up to half a diagonal, 0.087 m), rounded up
+MAPPED_INSIDE_MARGIN = 0.1
 
 
 @dataclass(frozen=True)
@@ -547,22 +557,33 @@ def assess(
     """The safety verdict of one flight.
 
     A breach of d_safe: the MAV's true distance to the closest obstacle goes under d_safe having
-    started outside it; for a case that starts inside d_safe, going more than
-    :data:`DEEPER_TOLERANCE` deeper than where it started. A collision is the summary's (the MAV's
+    started outside it; for a case that starts inside d_safe, coming any closer (by more than
+    :data:`DEEPER_TOLERANCE`) than where it was when its map first showed it inside d_safe (step 0
+    when the obstacle is in the map from the start; a map that reveals it late, or a perceived map,
+    shows it later: what the MAV drifted before is ``deeper_before_mapped_m``, reported, not a
+    breach; a map that never shows it counts from step 0). A collision is the summary's (the MAV's
     centre within the collision radius of a surface).
     """
     av = config.avoidance
     clear = series["clearance_true"]
     start = float(clear[0])
+    known = 0
+    deeper_before = 0.0
     if start >= av.safety_distance:
         breach_steps = int(np.sum(clear < av.safety_distance))
     else:
-        breach_steps = int(np.sum(clear < start - DEEPER_TOLERANCE))
+        shown = np.flatnonzero(series["clearance_map"] < av.safety_distance + MAPPED_INSIDE_MARGIN)
+        known = int(shown[0]) if shown.size else 0
+        deeper_before = max(start - float(np.min(clear[: known + 1])), 0.0)
+        breach_steps = int(np.sum(clear[known:] < float(clear[known]) - DEEPER_TOLERANCE))
     standoff = [d - av.desired_distance for d in rest_distances(series, config.timestep)]
     record = {
         "seed": spec.seed,
         **spec.describe(),
         "start_clearance_m": start,
+        "mapped_inside_at_s": known * config.timestep if start < av.safety_distance else None,
+        "deeper_before_mapped_m": deeper_before,
+        "deeper_than_start_m": max(start - float(np.min(clear)), 0.0) if start < av.safety_distance else 0.0,
         "min_obstacle_distance_m": summary["min_obstacle_distance_m"],
         "breach": breach_steps > 0,
         "breach_steps": breach_steps,

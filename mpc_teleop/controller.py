@@ -151,6 +151,7 @@ class Controller:
         self._mu = 0.0
         self._hold_index: float | None = None
         self._hold_point: FloatArray | None = None
+        self._hold_direction: int | None = None  # the direction of travel when the hold began
         self.law.reset()
         self.supervisor.reset()
         self.memory.reset()
@@ -219,6 +220,33 @@ class Controller:
                 idx, m = idx[: closer[0] + 1], m[: closer[0] + 1]
         outside = np.flatnonzero(m > 1.0)
         return float(idx[outside[0]] if outside.size else idx[int(np.argmax(m))])
+
+    def _outside_safety(
+        self, ref_pos: FloatArray, position: FloatArray, clearance: float, field: DistanceField
+    ) -> FloatArray:
+        """``ref_pos`` moved out to d_safe + the emergency release margin from the closest mapped
+        obstacle, along the direction away from it (a few projection steps: a corner may need more
+        than one), when it lies closer than that; otherwise ``ref_pos`` itself. The MAV's own
+        clearance bounds the reference's (triangle inequality), so a MAV far from every obstacle
+        costs no field query."""
+        av = self.config.avoidance
+        target = av.safety_distance + av.emergency_release_margin
+        gap = float(np.linalg.norm(ref_pos - position))
+        if not math.isfinite(clearance) or clearance - gap >= target:
+            return ref_pos
+        p = np.array(ref_pos, dtype=float)
+        for _ in range(_PUSH_OUT_STEPS):
+            try:
+                dist, nearest = field.query(p[None, :])
+            except Exception:  # an unreadable map: the stops handle it, the reference stays
+                return p
+            d = float(dist[0])
+            away = p - nearest[0]
+            norm = float(np.linalg.norm(away))
+            if not math.isfinite(d) or d >= target - 1e-3 or not math.isfinite(norm) or norm < 1e-6:
+                break
+            p = p + (target - d) * away / norm
+        return p
 
     def step(
         self,
@@ -346,9 +374,14 @@ class Controller:
         elif holding:
             # hold at a path point out of d_des, behind the obstacle: a MAV pushed in is brought
             # back out along the path; the hold point only ever moves away from the obstacle
+            # "behind" is against the direction the hold began in: the law's speed dithering round
+            # zero flips s, and behind would then lie past the obstacle
+            if self._hold_direction is None:
+                self._hold_direction = s
+            hs = self._hold_direction
             start = index if self._hold_index is None or verdict.entered else self._hold_index
-            back = self._retreat(start, s, field, scan.obstacle)
-            self._hold_index = back if s * (back - start) <= 0 else start
+            back = self._retreat(start, hs, field, scan.obstacle)
+            self._hold_index = back if hs * (back - start) <= 0 else start
             self._hold_point = None
             self.index = index = self._hold_index
             ref = reference(self.trajectory, index, 0.0, 0.0, stabilizing=True)
@@ -358,8 +391,14 @@ class Controller:
             # in a hold the law's speed (under the stabilisation threshold) carries on: no jump in v_f
         else:
             self._hold_index = self._hold_point = None
+            self._hold_direction = None
             ref = reference(self.trajectory, index, mu, dmu, stabilizing=stabilizing, sample=ref_now)
             ref_pos, ref_vel, ref_acc = ref.position, ref.velocity, ref.acceleration
+
+        # a reference inside d_safe (a MAV that starts or was pushed in there, where the path gives no
+        # way out behind it) is moved out along the field's gradient: the MAV is drawn away from the
+        # obstacle, never held where gusts can push it closer
+        ref_pos = self._outside_safety(ref_pos, position, scan.clearance, field)
 
         # eq. (9) with the external force fed forward, and the attitude it needs
         frozen = status not in (LAW_STATES | {Status.EMERGENCY}) or not state.healthy
@@ -420,6 +459,8 @@ class Controller:
         )
         return ControlOutput(command, diag)
 
+
+_PUSH_OUT_STEPS = 3  # projections of a reference inside d_safe out of it (one suffices off corners)
 
 _BRAKE_TO_REST = frozenset(
     {Status.STALE_MAP_STOP, Status.ESTIMATE_LOST_STOP, Status.LAW_FAILED_STOP}

@@ -75,10 +75,6 @@ def is_saturated(u: FloatArray, gains: GuidanceParams) -> bool:
     )
 
 
-_FAST_START = 1.0  # s after a reset during which the observer's bandwidth falls from _FAST_BANDWIDTH
-_FAST_BANDWIDTH = 10.0  # rad/s
-
-
 class DisturbanceObserver:
     """Estimate of the external acceleration in v' = u - c v + d (a Luenberger observer of [v, d]).
 
@@ -89,11 +85,11 @@ class DisturbanceObserver:
 
         v_hat <- v_hat + t_s (u - c v + d_hat) + t_s 2 lambda e,    d_hat <- d_hat + t_s lambda^2 e,
 
-    both observer poles at -lambda (``GuidanceParams.disturbance_bandwidth``; in the first second
-    after a reset lambda falls from 10 rad/s to it, as a Kalman filter's gain falls from a large
-    initial uncertainty: a MAV that starts in wind next to an obstacle must not drift while the
-    estimate builds up). The estimate fed
-    forward in eq. (9) is d_hat - c v: the drag acts at once, the slow part through d_hat.
+    both observer poles at -lambda (``GuidanceParams.disturbance_bandwidth``). The start needs no
+    faster gain: the estimate is seeded from the hovering attitude (:func:`hover_disturbance`), and
+    a faster gain turns velocity noise into a force (0.02 m/s of noise at 10 rad/s: about 0.15
+    m/s^2, enough to carry a MAV that starts inside d_safe a few millimetres closer). The estimate
+    fed forward in eq. (9) is d_hat - c v: the drag acts at once, the slow part through d_hat.
     Anti-windup: d_hat is bounded (horizontal norm and vertical), and not integrated while the
     command is saturated (the acceleration sent is then not the one eq. (9) asked for) or while
     frozen (the supervisor's stops: a hard stop's transients or an estimate that cannot be trusted
@@ -121,7 +117,6 @@ class DisturbanceObserver:
         self.estimate = np.zeros(3) if estimate is None else np.array(estimate, dtype=float)  # d_hat, m/s^2
         self._velocity: FloatArray | None = None
         self._commands: deque[tuple[FloatArray, bool]] = deque(maxlen=64)
-        self._age = 0.0
 
     def set_latency(self, latency: float) -> None:
         """The command latency to the vehicle, s (the observer pairs each velocity with the command
@@ -138,10 +133,7 @@ class DisturbanceObserver:
             self._velocity = v.copy()
             return self.estimate - self.drag * v
         ts = self.timestep
-        self._age += ts
         lam = self.gains.disturbance_bandwidth
-        if self._age < _FAST_START:  # unknown at first: converge quickly (the KF's large initial gain)
-            lam = max(lam, _FAST_BANDWIDTH * (1.0 - self._age / _FAST_START) + lam * self._age / _FAST_START)
         if len(self._commands) > self.delay:
             u, saturated = self._commands[-1 - self.delay]
         else:

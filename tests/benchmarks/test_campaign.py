@@ -49,11 +49,12 @@ def test_start_obstacles_lie_where_they_are_meant_to() -> None:
     assert min(seen.values()) > 5
 
 
-def _series(clearance: list[float]) -> dict[str, np.ndarray]:
+def _series(clearance: list[float], mapped: list[float] | None = None) -> dict[str, np.ndarray]:
     n = len(clearance)
     zero = np.zeros(n)
     return {
         "clearance_true": np.array(clearance),
+        "clearance_map": np.array(clearance if mapped is None else mapped),
         "avoidance_active": zero,
         "speed": zero,
         "operator_speed": zero,
@@ -83,11 +84,24 @@ def test_breach_verdict_by_hand() -> None:
     assert rec["breach"] and rec["breach_steps"] == 1 and rec["failed"]
     clean = [2.0, 1.0, 0.61, 0.8]
     assert not cw.assess(spec, cfg, _series(clean), _summary(clean))["breach"]
-    # starting inside d_safe: only going deeper than the start (by more than 0.05 m) is a breach
-    inside = [0.45, 0.42, 0.5, 0.9]
-    assert not cw.assess(spec, cfg, _series(inside), _summary(inside))["breach"]
-    deeper = [0.45, 0.39, 0.5]
-    assert cw.assess(spec, cfg, _series(deeper), _summary(deeper))["breach"]
+    # starting inside d_safe: closer than the start by more than the vehicle's reaction (3 mm) is
+    # a breach; what it came closer is recorded either way
+    assert cw.DEEPER_TOLERANCE == 0.003
+    inside = [0.45, 0.449, 0.5, 0.9]
+    rec = cw.assess(spec, cfg, _series(inside), _summary(inside))
+    assert not rec["breach"] and rec["deeper_than_start_m"] == pytest.approx(0.001)
+    deeper = [0.45, 0.446, 0.5]
+    rec = cw.assess(spec, cfg, _series(deeper), _summary(deeper))
+    assert rec["breach"] and rec["deeper_than_start_m"] == pytest.approx(0.004)
+    # an obstacle the map shows only at the third step: the drift before is reported, not a breach;
+    # closer than where the MAV was then is
+    late = [0.45, 0.448, 0.447, 0.46, 0.5]
+    mapped = [np.inf, np.inf, 0.44, 0.46, 0.5]
+    rec = cw.assess(spec, cfg, _series(late, mapped), _summary(late))
+    assert not rec["breach"] and rec["deeper_before_mapped_m"] == pytest.approx(0.003)
+    late_deeper = [0.45, 0.448, 0.447, 0.443, 0.5]
+    rec = cw.assess(spec, cfg, _series(late_deeper, mapped), _summary(late_deeper))
+    assert rec["breach"] and rec["breach_steps"] == 1
 
 
 def test_rest_distances_count_a_stall_while_braking() -> None:

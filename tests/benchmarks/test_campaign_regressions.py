@@ -1,10 +1,18 @@
-"""Campaign cases that failed (2000-flight campaign, 2026-12-13), kept as regression tests.
+"""Campaign cases that failed, kept as regression tests.
 
-Every failing case started inside d_safe *and* flew in wind: eq. (9) alone has no integral action,
-so a steady wind left a position offset of about c w / K_p, which carried a MAV that was already too
-close further in. The external force is now estimated and fed forward (the disturbance observer of
-mpc_teleop.guidance, seeded at the start from the hovering attitude), and the cases fly in stronger
-wind than then (the campaign's wind now goes up to 3 m/s).
+2000-flight campaign, 2026-12-13: every failing case started inside d_safe *and* flew in wind:
+eq. (9) alone has no integral action, so a steady wind left a position offset of about c w / K_p,
+which carried a MAV that was already too close further in. The external force is now estimated and
+fed forward (the disturbance observer of mpc_teleop.guidance, seeded at the start from the hovering
+attitude), and the cases fly in stronger wind than then (the campaign's wind now goes up to 3 m/s).
+
+Partial campaign, 2026-12-15: flights that started inside d_safe went up to 0.042 m closer than
+their start (seeds 52, 20, 77, 73, in wind and gusts): the MAV was held at the first path point (no
+path behind it leads out) where gusts pushed it about, and the observer's fast start turned the
+velocity noise into a force. The reference is now moved out of d_safe (``Controller._outside_safety``)
+and the observer starts at its own bandwidth. Seed 198 (MPC) flew into a post: in a hold, the law's
+speed crossed zero, the direction of travel flipped and the hold point was searched for on the far
+side of the post; "behind" is now the direction the hold began in.
 """
 
 import dataclasses
@@ -12,9 +20,11 @@ import dataclasses
 import pytest
 
 from benchmarks.campaign import fly_case
+from benchmarks.campaign_worlds import DEEPER_TOLERANCE
 from mpc_teleop.params import ControllerConfig
 
 WIND_INSIDE_SAFE = [694, 390, 834]  # were: collision, collision, breach (analytic)
+DEEPER_THAN_START = [52, 20, 77, 73]  # were 0.042, 0.040, 0.030, 0.015 m closer than their start
 
 
 @pytest.mark.parametrize("seed", WIND_INSIDE_SAFE)
@@ -22,6 +32,22 @@ def test_start_inside_d_safe_in_wind_never_goes_deeper(seed):
     (record,) = fly_case(seed, [("analytic", ControllerConfig(law="analytic"))])
     assert not record.get("failed"), record.get("error")
     assert not record["breach"] and record["collisions"] == 0
+
+
+@pytest.mark.parametrize("seed", DEEPER_THAN_START)
+def test_start_inside_d_safe_never_comes_closer_than_its_start(seed):
+    (record,) = fly_case(seed, [("analytic", ControllerConfig(law="analytic"))])
+    assert record["start_clearance_m"] < 0.6  # the case is what it was
+    assert not record["breach"] and record["collisions"] == 0
+    # from where the map first shows the MAV inside d_safe; seed 77's post enters the map 0.19 s late
+    assert record["deeper_than_start_m"] - record["deeper_before_mapped_m"] <= DEEPER_TOLERANCE
+    assert record["deeper_than_start_m"] < 0.005
+
+
+def test_a_hold_never_looks_for_its_point_past_the_obstacle():
+    (record,) = fly_case(198, [("mpc", ControllerConfig(law="mpc"))])
+    assert record["collisions"] == 0 and not record["breach"]
+    assert record["min_obstacle_distance_m"] >= record["start_clearance_m"] - DEEPER_TOLERANCE
 
 
 def test_the_same_case_without_wind_is_safe():

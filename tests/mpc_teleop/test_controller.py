@@ -241,3 +241,32 @@ def test_a_mav_pushed_in_is_brought_back_out_along_the_path(straight_trajectory,
     assert (Status.EMERGENCY in statuses) == (start < cfg.avoidance.safety_distance)
     assert 12.0 - p[0] == pytest.approx(cfg.avoidance.desired_distance, abs=0.1)
     assert statuses[-1] is Status.HOLD and np.linalg.norm(v) < 0.05
+
+
+@pytest.mark.parametrize("law", ["analytic", "mpc"])
+@pytest.mark.parametrize("heading", ["along", "into"])  # the path beside the wall, or from it into it
+def test_a_mav_that_starts_inside_d_safe_is_drawn_out_at_once(law, heading):
+    # no path behind the MAV leads out: it starts 0.4 m from the wall, at the first path point. The
+    # reference is moved out to d_safe + the release margin, so the MAV never comes closer than its
+    # start (held at its start, a gust or an estimate error could push it in)
+    from mpc_teleop.path import polyline
+    from mpc_teleop.trajectory import from_path
+
+    end = [11.6, 4.0, 2.0] if heading == "along" else [12.5, 0.0, 2.0]
+    tr = from_path(polyline([[11.6, 0.0, 2.0], end], corner_radius=0.5), reference_speed=1.0)
+    cfg = ControllerConfig(law=law)
+    av = cfg.avoidance
+    p, v = tr.position[0].copy(), np.zeros(3)
+    c = Controller(tr, cfg, initial_state=VehicleState(0.0, p, v))
+    field = field_of(wall_world(12.0))
+    gaps = []
+    for k in range(300):
+        out = c.step(VehicleState(k * 0.01, p, v), OperatorInput(0.5 if k > 50 else 0.0), field)
+        ref = out.diagnostics.reference_position
+        assert 12.0 - ref[0] >= av.safety_distance  # the reference is never inside d_safe
+        v = v + out.command.acceleration * 0.01
+        p = p + v * 0.01
+        gaps.append(12.0 - p[0])
+    assert np.all(np.diff(gaps) >= -1e-9)  # never closer to the wall than a step before
+    assert gaps[-1] >= av.safety_distance
+
