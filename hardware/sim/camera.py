@@ -58,6 +58,9 @@ class StereoRig:
         fov_deg: horizontal field of view, deg (the paper's rig: about 100).
         baseline: distance between the optical centres, m (the paper's rig: 0.22).
         pitch: mount pitch about body y, rad, positive nose down (as the body's pitch).
+        yaw: mount yaw about body z, rad, positive to the left (0: looking forward along body +x,
+            pi: backwards); the pair's baseline turns with it. Applied after the pitch (body from
+            mount = Rz(yaw) Ry(pitch)).
         noise_std: standard deviation of the additive Gaussian image noise, grey levels.
         texture_scale: cell size of the finest texture octave, m (the coarser two are 2.9x and 8.4x).
     """
@@ -67,6 +70,7 @@ class StereoRig:
     fov_deg: float = 100.0
     baseline: float = 0.22
     pitch: float = 0.0
+    yaw: float = 0.0
     noise_std: float = 2.0
     texture_scale: float = 0.04
 
@@ -86,6 +90,8 @@ class StereoRig:
             raise CameraError(f"StereoRig.baseline = {self.baseline}: allowed range is [0.01, 2] m")
         if not abs(self.pitch) <= 1.5:
             raise CameraError(f"StereoRig.pitch = {self.pitch}: allowed range is [-1.5, 1.5] rad")
+        if not abs(self.yaw) <= math.pi:
+            raise CameraError(f"StereoRig.yaw = {self.yaw}: allowed range is [-pi, pi] rad")
         if not 0.0 <= self.noise_std <= 50.0:
             raise CameraError(f"StereoRig.noise_std = {self.noise_std}: allowed range is [0, 50]")
         if not 0.001 <= self.texture_scale <= 1.0:
@@ -791,9 +797,11 @@ class StereoCamera:
         """4x4 world poses of the left and right cameras for a body pose (ZYX Euler, rad)."""
         R_wb = rotation(roll, pitch, yaw)
         cm, sm = math.cos(self.rig.pitch), math.sin(self.rig.pitch)
-        R_mount = np.array([[cm, 0.0, sm], [0.0, 1.0, 0.0], [-sm, 0.0, cm]])
+        cy, sy = math.cos(self.rig.yaw), math.sin(self.rig.yaw)
+        R_yaw = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        R_mount = R_yaw @ np.array([[cm, 0.0, sm], [0.0, 1.0, 0.0], [-sm, 0.0, cm]])
         R_wc = R_wb @ R_mount @ _BODY_FROM_CAM
-        half = R_wb @ np.array([0.0, self.rig.baseline / 2, 0.0])
+        half = R_wb @ R_yaw @ np.array([0.0, self.rig.baseline / 2, 0.0])
         out = []
         for c in (np.asarray(position, dtype=float) + half, np.asarray(position, dtype=float) - half):
             T = np.eye(4)

@@ -112,6 +112,21 @@ def test_mount_pitch_tilts_the_optical_axis_down() -> None:
     assert np.allclose(T_right[:3, 3] - T_left[:3, 3], [0.0, -0.22, 0.0])  # right camera to the right
 
 
+def test_mount_yaw_turns_the_pair_and_its_baseline() -> None:
+    # a pair looking backwards, pitched down: its axis is (-cos 0.3, 0, -sin 0.3) on a level body
+    # facing +x, and its right camera is on the body's left (+y)
+    cam = StereoCamera(wall_world(), StereoRig(width=32, height=24, pitch=0.3, yaw=math.pi))
+    T_left, T_right = cam.poses(np.array([0.0, 0.0, 2.0]), yaw=0.0)
+    assert np.allclose(T_left[:3, 2], [-math.cos(0.3), 0.0, -math.sin(0.3)])
+    assert np.allclose(T_right[:3, 3] - T_left[:3, 3], [0.0, 0.22, 0.0])
+    # yawed a quarter turn left on a body yawed a quarter turn right: looking along world +x
+    side = StereoCamera(wall_world(), StereoRig(width=32, height=24, yaw=math.pi / 2))
+    T, _ = side.poses(np.zeros(3), yaw=-math.pi / 2)
+    assert np.allclose(T[:3, 2], [1.0, 0.0, 0.0])
+    with pytest.raises(CameraError):
+        StereoRig(yaw=4.0)
+
+
 # -- the engine against the reference caster ----------------------------------------------------------
 
 WALL_POSES = [  # body poses along the wall mission: the wall, the crates, the pillar 5 m away, the aisles
