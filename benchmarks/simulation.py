@@ -3,9 +3,14 @@
 1. **Rendering.** The stereo rig renders pairs of the warehouse from body poses sampled along the
    wall mission and the aisles (every pose seen once per backend), at 640x480 and 320x240: the
    Embree renderer (``backend="embree"``, the default) and the numpy reference caster
-   (``backend="numpy"``) in the same process, wall-clock time per pair (p50, p95, p99) and the ratio
-   of the medians. The numpy reference shares the texture and shading code, so the ratio is that of
-   the ray casting plus everything else per pair.
+   (``backend="numpy"``) in the same process, wall-clock time per pair (p50, p95, p99) and the ratios
+   of the medians and of the p95s. The Embree renderer runs the rays, the exact hits, the texture,
+   shading and noise of both images in one compiled kernel on every core; the numpy reference casts
+   in numpy and applies the same image model in numpy (two threads, one image each). A second table
+   splits the Embree pair's CPU time (all threads, ``time.process_time``) into its stages: the
+   noise draws (numpy), the kernel casting only (Embree and the exact hits), the whole kernel (the
+   texture, shading, noise and rounding are the difference) and the Python around it, and gives
+   the first pair's time of a fresh camera (the compiled kernel loaded from its cache).
 2. **Truth-map mission.** ``mpc-teleop sim wall`` (58 s simulated) in this process: start-up (the
    scenario, the voxel map and its EDT, the controller) and the loop alone, as a real-time factor
    (simulated time over wall-clock time of the loop).
@@ -66,6 +71,52 @@ def time_rendering(width: int, height: int, backend: str, views: list[Any]) -> l
         cam.render(p, yaw, pitch, roll, time=float(k))
         out.append(time.perf_counter() - t0)
     return out
+
+
+def render_stages(width: int, height: int, views: list[Any]) -> list[dict[str, Any]]:
+    """CPU time (all threads) per stereo pair of the Embree renderer's stages, median over ``views``."""
+    from hardware.sim.camera import EmbreeCaster, StereoCamera, StereoRig
+    from hardware.sim.scenarios import warehouse
+
+    t0 = time.perf_counter()
+    cam = StereoCamera(warehouse(), StereoRig(width=width, height=height), seed=0)
+    cam.render(*views[0])
+    first = time.perf_counter() - t0
+    res = f"{width}x{height}"
+    caster = cam.caster
+    if not (isinstance(caster, EmbreeCaster) and caster.compiled):
+        return [{"resolution": res, "stage": "(no compiled kernel: numba is missing)", "cpu_ms": float("nan")}]
+    n = width * height
+    noise = np.empty((2, n), dtype=np.float32)
+    images = np.empty((2, height, width), dtype=np.uint8)
+    cpu: dict[str, list[float]] = {k: [] for k in ("noise", "cast", "kernel", "pair")}
+
+    def cpu_of(key: str, fn: Any, *args: Any) -> None:
+        c0 = time.process_time()
+        fn(*args)
+        cpu[key].append(time.process_time() - c0)
+
+    for p, yaw, pitch, roll in views:
+        poses = list(cam.poses(p, yaw, pitch, roll))
+        c0 = time.process_time()
+        for k in range(2):
+            cam._rngs[k].standard_normal(out=noise[k], dtype=np.float32)
+        cpu["noise"].append(time.process_time() - c0)
+        cpu_of("cast", caster.render, poses, cam.rays, cam._light, None)
+        cpu_of("kernel", caster.render, poses, cam.rays, cam._light, cam._shading, noise, images)
+        cpu_of("pair", cam.render, p, yaw, pitch, roll)
+    med = {k: 1e3 * float(np.median(v)) for k, v in cpu.items()}
+    rows = [
+        ("noise draws, 2 x N normals (numpy, one thread)", med["noise"]),
+        ("kernel: Embree rays + exact hits (cast only)", med["cast"]),
+        ("kernel: texture + shading + noise + uint8 (whole kernel - cast)", med["kernel"] - med["cast"]),
+        ("Python around the kernel (pair - kernel - noise)", med["pair"] - med["kernel"] - med["noise"]),
+        ("whole pair (render)", med["pair"]),
+        ("first pair of a fresh camera, wall clock (cached kernel)", 1e3 * first),
+    ]
+    if not caster.direct:
+        rows.append(("(embreex casts: Embree's C library did not open)", float("nan")))
+    return [{"resolution": res, "stage": stage, "cpu_ms": ms} for stage, ms in rows]
 
 
 def stats_ms(samples: list[float]) -> dict[str, float]:
@@ -180,7 +231,8 @@ def main(argv: list[str] | None = None) -> int:
     n_numpy = 2 if args.quick else args.numpy_poses
     duration = 3.0 if args.quick else None
 
-    render_rows = []
+    render_rows: list[dict[str, Any]] = []
+    stage_rows: list[dict[str, Any]] = []
     for width, height in RESOLUTIONS:
         views = poses(max(n_engine, n_numpy))
         engine = stats_ms(time_rendering(width, height, "embree", views[:n_engine]))
@@ -190,16 +242,19 @@ def main(argv: list[str] | None = None) -> int:
         render_rows.append(
             {
                 "resolution": f"{width}x{height}",
-                "renderer": "numpy / embree (p50)",
+                "renderer": "numpy / embree (p50, p95)",
                 "p50_ms": reference["p50_ms"] / engine["p50_ms"],
+                "p95_ms": reference["p95_ms"] / engine["p95_ms"],
             }
         )
+        stage_rows += render_stages(width, height, views[:n_engine])
     missions = [truth_mission(duration)]
     if not args.no_full_stack:
         missions.append(full_stack_mission(duration))
     profile = profile_full_stack(args.out, duration) if args.profile else None
 
     render_table = markdown_table(render_rows, ("resolution", "renderer", "p50_ms", "p95_ms", "p99_ms", "n"))
+    stage_table = markdown_table(stage_rows, ("resolution", "stage", "cpu_ms"))
     mission_cols = (
         "mission",
         "simulated_s",
@@ -214,10 +269,15 @@ def main(argv: list[str] | None = None) -> int:
     command = " ".join(["python -m benchmarks.simulation", *(sys.argv[1:] if argv is None else argv)])
     text = (
         f"Stereo pair render time (wall clock, warehouse, poses along the wall and aisles):\n\n{render_table}\n\n"
+        f"Embree pair, CPU time per stage (all threads, median per pair):\n\n{stage_table}\n\n"
         f"Missions:\n\n{mission_table}\n\n`{command}`"
     )
     print(text)
-    write_json(args.out, NAME, {"command": command, "rendering": render_rows, "missions": missions})
+    write_json(
+        args.out,
+        NAME,
+        {"command": command, "rendering": render_rows, "render_stages": stage_rows, "missions": missions},
+    )
     write_markdown(args.out, NAME, text)
     if profile is not None:
         print(f"profile: {profile}")
