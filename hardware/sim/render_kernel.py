@@ -81,52 +81,63 @@ def _cylinder(
     return t, np.float32(abs((px * light[0] + py * light[1]) / rr))
 
 
-@_jit(nogil=True, inline="always")
-def _texture(
-    x: Any, y: Any, z: Any, fp: Any, tables: Any, inv_scales: Any, half_scales: Any, mask: int
-) -> Any:
-    """The world texture at the float32 point (x, y, z), m, for a float32 pixel footprint ``fp``, m:
-    the octaves' trilinear smoothstep value noise, each faded out below two pixels per cell."""
+@_jit(nogil=True)
+def _texture_row(
+    px: Any, py: Any, pz: Any, fp: Any, tables: Any, inv_scales: Any, half_scales: Any, mask: int, tex: Any
+) -> None:
+    """The world texture at a row's float32 points (px, py, pz), m, for float32 pixel footprints
+    ``fp``, m, into ``tex``: the octaves' trilinear smoothstep value noise, each faded out below two
+    pixels per cell. One octave at a time in loops without branches, which the compiler vectorises;
+    an octave faded out (weight 0) adds exactly 0, as the numpy path's skipping it does."""
+    n = len(px)
     one = np.float32(1.0)
-    total = np.float32(0.0)
-    weight_sum = np.float32(0.0)
+    zero = np.float32(0.0)
+    total = np.zeros(n, np.float32)
+    weight_sum = np.zeros(n, np.float32)
+    fx = np.empty(n, np.float32)
+    fy = np.empty(n, np.float32)
+    fz = np.empty(n, np.float32)
+    ix = np.empty(n, np.int64)
+    iy = np.empty(n, np.int64)
+    iz = np.empty(n, np.int64)
     for o in range(tables.shape[0]):
-        w = half_scales[o] / fp - one
-        w = min(max(w, np.float32(0.0)), one)
-        if w == 0:
-            continue
-        qx = x * inv_scales[o]
-        qy = y * inv_scales[o]
-        qz = z * inv_scales[o]
-        bx = np.float32(np.floor(qx))
-        by = np.float32(np.floor(qy))
-        bz = np.float32(np.floor(qz))
-        fx = qx - bx
-        fy = qy - by
-        fz = qz - bz
-        fx = (fx * np.float32(-2.0) + np.float32(3.0)) * (fx * fx)  # smoothstep: C1 texture
-        fy = (fy * np.float32(-2.0) + np.float32(3.0)) * (fy * fy)
-        fz = (fz * np.float32(-2.0) + np.float32(3.0)) * (fz * fz)
-        ix = int(bx) & mask
-        iy = int(by) & mask
-        iz = int(bz) & mask
+        s = inv_scales[o]
+        h = half_scales[o]
+        for j in range(n):
+            qx = px[j] * s
+            qy = py[j] * s
+            qz = pz[j] * s
+            bx = np.float32(np.floor(qx))
+            by = np.float32(np.floor(qy))
+            bz = np.float32(np.floor(qz))
+            ix[j] = np.int64(bx) & mask
+            iy[j] = np.int64(by) & mask
+            iz[j] = np.int64(bz) & mask
+            f = qx - bx
+            fx[j] = (f * np.float32(-2.0) + np.float32(3.0)) * (f * f)  # smoothstep: C1 texture
+            f = qy - by
+            fy[j] = (f * np.float32(-2.0) + np.float32(3.0)) * (f * f)
+            f = qz - bz
+            fz[j] = (f * np.float32(-2.0) + np.float32(3.0)) * (f * f)
         t = tables[o]
-        lo = t[ix, iy, iz]
-        c0 = lo + fz * (t[ix, iy, iz + 1] - lo)
-        lo = t[ix, iy + 1, iz]
-        c1 = lo + fz * (t[ix, iy + 1, iz + 1] - lo)
-        lo = t[ix + 1, iy, iz]
-        c2 = lo + fz * (t[ix + 1, iy, iz + 1] - lo)
-        lo = t[ix + 1, iy + 1, iz]
-        c3 = lo + fz * (t[ix + 1, iy + 1, iz + 1] - lo)
-        v0 = c0 + fy * (c1 - c0)
-        v1 = c2 + fy * (c3 - c2)
-        v = v0 + fx * (v1 - v0)
-        total += v * w
-        weight_sum += w
-    if weight_sum > 0:
-        return total / max(weight_sum, np.float32(1e-9))
-    return np.float32(0.5)
+        for j in range(n):
+            w = min(max(h / fp[j] - one, zero), one)
+            a, b, c = ix[j], iy[j], iz[j]
+            lo = t[a, b, c]
+            c0 = lo + fz[j] * (t[a, b, c + 1] - lo)
+            lo = t[a, b + 1, c]
+            c1 = lo + fz[j] * (t[a, b + 1, c + 1] - lo)
+            lo = t[a + 1, b, c]
+            c2 = lo + fz[j] * (t[a + 1, b, c + 1] - lo)
+            lo = t[a + 1, b + 1, c]
+            c3 = lo + fz[j] * (t[a + 1, b + 1, c + 1] - lo)
+            v0 = c0 + fy[j] * (c1 - c0)
+            v1 = c2 + fy[j] * (c3 - c2)
+            total[j] += (v0 + fx[j] * (v1 - v0)) * w
+            weight_sum[j] += w
+    for j in range(n):
+        ws = weight_sum[j]
+        tex[j] = total[j] / max(ws, np.float32(1e-9)) if ws > 0 else np.float32(0.5)
 
 
 @_jit(nogil=True)
@@ -143,7 +154,9 @@ def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: 
     R32 = Rs32[cam]
     n_cam = n_cams[cam]
     num = nums[cam]
-    noisy = noise.shape[1] > 0
+    ts = np.empty(W)
+    owners = np.empty(W, np.int64)
+    lams = np.empty(W, np.float32)
     for col in range(W):
         i = row * W + col
         # the exact hit on the primitive behind triangle p, in float64 (written out here: an inlined
@@ -163,26 +176,43 @@ def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: 
                 t = np.inf
                 owner = -1
                 lam = np.float32(0.0)
+        ts[col] = t
+        owners[col] = owner
+        lams[col] = lam
         if cam == 0:
             depth[i] = t
             owner_out[i] = owner
             lambert_out[i] = lam
-        if not shade:
-            continue
+    if not shade:
+        return
+    # the hit points in float32 (the texture lattice needs ~1e-4 of a 4 cm cell); no hit: the
+    # camera centre, a finite point whose texture is not used
+    px = np.empty(W, np.float32)
+    py = np.empty(W, np.float32)
+    pz = np.empty(W, np.float32)
+    fp = np.empty(W, np.float32)
+    base = row * W
+    for col in range(W):
+        hit = owners[col] >= 0
+        d32 = np.float32(ts[col]) if hit else np.float32(0.0)
+        x = rx32[base + col]
+        y = ry32[base + col]
+        px[col] = o32[0] + d32 * (R32[0, 0] * x + R32[0, 1] * y + R32[0, 2])
+        py[col] = o32[1] + d32 * (R32[1, 0] * x + R32[1, 1] * y + R32[1, 2])
+        pz[col] = o32[2] + d32 * (R32[2, 0] * x + R32[2, 1] * y + R32[2, 2])
+        fp[col] = np.float32(max(ts[col] * inv_focal, 1e-9)) if hit else np.float32(1.0)
+    tex = np.empty(W, np.float32)
+    _texture_row(px, py, pz, fp, tables, inv_scales, half_scales, mask, tex)
+    noisy = noise.shape[1] > 0
+    for col in range(W):
         grey = np.float32(0.0)
+        owner = owners[col]
         if owner >= 0:
-            # the hit point in float32 (the texture lattice needs ~1e-4 of a 4 cm cell)
-            d32 = np.float32(t)
-            px = o32[0] + d32 * (R32[0, 0] * rx32[i] + R32[0, 1] * ry32[i] + R32[0, 2])
-            py = o32[1] + d32 * (R32[1, 0] * rx32[i] + R32[1, 1] * ry32[i] + R32[1, 2])
-            pz = o32[2] + d32 * (R32[2, 0] * rx32[i] + R32[2, 1] * ry32[i] + R32[2, 2])
-            fp = np.float32(max(t * inv_focal, 1e-9))
-            tex = _texture(px, py, pz, fp, tables, inv_scales, half_scales, mask)
-            grey = albedo[owner] * (np.float32(0.35) + np.float32(0.65) * lam)
-            grey *= np.float32(0.15) + np.float32(0.8) * tex
+            grey = albedo[owner] * (np.float32(0.35) + np.float32(0.65) * lams[col])
+            grey *= np.float32(0.15) + np.float32(0.8) * tex[col]
             grey *= np.float32(255.0)
         if noisy:
-            grey += noise_std * noise[cam, i]
+            grey += noise_std * noise[cam, base + col]
         grey = min(max(grey, np.float32(0.0)), np.float32(255.0))
         images[cam, row, col] = np.uint8(np.rint(grey))
 
