@@ -22,7 +22,6 @@ The step never raises, sleeps or prints; what happened is in its :class:`Diagnos
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -36,7 +35,7 @@ from .guidance import (
     acceleration_to_attitude,
     hover_disturbance,
     is_saturated,
-    pd_feedforward,
+    pd_feedforward3,
 )
 from .laws import SpeedLaw, make_law
 from .laws.base import FallbackKind, LawInput, Reason, SpeedDecision, Status
@@ -248,6 +247,11 @@ class Controller:
             p = p + (target - d) * away / norm
         return p
 
+    @staticmethod
+    def _sample_floats(sample: tuple[FloatArray, FloatArray, FloatArray]) -> list[float]:
+        """A trajectory sample (position, velocity, acceleration) as 9 plain floats."""
+        return sample[0].tolist() + sample[1].tolist() + sample[2].tolist()
+
     def step(
         self,
         state: VehicleState,
@@ -269,6 +273,8 @@ class Controller:
         op = clean.value
         position = np.asarray(state.position, dtype=float)
         velocity = np.asarray(state.velocity, dtype=float)
+        pos3 = _floats3(position)
+        vel3 = _floats3(velocity)
         vc = math.sqrt(float(velocity @ velocity))
 
         vf = filter_speed(self.speed, op.speed, sp.filter_alpha)  # eq. (2)
@@ -282,9 +288,9 @@ class Controller:
         estimate_delay = float(now - state.time) if math.isfinite(state.time) else 0.0
         delay = min(max(map_age, 0.0) + max(estimate_delay, 0.0) + self.command_latency, av.max_map_age)
         ref_now = self.trajectory.sample(index)
-        tangent = path_tangent(ref_now[1])
-        lag = float(s * tangent @ (ref_now[0] - position))
-        path_speed = float(s * tangent @ velocity)
+        ahead = s * path_tangent(ref_now[1])
+        lag = float(ahead @ (ref_now[0] - position))
+        path_speed = float(ahead @ velocity)
         law_in = LawInput(
             time=now,
             filtered_speed=vf,
@@ -334,26 +340,23 @@ class Controller:
             )
         )
         status = verdict.status
+        # the decision flown: the law's, or the supervisor's stop on top of it
+        law_speed, law_acceleration = decision.speed, decision.acceleration
+        avoidance_active, stopping_distance = decision.avoidance_active, decision.stopping_distance
         if status in _BRAKE_TO_REST:
             stop = _brake_to_rest(
                 self.speed, av.braking_acceleration, ts, status, verdict.reason, verdict.detail
             )
-            decision = dataclasses.replace(
-                decision,
-                speed=stop.speed,
-                acceleration=stop.acceleration,
-                avoidance_active=True,
-                stopping_distance=stop.stopping_distance,
-            )
+            law_speed, law_acceleration = stop.speed, stop.acceleration
+            avoidance_active, stopping_distance = True, stop.stopping_distance
         elif status not in LAW_STATES:  # emergency, late-obstacle stop
-            decision = dataclasses.replace(decision, speed=0.0, acceleration=None, avoidance_active=True)
-        decision = dataclasses.replace(decision, status=status, reason=verdict.reason, detail=verdict.detail)
+            law_speed, law_acceleration, avoidance_active = 0.0, None, True
 
         # eqs. (3)-(6)
-        speed = float(np.clip(decision.speed, -sp.max_speed, sp.max_speed))
+        speed = min(max(float(law_speed), -sp.max_speed), sp.max_speed)
         mu = time_multiplier(speed, sp.reference_speed)
-        if decision.acceleration is not None and status not in _BRAKE_TO_REST:
-            dmu = decision.acceleration / sp.reference_speed
+        if law_acceleration is not None and status not in _BRAKE_TO_REST:
+            dmu = law_acceleration / sp.reference_speed
         else:
             dmu = (mu - self._mu) / ts
         stabilizing = abs(speed) < sp.stabilize_below
@@ -370,6 +373,8 @@ class Controller:
             ref_pos = np.array([self._hold_point[0], self._hold_point[1], ref.position[2]])
             ref_vel = np.array([velocity[0], velocity[1], 0.0])
             ref_acc = -av.hard_braking_acceleration * ref_vel / max(float(np.linalg.norm(ref_vel)), 1e-9)
+            ref3, vel_ref3, acc_ref3 = _floats3(ref_pos), _floats3(ref_vel), _floats3(ref_acc)
+            ref_velocity = ref.velocity
             speed = mu = 0.0
         elif holding:
             # hold at a path point out of d_des, behind the obstacle: a MAV pushed in is brought
@@ -385,25 +390,44 @@ class Controller:
             self._hold_point = None
             self.index = index = self._hold_index
             ref = reference(self.trajectory, index, 0.0, 0.0, stabilizing=True)
-            ref_pos, ref_vel, ref_acc = ref.position, ref.velocity, ref.acceleration
+            ref3, vel_ref3, acc_ref3 = (
+                _floats3(ref.position),
+                _floats3(ref.velocity),
+                _floats3(ref.acceleration),
+            )
+            ref_velocity = ref.velocity
             if status is Status.EMERGENCY:
                 speed = mu = 0.0
             # in a hold the law's speed (under the stabilisation threshold) carries on: no jump in v_f
         else:
             self._hold_index = self._hold_point = None
             self._hold_direction = None
-            ref = reference(self.trajectory, index, mu, dmu, stabilizing=stabilizing, sample=ref_now)
-            ref_pos, ref_vel, ref_acc = ref.position, ref.velocity, ref.acceleration
+            # eqs. (4)-(6) as :func:`~mpc_teleop.progress.reference` computes them, on plain floats
+            x, y, z, vx_i, vy_i, vz_i, ax_i, ay_i, az_i = self._sample_floats(ref_now)
+            ref3 = (x, y, z)
+            if stabilizing:
+                vel_ref3 = acc_ref3 = _ZERO3
+            else:
+                mu2 = mu * mu
+                vel_ref3 = (mu * vx_i, mu * vy_i, mu * vz_i)
+                acc_ref3 = (mu2 * ax_i + dmu * vx_i, mu2 * ay_i + dmu * vy_i, mu2 * az_i + dmu * vz_i)
+            ref_velocity = np.array(vel_ref3)
 
         # a reference inside d_safe (a MAV that starts or was pushed in there, where the path gives no
         # way out behind it) is moved out along the field's gradient: the MAV is drawn away from the
-        # obstacle, never held where gusts can push it closer
-        ref_pos = self._outside_safety(ref_pos, position, scan.clearance, field)
+        # obstacle, never held where gusts can push it closer. Far from every obstacle (the MAV's
+        # clearance less its distance to the reference clears the target by more than rounding)
+        # _outside_safety would return the reference as it is: it is not called
+        clearance = scan.clearance
+        if math.isfinite(clearance):
+            gap = math.sqrt((ref3[0] - pos3[0]) ** 2 + (ref3[1] - pos3[1]) ** 2 + (ref3[2] - pos3[2]) ** 2)
+            if clearance - gap < av.safety_distance + av.emergency_release_margin + 1e-9:
+                ref3 = _floats3(self._outside_safety(np.array(ref3), position, clearance, field))
 
         # eq. (9) with the external force fed forward, and the attitude it needs
-        frozen = status not in (LAW_STATES | {Status.EMERGENCY}) or not state.healthy
-        dist = self.disturbance.update(velocity, frozen)
-        u = pd_feedforward(ref_pos, ref_vel, ref_acc, position, velocity, cfg.guidance, dist)
+        frozen = status not in _OBSERVER_RUNS or not state.healthy
+        dist = self.disturbance.update3(vel3, frozen)
+        u = pd_feedforward3(ref3, vel_ref3, acc_ref3, pos3, vel3, cfg.guidance, dist)
         self.disturbance.record(u, is_saturated(u, cfg.guidance))
         thrust, roll, pitch = acceleration_to_attitude(u, state.yaw, cfg.vehicle, cfg.guidance)
 
@@ -416,7 +440,9 @@ class Controller:
         self.direction = s
         if not holding and status is not Status.LATE_OBSTACLE_STOP and not stabilizing:
             self.index = advance(index, mu, self.trajectory.n)
-        command = AttitudeCommand(thrust=thrust, roll=roll, pitch=pitch, yaw_rate=yaw.rate, acceleration=u)
+        command = AttitudeCommand(
+            thrust=thrust, roll=roll, pitch=pitch, yaw_rate=yaw.rate, acceleration=np.array(u)
+        )
         if screened.state_fault:
             command = hover_command(cfg.vehicle)
         diag = Diagnostics(
@@ -429,25 +455,25 @@ class Controller:
             speed=speed,
             mu=mu,
             direction=s,
-            avoidance_active=decision.avoidance_active,
+            avoidance_active=avoidance_active,
             emergency=status in (Status.EMERGENCY, Status.LATE_OBSTACLE_STOP),
             status=status,
-            reason=decision.reason,
-            detail=decision.detail,
+            reason=verdict.reason,
+            detail=verdict.detail,
             law=decision.law,
             fallback=decision.fallback,
             fallback_kind=decision.fallback_kind,
             obstacle_ahead=scan.found,
             mav_distance=scan.mav_distance,
             clearance=scan.clearance,
-            stopping_distance=decision.stopping_distance,
+            stopping_distance=stopping_distance,
             obstacle_index=scan.index,
             yaw_reference=yaw.reference,
             yaw_desired=yaw.desired,
             yaw_flipped=yaw.flipped,
             yaw_mode=op.yaw_mode.value,
-            reference_position=np.array(ref_pos),
-            reference_velocity=ref.velocity,
+            reference_position=np.array(ref3),
+            reference_velocity=ref_velocity,
             input_clamped=clean.clamped,
             input_rejected=clean.rejected or screened.operator_rejected,
             map_age=map_age,
@@ -461,10 +487,18 @@ class Controller:
 
 
 _PUSH_OUT_STEPS = 3  # projections of a reference inside d_safe out of it (one suffices off corners)
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
+def _floats3(v: FloatArray) -> tuple[float, float, float]:
+    x, y, z = v.tolist()
+    return x, y, z
+
 
 _BRAKE_TO_REST = frozenset(
     {Status.STALE_MAP_STOP, Status.ESTIMATE_LOST_STOP, Status.LAW_FAILED_STOP}
 )  # the speed ramps down at a_stop; the reference acceleration is the ramp's own
+_OBSERVER_RUNS = LAW_STATES | {Status.EMERGENCY}  # the disturbance observer integrates in these
 
 
 def _brake_to_rest(

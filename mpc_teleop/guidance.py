@@ -35,6 +35,9 @@ def double_integrator(timestep: float) -> tuple[FloatArray, FloatArray]:
     return a, b
 
 
+Vec3 = tuple[float, float, float]
+
+
 def pd_feedforward(
     ref_position: FloatArray,
     ref_velocity: FloatArray,
@@ -46,33 +49,73 @@ def pd_feedforward(
 ) -> FloatArray:
     """Eq. (9): u = a_r + K_d (v_r - v) + K_p (xi_r - xi) - d_hat, saturated per the guidance bounds
     (``disturbance``: the estimated external acceleration d_hat, m/s^2; None: none)."""
-    u = (
-        ref_acceleration
-        + np.asarray(gains.kd) * (ref_velocity - velocity)
-        + np.asarray(gains.kp) * (ref_position - position)
+    d = _vec3(disturbance) if disturbance is not None else None
+    u = pd_feedforward3(
+        _vec3(ref_position),
+        _vec3(ref_velocity),
+        _vec3(ref_acceleration),
+        _vec3(position),
+        _vec3(velocity),
+        gains,
+        d,
     )
+    return np.array(u)
+
+
+def _vec3(x: FloatArray | Vec3) -> Vec3:
+    a, b, c = (float(v) for v in x)
+    return a, b, c
+
+
+def pd_feedforward3(
+    ref_position: Vec3,
+    ref_velocity: Vec3,
+    ref_acceleration: Vec3,
+    position: Vec3,
+    velocity: Vec3,
+    gains: GuidanceParams,
+    disturbance: Vec3 | None = None,
+) -> Vec3:
+    """:func:`pd_feedforward` on plain floats (the control step's form: no array per call)."""
+    kp_xy, kp_z, kd_xy, kd_z = gains.kp_xy, gains.kp_z, gains.kd_xy, gains.kd_z
+    x = (
+        ref_acceleration[0]
+        + kd_xy * (ref_velocity[0] - velocity[0])
+        + kp_xy * (ref_position[0] - position[0])
+    )
+    y = (
+        ref_acceleration[1]
+        + kd_xy * (ref_velocity[1] - velocity[1])
+        + kp_xy * (ref_position[1] - position[1])
+    )
+    z = ref_acceleration[2] + kd_z * (ref_velocity[2] - velocity[2]) + kp_z * (ref_position[2] - position[2])
     if disturbance is not None:
-        u = u - disturbance
-    return saturate_acceleration(u, gains)
+        x, y, z = x - disturbance[0], y - disturbance[1], z - disturbance[2]
+    return saturate3(x, y, z, gains)
 
 
 def saturate_acceleration(u: FloatArray, gains: GuidanceParams) -> FloatArray:
     """Bound the horizontal norm and the vertical component, keeping the horizontal direction."""
-    out = np.array(u, dtype=float)
-    x, y, z = out.tolist()
+    x, y, z = (float(v) for v in u)
+    return np.array(saturate3(x, y, z, gains))
+
+
+def saturate3(x: float, y: float, z: float, gains: GuidanceParams) -> Vec3:
+    """:func:`saturate_acceleration` on plain floats."""
     h = math.hypot(x, y)
-    if h > gains.max_horizontal_acceleration:
-        out[:2] *= gains.max_horizontal_acceleration / h
-    out[2] = min(max(z, -gains.max_vertical_acceleration), gains.max_vertical_acceleration)
-    return out
+    bound = gains.max_horizontal_acceleration
+    if h > bound:
+        scale = bound / h
+        x, y = x * scale, y * scale
+    vmax = gains.max_vertical_acceleration
+    return x, y, min(max(z, -vmax), vmax)
 
 
-def is_saturated(u: FloatArray, gains: GuidanceParams) -> bool:
+def is_saturated(u: FloatArray | Vec3, gains: GuidanceParams) -> bool:
     """Whether ``u`` sits on a bound of :func:`saturate_acceleration` (to the nearest 0.1 %)."""
-    h = float(np.hypot(u[0], u[1]))
-    return bool(
-        h >= 0.999 * gains.max_horizontal_acceleration or abs(u[2]) >= 0.999 * gains.max_vertical_acceleration
-    )
+    x, y, z = (float(v) for v in u)
+    h = float(np.hypot(x, y))
+    return h >= 0.999 * gains.max_horizontal_acceleration or abs(z) >= 0.999 * gains.max_vertical_acceleration
 
 
 class DisturbanceObserver:
@@ -112,11 +155,16 @@ class DisturbanceObserver:
     def enabled(self) -> bool:
         return self.gains.disturbance_bandwidth > 0.0
 
+    @property
+    def estimate(self) -> FloatArray:
+        """d_hat, m/s^2 (a copy)."""
+        return np.array(self._estimate)
+
     def reset(self, estimate: FloatArray | None = None) -> None:
         """Start again from ``estimate`` (d_hat, m/s^2; None: zero)."""
-        self.estimate = np.zeros(3) if estimate is None else np.array(estimate, dtype=float)  # d_hat, m/s^2
-        self._velocity: FloatArray | None = None
-        self._commands: deque[tuple[FloatArray, bool]] = deque(maxlen=64)
+        self._estimate: Vec3 = (0.0, 0.0, 0.0) if estimate is None else _vec3(estimate)  # d_hat, m/s^2
+        self._velocity: Vec3 | None = None
+        self._commands: deque[tuple[Vec3, bool]] = deque(maxlen=64)
 
     def set_latency(self, latency: float) -> None:
         """The command latency to the vehicle, s (the observer pairs each velocity with the command
@@ -126,35 +174,48 @@ class DisturbanceObserver:
     def update(self, velocity: FloatArray, frozen: bool) -> FloatArray:
         """Take the measured velocity (m/s, world ENU) of this step; returns the external
         acceleration to feed forward, d_hat - c v, m/s^2 (zero when the observer is off)."""
-        v = np.asarray(velocity, dtype=float)
-        if not self.enabled or not np.all(np.isfinite(v)):
-            return np.zeros(3) if not self.enabled else self.estimate.copy()
+        return np.array(self.update3(_vec3(velocity), frozen))
+
+    def update3(self, velocity: Vec3, frozen: bool) -> Vec3:
+        """:meth:`update` on plain floats."""
+        vx, vy, vz = velocity
+        if not self.enabled or not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz)):
+            return (0.0, 0.0, 0.0) if not self.enabled else self._estimate
+        c = self.drag
+        dx, dy, dz = self._estimate
         if self._velocity is None:
-            self._velocity = v.copy()
-            return self.estimate - self.drag * v
+            self._velocity = velocity
+            return dx - c * vx, dy - c * vy, dz - c * vz
         ts = self.timestep
         lam = self.gains.disturbance_bandwidth
         if len(self._commands) > self.delay:
-            u, saturated = self._commands[-1 - self.delay]
+            (ux, uy, uz), saturated = self._commands[-1 - self.delay]
         else:
-            u, saturated = np.zeros(3), False
-        e = v - self._velocity
+            (ux, uy, uz), saturated = (0.0, 0.0, 0.0), False
+        hx, hy, hz = self._velocity
+        ex, ey, ez = vx - hx, vy - hy, vz - hz
+        gain = ts * 2.0 * lam
         self._velocity = (
-            self._velocity + ts * (u - self.drag * self._velocity + self.estimate) + ts * 2.0 * lam * e
+            hx + ts * (ux - c * hx + dx) + gain * ex,
+            hy + ts * (uy - c * hy + dy) + gain * ey,
+            hz + ts * (uz - c * hz + dz) + gain * ez,
         )
         if not (frozen or saturated):
-            d = self.estimate + ts * lam * lam * e
-            h = float(np.hypot(d[0], d[1]))
-            if h > self.gains.max_disturbance_horizontal:
-                d[:2] *= self.gains.max_disturbance_horizontal / h
+            g = ts * lam * lam
+            dx, dy, dz = dx + g * ex, dy + g * ey, dz + g * ez
+            h = float(np.hypot(dx, dy))
+            bound = self.gains.max_disturbance_horizontal
+            if h > bound:
+                scale = bound / h
+                dx, dy = dx * scale, dy * scale
             vmax = self.gains.max_disturbance_vertical
-            d[2] = float(np.clip(d[2], -vmax, vmax))
-            self.estimate = d
-        return self.estimate - self.drag * v
+            dz = min(max(dz, -vmax), vmax)
+            self._estimate = (dx, dy, dz)
+        return dx - c * vx, dy - c * vy, dz - c * vz
 
-    def record(self, command: FloatArray, saturated: bool) -> None:
+    def record(self, command: FloatArray | Vec3, saturated: bool) -> None:
         """The acceleration commanded at this step (after saturation), m/s^2."""
-        self._commands.append((np.array(command, dtype=float), saturated))
+        self._commands.append((_vec3(command), saturated))
 
 
 def hover_disturbance(

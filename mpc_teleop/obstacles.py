@@ -113,6 +113,11 @@ class PathScan:
         return cls(False, direction, math.nan, math.inf, no_point, math.inf, clearance, free_index, **rest)
 
 
+_NO_POINTS: FloatArray = np.zeros((0, 3))
+_NO_POINTS.flags.writeable = False
+_NO_INDEX = np.zeros(0, dtype=np.intp)
+
+
 class PathScanner:
     """Scans the path ahead for eq. (14); built once per trajectory, called every control step."""
 
@@ -125,12 +130,20 @@ class PathScanner:
         self._s = s[keep]
         self._idx = np.flatnonzero(keep).astype(float)
         self._pos = trajectory.position[keep]
-        self._columns = [
-            np.ascontiguousarray(self._pos[:, k]) for k in range(3)
-        ]  # np.interp copies strided ones
+        # per kept sample j: (x, y, z, index) and the slope of each over arc length to sample j + 1,
+        # the terms np.interp would compute (the same operations, so the same values), in one table
+        values = np.column_stack([self._pos, self._idx])
+        self._values = values
+        slopes = np.diff(values, axis=0) / np.diff(self._s)[:, None] if len(self._s) > 1 else np.zeros((1, 4))
+        self._table = np.hstack([slopes, values[: len(slopes)], self._s[: len(slopes), None]])
+        self._top = max(len(self._s) - 2, 0)  # the last segment's index
         self._steps = (
             np.arange(int(np.ceil(self.length / avoidance.scan_spacing)) + 1) * avoidance.scan_spacing
         )
+        self._weights = ellipsoid_weights(avoidance.desired_distance, avoidance.vertical_ratio)
+        self._arc = trajectory.arc_length
+        self._n = trajectory.n
+        self._length = trajectory.length
 
     def points_ahead(
         self, index: float, direction: int, length: float | None = None
@@ -148,27 +161,48 @@ class PathScanner:
         self, index: float, direction: int, steps: NDArray[np.floating[Any]], extra: int
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """:meth:`points_ahead` with ``extra`` spare rows after the positions (one batch query)."""
-        s0 = self.trajectory.arc_length_at(index)
-        end = self.trajectory.length if direction > 0 else 0.0
+        # Trajectory.arc_length_at, inlined
+        n = self._n
+        i = min(max(float(index), 0.0), float(n))
+        k = min(int(i), n - 1)
+        arc = self._arc
+        a0 = float(arc[k])
+        s0 = a0 + (i - k) * (float(arc[k + 1]) - a0)
+        end = self._length if direction > 0 else 0.0
         room = end - s0 if direction > 0 else s0
         # the points before the end of the trajectory, then the end itself once
-        count = int(np.searchsorted(steps, room, side="left"))
-        s: FloatArray = np.empty(min(count + 1, len(steps)))
-        np.multiply(steps[: len(s)], direction, out=s)
+        count = int(steps.searchsorted(room, side="left"))
+        m = min(count + 1, len(steps))
+        s: FloatArray = steps[:m] * direction
         s += s0
         if count < len(steps):
             s[count] = end
-        pos = np.empty((len(s) + extra, 3))
-        for k in range(3):
-            pos[: len(s), k] = np.interp(s, self._s, self._columns[k])
-        idx = np.interp(s, self._s, self._idx)
-        if len(idx):
+        # np.interp of positions and indices over arc length, its terms from one table: sample j
+        # with xp[j] <= s < xp[j + 1], value fp[j] + slope_j (s - xp[j]); at or past the last sample
+        # its value exactly
+        xp = self._s
+        j = xp.searchsorted(s, side="right")
+        j -= 1
+        top = self._top
+        past = m > 0 and int(j[-1] if direction > 0 else j[0]) > top
+        beyond = j > top if past else None
+        np.minimum(j, top, out=j)
+        t = self._table[j]  # slope, value and arc length of sample j
+        rows = t[:, :4] * (t[:, 8:9] - s[:, None])
+        np.subtract(t[:, 4:8], rows, out=rows)
+        if beyond is not None:
+            rows[beyond] = self._values[-1]
+        if count < len(steps) and direction < 0:  # the start itself: its sample exactly
+            rows[count] = self._values[0]
+        pos = np.empty((m + extra, 3))
+        pos[:m] = rows[:, :3]
+        idx = rows[:, 3].copy()
+        if m:
             idx[0] = index
         return s, idx, pos
 
     def scan(self, index: float, direction: int, field: DistanceField, mav_position: FloatArray) -> PathScan:
         """Closest obstacle along the path in ``direction`` from ``index`` (section III)."""
-        av = self.avoidance
         # one batched field query per step: the points ahead and the MAV
         s, idx, query = self._ahead(index, direction, self._steps, 1)
         query[-1] = mav_position
@@ -176,12 +210,21 @@ class PathScanner:
         clearance = float(dist[-1])
         nearest = nearest[:-1]
         pos = query[:-1]
-        m = ellipsoid_norm_sq(nearest - pos, av.desired_distance, av.vertical_ratio)
-        hits = np.flatnonzero(collision_ahead(m))
-        seen = nearest[m <= 1.0]
-        unknown = np.flatnonzero(~np.asarray(field.observed(pos), dtype=bool))
-        unseen = float(abs(s[unknown[0]] - s[0])) if unknown.size else float("inf")
-        unseen_index = float(idx[unknown[0]]) if unknown.size else float("nan")
+        h = nearest - pos
+        h *= h
+        m = h @ self._weights  # ellipsoid_norm_sq of eq. (14)
+        if math.isnan(float(m.sum())):  # a non-finite offset is never inside
+            m[np.isnan(m)] = np.inf
+        inside = m <= 1.0
+        any_inside = bool(inside.any())
+        seen = nearest[inside] if any_inside else _NO_POINTS
+        observed = np.asarray(field.observed(pos), dtype=bool)
+        if observed.all():
+            unseen, unseen_index = math.inf, math.nan
+        else:
+            u = int(np.argmin(observed))  # the first point not observed
+            unseen, unseen_index = abs(float(s[u]) - float(s[0])), float(idx[u])
+        hits = np.flatnonzero(collision_ahead(m)) if any_inside else _NO_INDEX
         if hits.size == 0:
             return PathScan.nothing_ahead(
                 direction,
@@ -197,7 +240,7 @@ class PathScanner:
             found=True,
             direction=direction,
             index=float(idx[k]),
-            path_distance=float(abs(s[k] - s[0])),
+            path_distance=abs(float(s[k]) - float(s[0])),
             obstacle=obstacle.copy(),
             mav_distance=math.dist(obstacle, mav_position),
             clearance=clearance,

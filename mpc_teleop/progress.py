@@ -69,7 +69,7 @@ def path_tangent(reference_velocity: FloatArray) -> FloatArray:
 
 def advance(index: float, mu: float, n: int) -> float:
     """Next reference index: i(k+1) = i(k) + mu, kept within [0, n] (one sample per t_s at mu = 1)."""
-    return float(np.clip(index + mu, 0.0, float(n)))
+    return min(max(float(index + mu), 0.0), float(n))
 
 
 def direction(filtered_speed: float, previous: int) -> int:

@@ -52,12 +52,17 @@ MAX_MAP_LEAD = 1.0
 _DETAIL = 120
 
 
+_STATE_FIELDS = ("time", "position", "velocity", "yaw", "roll", "pitch", "healthy", "covariance_trace")
+
+
 class FieldOutputError(MpcTeleopError):
     """A distance field answered a query with something that is not a distance field's answer."""
 
 
 def _real(x: object) -> float | None:
     """``x`` as a float if it is a real number (not a boolean), else None; never raises."""
+    if type(x) is float:  # the common case, without the abstract base class's isinstance
+        return x
     if isinstance(x, bool) or not isinstance(x, numbers.Real):
         return None
     try:
@@ -67,7 +72,11 @@ def _real(x: object) -> float | None:
 
 
 def _vector(x: object) -> FloatArray | None:
-    """``x`` as a finite float 3-vector, else None; never raises."""
+    """``x`` as a finite float 3-vector (a copy), else None; never raises."""
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (3,):
+        a, b, c = x.tolist()
+        if math.isfinite(a + b + c):  # the sum is finite only if every component is
+            return x.copy()
     if isinstance(x, str | bytes):
         return None
     try:
@@ -146,10 +155,13 @@ class CheckedField(DistanceField):
             raise FieldOutputError(
                 f"query of {n} points answered shapes {dist.shape} and {nearest.shape}, expected ({n},), ({n}, 3)"
             )
-        if np.any(np.isnan(dist)) or np.any(dist < 0.0):
+        if n == 0:
+            return dist, nearest
+        # the common answer passes with two reductions: a minimum that is >= 0 has no NaN (NaN
+        # propagates) and no negative; a finite sum has every term finite (inf and NaN propagate)
+        if not float(dist.min()) >= 0.0:
             raise FieldOutputError("query answered NaN or negative distances")
-        known = np.isfinite(dist)
-        if not np.all(np.isfinite(nearest[known])):
+        if not (math.isfinite(float(nearest.sum())) or _finite_where_known(dist, nearest)):
             raise FieldOutputError("query answered a finite distance without a finite nearest obstacle point")
         return dist, nearest
 
@@ -165,6 +177,11 @@ class CheckedField(DistanceField):
         except Exception as exc:
             raise FieldOutputError(f"observed() raised {type(exc).__name__}") from None
         return seen if seen.shape == (len(pts),) else np.zeros(len(pts), dtype=bool)
+
+
+def _finite_where_known(dist: FloatArray, nearest: FloatArray) -> bool:
+    """Every point at a finite distance has a finite nearest obstacle point."""
+    return bool(np.all(np.isfinite(nearest[np.isfinite(dist)])))
 
 
 class InputScreen:
@@ -241,7 +258,7 @@ class InputScreen:
         if not isinstance(state, VehicleState):
             return None, f"state is {type(state).__name__}, not a VehicleState"
         values: dict[str, object] = {}
-        for name in ("time", "position", "velocity", "yaw", "roll", "pitch", "healthy", "covariance_trace"):
+        for name in _STATE_FIELDS:
             value, problem = _attribute(state, name)
             if problem:
                 return None, f"state.{problem}"
@@ -251,9 +268,11 @@ class InputScreen:
             return None, "state.position is not a finite 3-vector"
         if velocity is None:
             return None, "state.velocity is not a finite 3-vector"
-        if float(np.max(np.abs(position))) > MAX_POSITION:
+        px, py, pz = position.tolist()
+        if max(abs(px), abs(py), abs(pz)) > MAX_POSITION:
             return None, f"state.position is over {MAX_POSITION:g} m from the origin"
-        if float(np.max(np.abs(velocity))) > MAX_SPEED or float(np.linalg.norm(velocity)) > MAX_SPEED:
+        vx, vy, vz = velocity.tolist()
+        if max(abs(vx), abs(vy), abs(vz)) > MAX_SPEED or math.sqrt(vx * vx + vy * vy + vz * vz) > MAX_SPEED:
             return None, f"state.velocity is over {MAX_SPEED:g} m/s"
         angles = {}
         for name in ("yaw", "roll", "pitch"):

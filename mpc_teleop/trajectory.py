@@ -104,6 +104,26 @@ class Trajectory:
         row = self._states[k] + (i - k) * self._slopes[k]
         return row[0:3], row[3:6], row[6:9]
 
+    def sample_values(self, index: float) -> list[float]:
+        """:meth:`sample` as 9 plain floats (x, y, z, vx, vy, vz, ax, ay, az): the same values."""
+        n = len(self.position) - 1
+        i = min(max(float(index), 0.0), float(n))
+        k = min(int(i), n - 1)
+        w = i - k
+        a = self._states[k].tolist()
+        d = self._slopes[k].tolist()
+        return [a[j] + w * d[j] for j in range(9)]
+
+    def position_at(self, index: float) -> tuple[float, float, float]:
+        """The position of :meth:`sample` as plain floats, m."""
+        n = len(self.position) - 1
+        i = min(max(float(index), 0.0), float(n))
+        k = min(int(i), n - 1)
+        w = i - k
+        a, b, c = self._states[k, :3].tolist()
+        da, db, dc = self._slopes[k, :3].tolist()
+        return a + w * da, b + w * db, c + w * dc
+
     def arc_length_at(self, index: float) -> float:
         """Path length from the start to a fractional index, m."""
         i = min(max(float(index), 0.0), float(self.n))

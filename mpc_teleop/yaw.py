@@ -18,8 +18,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from .operator import YawMode
 from .params import YawParams
 from .state import wrap_angle
@@ -37,23 +35,23 @@ def path_heading(trajectory: Trajectory, index: float, direction: int, horizon_s
     Where the two points coincide horizontally (a vertical path or an end), looks further, then
     backwards; returns nan if the path has no horizontal extent there.
     """
-    p0 = trajectory.sample(index)[0]
+    x0, y0, _ = trajectory.position_at(index)
     for h in (horizon_samples, 4 * horizon_samples):
-        p1 = trajectory.sample(index + direction * h)[0]
-        d = p1 - p0
-        if math.hypot(d[0], d[1]) > 1e-3:
-            return math.atan2(d[1], d[0])
-    p_back = trajectory.sample(index - direction * horizon_samples)[0]
-    d = p0 - p_back
-    if math.hypot(d[0], d[1]) > 1e-3:
-        return math.atan2(d[1], d[0])
+        x1, y1, _ = trajectory.position_at(index + direction * h)
+        dx, dy = x1 - x0, y1 - y0
+        if math.hypot(dx, dy) > 1e-3:
+            return math.atan2(dy, dx)
+    xb, yb, _ = trajectory.position_at(index - direction * horizon_samples)
+    dx, dy = x0 - xb, y0 - yb
+    if math.hypot(dx, dy) > 1e-3:
+        return math.atan2(dy, dx)
     return float("nan")
 
 
 def yaw_rate_command(reference: float, current: float, gain: float, max_rate: float) -> float:
     """Eqs. (12)-(13): u_psi = k_psi (psi_r - psi_c), on the wrapped error, saturated."""
     err = float(wrap_angle(reference - current))
-    return float(np.clip(gain * err, -max_rate, max_rate))
+    return min(max(gain * err, -max_rate), max_rate)
 
 
 @dataclass
