@@ -237,7 +237,7 @@ def hover_disturbance(
 
 
 def acceleration_to_attitude(
-    u: FloatArray, yaw: float, vehicle: VehicleParams, gains: GuidanceParams
+    u: FloatArray | Vec3, yaw: float, vehicle: VehicleParams, gains: GuidanceParams
 ) -> tuple[float, float, float]:
     """Thrust (N), roll and pitch (rad, body FLU) that realise acceleration ``u`` (ENU) at ``yaw``.
 

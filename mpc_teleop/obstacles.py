@@ -173,7 +173,7 @@ class PathScanner:
         # the points before the end of the trajectory, then the end itself once
         count = int(steps.searchsorted(room, side="left"))
         m = min(count + 1, len(steps))
-        s: FloatArray = steps[:m] * direction
+        s: FloatArray = np.multiply(steps[:m], float(direction))
         s += s0
         if count < len(steps):
             s[count] = end

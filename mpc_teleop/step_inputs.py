@@ -142,12 +142,20 @@ class CheckedField(DistanceField):
         return self._stamp
 
     def query(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
-        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        pts = _float_rows(points)
         answer = self.inner.query(pts)  # type: ignore[attr-defined]
         try:
             dist_raw, nearest_raw = answer
-            dist = np.asarray(dist_raw, dtype=float)
-            nearest = np.asarray(nearest_raw, dtype=float)
+            dist = (
+                dist_raw
+                if type(dist_raw) is np.ndarray and dist_raw.dtype == np.float64
+                else np.asarray(dist_raw, dtype=float)
+            )
+            nearest = (
+                nearest_raw
+                if type(nearest_raw) is np.ndarray and nearest_raw.dtype == np.float64
+                else np.asarray(nearest_raw, dtype=float)
+            )
         except Exception as exc:
             raise FieldOutputError(f"query answered {type(answer).__name__}: {type(exc).__name__}") from None
         n = len(pts)
@@ -168,7 +176,7 @@ class CheckedField(DistanceField):
     def observed(self, points: FloatArray) -> NDArray[np.bool_]:
         """The inner field's observed space; an answer of the wrong shape counts as nothing
         observed (unknown space fails closed)."""
-        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        pts = _float_rows(points)
         answer = getattr(self.inner, "observed", None)
         if answer is None:
             return np.ones(len(pts), dtype=bool)
@@ -179,9 +187,61 @@ class CheckedField(DistanceField):
         return seen if seen.shape == (len(pts),) else np.zeros(len(pts), dtype=bool)
 
 
+def _float_rows(points: object) -> FloatArray:
+    """``np.atleast_2d(np.asarray(points, dtype=float))``, without the calls for a float64 (N, 3)
+    array (the scan's)."""
+    if type(points) is np.ndarray and points.ndim == 2 and points.dtype == np.float64:
+        return points
+    return np.atleast_2d(np.asarray(points, dtype=float))
+
+
 def _finite_where_known(dist: FloatArray, nearest: FloatArray) -> bool:
     """Every point at a finite distance has a finite nearest obstacle point."""
     return bool(np.all(np.isfinite(nearest[np.isfinite(dist)])))
+
+
+def _plain_state(state: VehicleState) -> VehicleState | None:
+    """The clean copy of a state made of the common types (float64 3-vectors, floats, a bool)
+    within bounds, as :meth:`InputScreen._check_state` makes it, without its generic conversions;
+    None for anything else (the general check then says what is wrong)."""
+    position, velocity = state.position, state.velocity
+    if not (
+        type(position) is np.ndarray
+        and type(velocity) is np.ndarray
+        and position.dtype == np.float64
+        and velocity.dtype == np.float64
+        and position.shape == (3,)
+        and velocity.shape == (3,)
+    ):
+        return None
+    t, yaw, roll, pitch = state.time, state.yaw, state.roll, state.pitch
+    healthy, cov = state.healthy, state.covariance_trace
+    if not (
+        type(t) is float
+        and type(yaw) is float
+        and type(roll) is float
+        and type(pitch) is float
+        and type(healthy) is bool
+        and type(cov) is float
+    ):
+        return None
+    px, py, pz = position.tolist()
+    vx, vy, vz = velocity.tolist()
+    # every comparison is False for NaN: a non-finite value is left to the general check
+    if not (abs(px) <= MAX_POSITION and abs(py) <= MAX_POSITION and abs(pz) <= MAX_POSITION):
+        return None
+    if not (
+        abs(vx) <= MAX_SPEED
+        and abs(vy) <= MAX_SPEED
+        and abs(vz) <= MAX_SPEED
+        and math.sqrt(vx * vx + vy * vy + vz * vz) <= MAX_SPEED
+    ):
+        return None
+    if not (abs(yaw) <= MAX_ANGLE and abs(roll) <= MAX_ANGLE and abs(pitch) <= MAX_ANGLE):
+        return None
+    if not 0.0 <= cov <= MAX_COVARIANCE:
+        return None
+    return VehicleState(t, position.copy(), velocity.copy(), yaw, roll, pitch, healthy, cov)
 
 
 class InputScreen:
@@ -255,6 +315,10 @@ class InputScreen:
         )
 
     def _check_state(self, state: object) -> tuple[VehicleState | None, str | None]:
+        if type(state) is VehicleState:
+            plain = _plain_state(state)
+            if plain is not None:
+                return plain, None
         if not isinstance(state, VehicleState):
             return None, f"state is {type(state).__name__}, not a VehicleState"
         values: dict[str, object] = {}

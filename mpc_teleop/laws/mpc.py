@@ -141,6 +141,7 @@ class MpcLaw(SpeedLaw):
         self.last: MpcStep | None = None
         self._last_previous: float | None = None
         self._cpu0 = 0.0
+        self._progress = (math.inf, math.inf)  # obstacle and unseen progress of the last boundary, m
 
     def reset(self) -> None:
         """Forget the previous step (the acceleration estimate restarts from zero)."""
@@ -158,7 +159,9 @@ class MpcLaw(SpeedLaw):
         shortened by the MAV's lead over its reference when it runs ahead (tracking lag < 0) and
         by what the MAV covers during the reaction delay.
         """
-        b = min(self._obstacle_progress(inp), self._unseen_progress(inp))
+        obstacle, unseen = self._obstacle_progress(inp), self._unseen_progress(inp)
+        self._progress = (obstacle, unseen)  # which of them bounds the plan, for the step's reason
+        b = min(obstacle, unseen)
         if not math.isfinite(b):
             return math.inf
         if self.params.lag_compensation and math.isfinite(inp.tracking_lag):
@@ -194,13 +197,13 @@ class MpcLaw(SpeedLaw):
             np.subtract(scan.obstacle, pts, out=pts)
             pts *= pts
             m = pts @ self._ellipsoid_weights  # eq. (14): ellipsoid_norm_sq, written in place
-            inside = np.flatnonzero(m <= 1.0)
-            if inside.size and inside[0] > 0:
-                k = int(inside[0])
+            inside = m <= 1.0
+            k = int(inside.argmax())  # the first point inside (0 when none is: checked below)
+            if k > 0:
                 r0, r1 = math.sqrt(m[k - 1]), math.sqrt(m[k])
                 w = (r0 - 1.0) / (r0 - r1) if r0 > r1 else 1.0
                 i_b = float(idx[k - 1] + w * (idx[k] - idx[k - 1]))
-            elif inside.size:
+            elif inside[0]:
                 i_b = i_free
         return abs(i_b - inp.index) * self._scale
 
@@ -297,7 +300,8 @@ class MpcLaw(SpeedLaw):
             detail = f"plan limited by the obstacle: {b:.2f} m of path left to the stop point"
         else:
             status, reason, detail = Status.FREE, Reason.NO_OBSTACLE, "no obstacle limits the plan"
-        if active and self._unseen_progress(inp) < self._obstacle_progress(inp):
+        obstacle, unseen = self._progress  # of this step's boundary (problem() above)
+        if active and unseen < obstacle:
             reason = Reason.PATH_NOT_SEEN
             detail = f"path ahead not seen: plan limited to {b:.2f} m of progress"
         av = self.config.avoidance

@@ -56,3 +56,27 @@ def test_last_feasible_point_is_just_before_the_collision(straight_trajectory):
     i = sc.last_feasible_index(0.0, field_of(wall_world(12.0)))
     assert tr.arc_length_at(i) == pytest.approx(12.0 - 1.2, abs=0.15)
     assert sc.last_feasible_index(0.0, EmptyField()) == pytest.approx(tr.n)
+
+
+def test_points_ahead_are_the_path_interpolated_at_each_scan_step(straight_trajectory):
+    """The scan's points are np.interp of the path over arc length at s0 + k * spacing (the end
+    itself once), exactly, from anywhere on the path, in both directions."""
+    from mpc_teleop.path import polyline
+    from mpc_teleop.trajectory import from_path
+
+    bent = from_path(polyline([[0, 0, 1.5], [6, 0, 1.5], [6, 5, 2.5], [1, 5, 2.5]], corner_radius=1.0))
+    for tr in (straight_trajectory, bent):
+        sc = PathScanner(tr, AV, 1.0)
+        keep = np.concatenate([[True], np.diff(tr.arc_length) > 1e-9])
+        xp, fp = tr.arc_length[keep], tr.position[keep]
+        rng = np.random.default_rng(3)
+        for index in [0.0, float(tr.n), tr.n - 0.5, *rng.uniform(0.0, tr.n, 60)]:
+            for s in (1, -1):
+                arc, idx, pos = sc.points_ahead(index, s)
+                s0 = tr.arc_length_at(index)
+                end = tr.length if s > 0 else 0.0
+                assert arc[0] == s0 and (arc[-1] == end or len(arc) == len(sc._steps))
+                want = np.column_stack([np.interp(arc, xp, fp[:, k]) for k in range(3)])
+                assert np.array_equal(pos, want)
+                assert idx[0] == index
+                assert np.array_equal(idx[1:], np.interp(arc, xp, np.flatnonzero(keep).astype(float))[1:])

@@ -200,3 +200,31 @@ def test_seeded_random_steps_never_raise_nor_fly_bad_input_free(trajectory, law)
     assert counts["non_finite_commands"] == 0, counts
     assert counts["bad_input_flown_free"] == 0, counts
     assert counts["bad_steps"] > 300 and counts["clean_steps"] > 300, counts
+
+
+def test_the_common_state_is_screened_as_any_other_real_valued_one():
+    """A state of float64 vectors and floats (the fast path) comes out equal to the same state
+    given as lists and ints (the general path), and a bad one of the common types is a fault."""
+    from mpc_teleop.step_inputs import InputScreen
+
+    plain = VehicleState(
+        1.0, np.array([1.0, -2.0, 3.0]), np.array([0.5, 0.0, -0.25]), 0.5, 0.0, -0.1, True, 0.0
+    )
+    generic = VehicleState(1, [1, -2, 3], [0.5, 0, -0.25], 0.5, 0, -0.1, np.bool_(True), 0)
+    a, fault_a = InputScreen(0.01)._check_state(plain)
+    b, fault_b = InputScreen(0.01)._check_state(generic)
+    assert fault_a is None and fault_b is None and a is not None and b is not None
+    for name in ("time", "yaw", "roll", "pitch", "healthy", "covariance_trace"):
+        assert getattr(a, name) == getattr(b, name)
+    assert np.array_equal(a.position, b.position) and np.array_equal(a.velocity, b.velocity)
+    assert a.position is not plain.position  # a copy: the caller's array may change later
+    for bad in (
+        VehicleState(1.0, np.array([np.nan, 0.0, 0.0]), np.zeros(3)),
+        VehicleState(1.0, np.zeros(3), np.array([0.0, 120.0, 0.0])),
+        VehicleState(1.0, np.zeros(3), np.array([60.0, 60.0, 60.0])),  # each under, the norm over
+        VehicleState(1.0, np.array([2e5, 0.0, 0.0]), np.zeros(3)),
+        VehicleState(1.0, np.zeros(3), np.zeros(3), yaw=float("inf")),
+        VehicleState(1.0, np.zeros(3), np.zeros(3), covariance_trace=-1.0),
+    ):
+        clean, fault = InputScreen(0.01)._check_state(bad)
+        assert clean is None and fault, bad
