@@ -22,7 +22,6 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from mpc_teleop.state import rotation, wrap_angle
 from perception.messages import AttitudeSample, ImuSample
@@ -112,11 +111,19 @@ def body_rates(roll: float, pitch: float, roll_rate: float, pitch_rate: float, y
     """Body angular rate from Z-Y-X Euler angle rates, rad/s.
 
     With R = Rz(yaw) Ry(pitch) Rx(roll), each angle's rate turns about its own intermediate axis:
-    omega_b = (phi', 0, 0) + Rx(phi)^T (0, theta', 0) + (Ry(theta) Rx(phi))^T (0, 0, psi').
+    omega_b = (phi', 0, 0) + Rx(phi)^T (0, theta', 0) + (Ry(theta) Rx(phi))^T (0, 0, psi'), that is
+    (phi' - sin(theta) psi', cos(phi) theta' + sin(phi) cos(theta) psi',
+    -sin(phi) theta' + cos(phi) cos(theta) psi').
     """
-    about_y = Rotation.from_euler("X", roll).inv().apply([0.0, pitch_rate, 0.0])
-    about_z = Rotation.from_euler("YX", [pitch, roll]).inv().apply([0.0, 0.0, yaw_rate])
-    return np.array([roll_rate, 0.0, 0.0]) + about_y + about_z
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    return np.array(
+        [
+            roll_rate - sp * yaw_rate,
+            cr * pitch_rate + sr * cp * yaw_rate,
+            -sr * pitch_rate + cr * cp * yaw_rate,
+        ]
+    )
 
 
 class Imu:
