@@ -317,6 +317,9 @@ class Runtime:
             command)``.
         listeners: called with every mission event (taken or refused).
         observers: called with every :class:`StepRecord`.
+        pacer: called with the mission time of each control period as it begins, before anything
+            else of the period (``hardware.gui.RealtimePacer.wait``: the simulator paced to the
+            wall clock); None: the periods follow each other as fast as they run.
     """
 
     def __init__(
@@ -333,8 +336,10 @@ class Runtime:
         sinks: Sequence[TelemetrySink] = (),
         listeners: Sequence[Callable[[Event], None]] = (),
         observers: Sequence[Observer] = (),
+        pacer: Callable[[float], None] | None = None,
     ) -> None:
         self.trajectory = trajectory
+        self.pacer = pacer
         self.config = config
         self.link = link
         self.state_source = state
@@ -382,6 +387,8 @@ class Runtime:
         next_status: VehicleStatus | None = status
         while not self.done:
             if next_status is not None:
+                if self.pacer is not None:
+                    self.pacer(next_status.time)
                 self.tick(next_status)
             if not self.done:
                 next_status = self.link.next()

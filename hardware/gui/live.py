@@ -7,6 +7,8 @@ import threading
 import time
 from typing import Any
 
+import numpy as np
+
 from mpc_teleop.operator import OperatorInput, YawMode
 
 
@@ -79,27 +81,72 @@ class LiveOperator:
 
 
 class RealtimePacer:
-    """A telemetry sink that paces the simulator to the wall clock: step k ends no earlier than
-    ``k + 1`` timesteps after the first one. Steps that end late are counted, never made up for
-    by skipping.
+    """Paces the control loop to the wall clock and counts the periods that started late.
+
+    Control period k (mission time t_k) is due at ``start + t_k / speedup`` of wall clock, where
+    ``start`` is fixed by the first period. :meth:`wait` is called as each period begins (the
+    runtime's ``pacer``): it sleeps until the period's deadline, or, when the deadline has passed,
+    returns at once. A period that begins more than ``tolerance`` seconds after its deadline is a
+    **late step** (the previous period overran: a step, a stall of the process, or the machine
+    busy elsewhere). The schedule never slips: after a stall the loop runs its backlog at once
+    (every such period counted late) and is back on the clock, and no period is skipped.
+
+    Called as a telemetry sink (``pacer(t, state, diagnostics, command)``, at the end of a step)
+    it waits for the next period's deadline.
 
     Args:
         timestep: t_s, s.
         speedup: simulated seconds per wall second (1: real time).
+        tolerance: lateness beyond which a period counts as late, s of wall clock.
     """
 
-    def __init__(self, timestep: float, speedup: float = 1.0) -> None:
+    def __init__(self, timestep: float, speedup: float = 1.0, tolerance: float = 0.002) -> None:
+        if not (timestep > 0 and speedup > 0 and tolerance >= 0):
+            raise ValueError("RealtimePacer: timestep and speedup must be positive, tolerance >= 0")
         self.timestep = timestep
         self.speedup = speedup
+        self.tolerance = tolerance
         self._start: float | None = None
+        self._last: float | None = None
         self.late_steps = 0
+        self.steps = 0
+        self.max_lateness = 0.0  # s of wall clock
+        self.periods: list[float] = []  # wall-clock time between two period starts, s
 
-    def __call__(self, t: float, state: Any, diagnostics: Any, command: Any) -> None:
+    def wait(self, t: float) -> None:
+        """Period at mission time ``t`` (s) begins: sleep until its deadline."""
         now = time.perf_counter()
         if self._start is None:
             self._start = now - t / self.speedup
-        due = self._start + (t + self.timestep) / self.speedup
+        due = self._start + t / self.speedup
         if due > now:
             time.sleep(due - now)
-        elif now - due > self.timestep:
-            self.late_steps += 1
+            now = time.perf_counter()
+        else:
+            late = now - due
+            self.max_lateness = max(self.max_lateness, late)
+            if late > self.tolerance:
+                self.late_steps += 1
+        if self._last is not None:
+            self.periods.append(now - self._last)
+        self._last = now
+        self.steps += 1
+
+    def __call__(self, t: float, *_: Any) -> None:
+        self.wait(t + self.timestep)
+
+    def stats(self) -> dict[str, Any]:
+        """``late_steps`` (periods begun more than ``tolerance`` after their deadline), ``steps``,
+        the largest lateness and the period's p50 / p99 / max (ms of wall clock)."""
+        out: dict[str, Any] = {
+            "late_steps": self.late_steps,
+            "paced_steps": self.steps,
+            "late_tolerance_ms": 1e3 * self.tolerance,
+            "max_lateness_ms": 1e3 * self.max_lateness,
+        }
+        if self.periods:
+            ms = 1e3 * np.asarray(self.periods)
+            out["period_p50_ms"] = float(np.percentile(ms, 50))
+            out["period_p99_ms"] = float(np.percentile(ms, 99))
+            out["period_max_ms"] = float(np.max(ms))
+        return out
