@@ -95,15 +95,19 @@ def run(args: argparse.Namespace) -> int:
             land=args.start == "ground",
             map=args.map,
             state="estimated" if args.state == "estimated" else "truth",
+            # paced to the wall clock, the camera's frames are rendered and mapped off the loop
+            frame_worker=bool(args.realtime),
         ),
         sinks=session.sinks,
         operator=session.operator,
         listeners=[session.log.event] if session.log is not None else [],
         observers=[session.log.observe] if session.log is not None else [],
+        pacer=session.pace,
     )
     result = None
     try:
         result = sim.run()
+        session.add_figures(result.summary)
     finally:
         session.close(result)
     report.write_summary(out / "summary.json", result.summary)

@@ -128,12 +128,28 @@ class SimSession:
             self.sinks.append(self.station.sink)
         self.pacer: RealtimePacer | None = None
         if args.realtime:
+            # every control period is paced (the runtime's pacer), not only tele-operation's
             self.pacer = RealtimePacer(config.timestep)
-            self.sinks.append(self.pacer)
+            if self.station is not None:
+                pacer = self.pacer
+                self.station.late_steps = lambda: pacer.late_steps
             if not interactive:
                 print(
                     "realtime: the scripted operator flies (add --gui to fly from the page)", file=sys.stderr
                 )
+
+    @property
+    def pace(self) -> Any:
+        """The runtime's pacer (``RealtimePacer.wait``) with ``--realtime``, else None."""
+        return self.pacer.wait if self.pacer is not None else None
+
+    def add_figures(self, summary: dict[str, Any]) -> None:
+        """With ``--realtime``: the pacing's figures into the run's summary (``late_steps`` and
+        ``realtime``: see :meth:`RealtimePacer.stats`)."""
+        if self.pacer is not None:
+            stats = self.pacer.stats()
+            summary["late_steps"] = stats["late_steps"]
+            summary["realtime"] = stats
 
     def close(self, result: Any = None) -> None:
         """Stop the ground station and finish the log (with the summary when given)."""
@@ -142,7 +158,7 @@ class SimSession:
             self.station = None
         if self.log is not None:
             summary = dict(result.summary) if result is not None else None
-            if summary is not None and self.pacer is not None:
-                summary["late_steps"] = self.pacer.late_steps
+            if summary is not None:
+                self.add_figures(summary)
             self.log.close(summary, t=self.scenario.duration)
             self.log = None

@@ -44,7 +44,7 @@ from .imu import Imu
 from .plant import PlantParams, QuadrotorPlant
 from .rangefinder import Rangefinder
 from .scenarios import Scenario, field_region
-from .sensors import SimulatedCamera, SimulatedSensors
+from .sensors import FrameWorker, SimulatedCamera, SimulatedSensors
 from .world import World
 
 FloatArray = NDArray[np.float64]
@@ -134,6 +134,9 @@ class SimOptions:
     perception: PerceptionParams | None = None  # the perceived map's chain
     estimator: EstimatorParams | None = None  # the on-board estimator
     rig: StereoRig | None = None  # the cameras (default 640x480 with the perceived map, else 320x240)
+    # render and map the camera's frames in a worker thread, off the control loop (runs paced to
+    # real time: the results then depend on the wall clock; False: in the loop, deterministic)
+    frame_worker: bool = False
 
     def __post_init__(self) -> None:
         if self.map not in ("truth", "perceived"):
@@ -173,6 +176,8 @@ class Simulation:
         operator: the operator, a function of tele-operation time; default the scenario's script.
         listeners: called with every mission event.
         observers: called with every control period (:class:`~hardware.runtime.StepRecord`).
+        pacer: called as each control period begins with its mission time (the wall-clock pacing
+            of a real-time run, :class:`hardware.gui.RealtimePacer`); None: as fast as it runs.
     """
 
     def __init__(
@@ -187,6 +192,7 @@ class Simulation:
         operator: Callable[[float], Any] | None = None,
         listeners: Sequence[Callable[[Event], None]] = (),
         observers: Sequence[Observer] = (),
+        pacer: Callable[[float], None] | None = None,
     ) -> None:
         self.scenario = scenario
         self.config = config
@@ -210,13 +216,19 @@ class Simulation:
         self.state_provider = state_provider
         self.estimator = state_provider if isinstance(state_provider, Estimator) else None
         self.perceived = field_provider if isinstance(field_provider, PerceivedMap) else None
+        camera = self._camera()
+        map_source = self._map_source(field_provider)
+        self.frame_worker: FrameWorker | None = None
+        if camera is not None and opts.frame_worker:
+            self.frame_worker = FrameWorker(camera, self.plant, map_source, self.estimator is not None)
+            map_source, camera = self.frame_worker, None
         self.sensors = SimulatedSensors(
             self.plant,
             # the autopilot's IMU stream only for an on-board estimator: the autopilot's own pose
             # (the default state) comes with the link, with the plant's attitude
             imu=Imu(seed=opts.seed + 1) if self.estimator is not None else None,
             rangefinder=Rangefinder(world, seed=opts.seed + 2),
-            camera=self._camera(),
+            camera=camera,
         )
         hover = AttitudeCommand(config.vehicle.mass * config.vehicle.gravity, 0.0, 0.0, 0.0)
         latency = int(round(opts.command_latency / config.timestep))
@@ -229,13 +241,14 @@ class Simulation:
             config,
             link,
             self._state_source(state_provider),
-            self._map_source(field_provider),
+            map_source,
             ScriptOperator(operator or scenario.operator.at),
-            sensors=[self.sensors],
+            sensors=[self.sensors, *([self.frame_worker] if self.frame_worker is not None else [])],
             params=self._params(),
             sinks=sinks,
             listeners=listeners,
             observers=[self.evaluator.observe, *observers],
+            pacer=pacer,
         )
         self.controller = self.runtime.controller
         self.controller.set_command_latency(opts.command_latency)  # the link's latency is known here
@@ -289,6 +302,8 @@ class Simulation:
         finally:
             if bar is not None:
                 bar.close()
+            if self.frame_worker is not None:
+                self.frame_worker.close()
         series = {**out.series, **self.evaluator.series()}
         fld = self.runtime.last_field
         if fld is None:
@@ -304,6 +319,8 @@ class Simulation:
             summary.update(self.evaluator.estimation_metrics(series, self.estimator))
         if self.perceived is not None:
             summary["perception"] = self.perceived.stats()
+        if self.frame_worker is not None:
+            summary["frame_worker"] = self.frame_worker.stats()
         return SimResult(
             self.scenario, cfg, series, summary, last_feasible, fld, {"events": out.summary["events"]}
         )

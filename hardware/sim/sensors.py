@@ -12,17 +12,28 @@
   consumers' rates, each consumer keeping the frames of its own rate.
 
 :class:`SimulatedSensors` is a sensor source of :class:`hardware.runtime.Runtime` (``poll(now)``).
-The same objects serve the simulated autopilot's MAVLink stream and camera transport.
+The same objects serve the simulated autopilot's MAVLink stream and camera transport. In a run
+paced to real time the camera's frames are rendered and mapped off the control thread instead
+(:class:`FrameWorker`), so that a frame slower than a control period does not stall the loop.
 """
 
 from __future__ import annotations
 
+import os
+import sys
+import threading
 import time
+from collections import deque
 from collections.abc import Sequence
-from typing import Any
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
+from numpy.typing import NDArray
 
+from mpc_teleop.field import DistanceField
+from mpc_teleop.state import VehicleState
 from perception.messages import FrameSchedule, SensorMessage, StereoFrame
 
 from .camera import StereoCamera
@@ -47,18 +58,203 @@ class SimulatedCamera:
         self.frames = 0
         self.render_time: list[float] = []
 
-    def poll(self, plant: QuadrotorPlant, now: float) -> StereoFrame | None:
+    def due(self, now: float) -> bool:
+        """A frame is wanted at ``now`` by some consumer (their schedules then advance past it)."""
         due = [s for s in self.schedules if s.due(now)]
-        if not due:
-            return None
         for s in due:
             s.take(now)
+        return bool(due)
+
+    def render(self, pose: BodyPose, now: float) -> StereoFrame:
+        """The pair seen from ``pose``, stamped ``now``."""
         t0 = time.perf_counter()
-        r = self.camera.render(plant.position, plant.yaw, plant.pitch, plant.roll, time=now)
+        r = self.camera.render(pose.position, pose.yaw, pose.pitch, pose.roll, time=now)
         self.render_time.append(time.perf_counter() - t0)
         frame = StereoFrame(r.left, r.right, now, self.calibration, self.mount, index=self.frames)
         self.frames += 1
         return frame
+
+    def poll(self, plant: QuadrotorPlant, now: float) -> StereoFrame | None:
+        """The frame due at ``now``, rendered here (None: none due)."""
+        if not self.due(now):
+            return None
+        return self.render(BodyPose.of(plant), now)
+
+
+def _lower_priority(niceness: int) -> None:
+    """Lower the calling thread's scheduling priority by ``niceness`` (Linux: per thread; elsewhere,
+    or when refused, nothing)."""
+    if niceness <= 0 or not hasattr(os, "setpriority") or not hasattr(threading, "get_native_id"):
+        return
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(os.getpriority(os.PRIO_PROCESS, tid) + niceness, 19))
+    except OSError:
+        pass
+
+
+@dataclass(frozen=True)
+class BodyPose:
+    """The vehicle's true pose at an exposure: world ENU position (m), Z-Y-X Euler angles (rad)."""
+
+    position: NDArray[np.float64]
+    yaw: float
+    pitch: float
+    roll: float
+
+    @classmethod
+    def of(cls, plant: QuadrotorPlant) -> BodyPose:
+        return cls(np.array(plant.position, dtype=float), plant.yaw, plant.pitch, plant.roll)
+
+
+@dataclass(frozen=True)
+class FrameRequest:
+    """A stereo frame due at ``stamp`` (s), to be rendered from the true ``pose`` of that instant
+    off the control thread (:class:`FrameWorker`); the map source it goes to places it with the
+    state of the period it was requested in."""
+
+    stamp: float
+    pose: BodyPose
+
+
+class FrameWorker:
+    """The simulated camera and what is done with its frames, off the control thread.
+
+    In a real-time run a frame's rendering and its mapping take longer than a control period (tens
+    to hundreds of milliseconds); run in the loop, they would stall it. The worker is both a sensor
+    source and the map source of the runtime:
+
+    - :meth:`poll` (a sensor source, each period): when the camera has a frame due and the worker
+      is idle, it returns a :class:`FrameRequest` with the vehicle's true pose at that instant; when
+      the worker is still busy with the last frame, the frame is skipped (counted), as a camera
+      driver drops the frames its consumer cannot take. It also returns the frames rendered since
+      the last period (for the state source: the estimator's odometry takes them, stamped at their
+      exposure, late by their rendering time, without waiting for the mapping);
+    - :meth:`feed` (the map source): a :class:`FrameRequest` is handed to the worker thread with the
+      state of this period; the thread renders the pair and feeds it to the map chain (``map``: the
+      :class:`~perception.pipeline.PerceivedMap`, or any map source, which then sees no frame);
+    - :meth:`field`: the map's newest finished field. Its stamp is the exposure time, so its age
+      (rendering and mapping included) is what the controller's stale-map check and stopping
+      distance see.
+
+    One frame is in the worker at a time. The results then depend on the wall clock (which frames
+    are skipped, when a field arrives): this is for runs paced to real time; every other run keeps
+    the camera in the loop (:class:`SimulatedCamera` in :class:`SimulatedSensors`), deterministic.
+
+    Args:
+        camera: the simulated stereo rig.
+        plant: the vehicle it is mounted on.
+        map: the map source fed with the rendered frames (in the worker thread).
+        frames_to_state: return the finished frames from :meth:`poll` (for an on-board estimator).
+        warm_up: render one pair here, before the loop starts (the renderer's first pair loads or
+            compiles its kernel, seconds during which the worker would hold the interpreter).
+        niceness: the worker thread's scheduling priority below the control thread's (Linux
+            ``nice`` increment; the threads the renderer, the stereo matcher and the EDT start from
+            it inherit it): on a busy machine the control period gets the processor first.
+        switch_interval: the interpreter's thread switch interval while the worker lives, s (the
+            control thread, woken for its period, waits at most this long for the worker's Python
+            code to let it run; Python's default is 5 ms).
+    """
+
+    def __init__(
+        self,
+        camera: SimulatedCamera,
+        plant: QuadrotorPlant,
+        map: Any,
+        frames_to_state: bool = False,
+        warm_up: bool = True,
+        niceness: int = 10,
+        switch_interval: float = 5e-4,
+    ) -> None:
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(switch_interval)
+        self._pool = ThreadPoolExecutor(
+            1, thread_name_prefix="sensor-frames", initializer=_lower_priority, initargs=(niceness,)
+        )
+        if warm_up:  # in the worker, so that the renderer's own threads start from it
+            pose = BodyPose.of(plant)
+            self._pool.submit(camera.camera.render, pose.position, pose.yaw, pose.pitch, pose.roll).result()
+        self.camera = camera
+        self.plant = plant
+        self.map = map
+        self.frames_to_state = frames_to_state
+        self._job: Future[StereoFrame] | None = None
+        self._rendered: deque[StereoFrame] = deque()  # rendered, not yet handed to the loop
+        self.requested = 0
+        self.skipped = 0
+        self.delivered = 0
+        self.failed = 0
+        self.periods_busy = 0  # control periods that ran while a frame was in the worker
+        self.deliveries: list[tuple[float, float]] = []  # (exposure stamp, mission time delivered), s
+        self.errors: list[str] = []
+
+    # -- the sensor source ---------------------------------------------------------------------
+    def poll(self, now: float) -> list[Any]:
+        out: list[Any] = []
+        while self._rendered:
+            frame = self._rendered.popleft()
+            if self.frames_to_state:
+                out.append(frame)
+        job = self._job
+        if job is not None and job.done():
+            self._job = None
+            try:
+                frame = job.result()
+            except Exception as exc:  # a frame that failed is data, never raised into the loop
+                self.failed += 1
+                self.errors.append(f"{type(exc).__name__}: {exc}"[:200])
+            else:
+                self.delivered += 1
+                self.deliveries.append((frame.stamp, now))
+        elif job is not None:
+            self.periods_busy += 1
+        if self.camera.due(now):
+            if self._job is None:
+                self.requested += 1
+                out.append(FrameRequest(now, BodyPose.of(self.plant)))
+            else:
+                self.skipped += 1
+        return out
+
+    # -- the map source ------------------------------------------------------------------------
+    def feed(self, message: Any, state: VehicleState | None) -> None:
+        if isinstance(message, FrameRequest):
+            self._job = self._pool.submit(self._process, message, state)
+        elif not isinstance(message, StereoFrame):  # frames reach the map in the worker only
+            self.map.feed(message, state)
+
+    def field(self, now: float) -> DistanceField:
+        return cast(DistanceField, self.map.field(now))
+
+    def _process(self, request: FrameRequest, state: VehicleState | None) -> StereoFrame:
+        frame = self.camera.render(request.pose, request.stamp)
+        self._rendered.append(frame)  # to the odometry at the next period
+        self.map.feed(frame, state)
+        return frame
+
+    def close(self) -> None:
+        """Wait for the frame in the worker and stop the thread."""
+        self._pool.shutdown(wait=True)
+        sys.setswitchinterval(self._switch_interval)
+
+    def stats(self) -> dict[str, Any]:
+        """Frames requested, skipped (the worker busy), delivered and failed; the control periods
+        that ran while a frame was in the worker; a frame's latency (exposure to delivery, ms:
+        p50 / max)."""
+        out: dict[str, Any] = {
+            "frames_requested": self.requested,
+            "frames_skipped": self.skipped,
+            "frames_delivered": self.delivered,
+            "frames_failed": self.failed,
+            "periods_during_frames": self.periods_busy,
+        }
+        if self.deliveries:
+            lat = 1e3 * np.array([b - a for a, b in self.deliveries])
+            out["frame_latency_p50_ms"] = float(np.percentile(lat, 50))
+            out["frame_latency_max_ms"] = float(np.max(lat))
+        if self.errors:
+            out["first_failure"] = self.errors[0]
+        return out
 
 
 class SimulatedSensors:
