@@ -76,6 +76,7 @@ TELEMETRY_FIELDS: dict[str, str] = {
     "input_rejected": "the operator's input was not finite",
     "step_time": "time spent in the controller step, s",
     "operator_link": "age of the last operator input from the page, s (null: scripted operator)",
+    "late_steps": "control periods begun more than 2 ms after their wall-clock deadline (null: not paced)",
 }
 
 
@@ -101,6 +102,7 @@ def telemetry_message(
     seq: int = 0,
     fallbacks: int = 0,
     operator_link: float | None = None,
+    late_steps: int | None = None,
 ) -> dict[str, Any]:
     """One telemetry message (fields in :data:`TELEMETRY_FIELDS`). Costs a few tens of µs: call it
     at the telemetry rate, not at 100 Hz."""
@@ -159,6 +161,7 @@ def telemetry_message(
         "input_rejected": bool(d.input_rejected),
         "step_time": _f(d.step_time),
         "operator_link": None if operator_link is None else _f(operator_link),
+        "late_steps": None if late_steps is None else int(late_steps),
     }
 
 

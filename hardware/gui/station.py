@@ -158,6 +158,8 @@ class GroundStation:
         self._next_t = -math.inf
         self._seq = 0
         self._fallbacks = 0
+        # the loop's late-step count (a real-time run's pacer), shown on the page; None: not paced
+        self.late_steps: Callable[[], int] | None = None
         self._track: deque[list[float]] = deque(maxlen=5000)
         self.last_message: dict[str, Any] | None = None
         self.page: PageServer | None = None
@@ -225,6 +227,7 @@ class GroundStation:
             return
         self._next_t = t + self.period if t - self._next_t > self.period else self._next_t + self.period
         link = self.operator.link_age if self.operator is not None else None
+        late = self.late_steps() if self.late_steps is not None else None
         try:
             msg = telemetry_message(
                 t,
@@ -235,6 +238,7 @@ class GroundStation:
                 seq=self._seq,
                 fallbacks=self._fallbacks,
                 operator_link=link,
+                late_steps=late,
             )
         except Exception as exc:  # telemetry must never break the loop
             self.server.stats.errors.append(f"telemetry: {exc!r}"[:200])

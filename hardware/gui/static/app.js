@@ -307,6 +307,12 @@ function drawBanner(m) {
   const age = m.map_age;
   setValue("map-age", age, age === null ? "none" : fmt(age, 1) + " s");
   $("chip-map").classList.toggle("bad", age === null || age > 1.0);
+  const late = m.late_steps;
+  $("chip-late").hidden = late === null || late === undefined;
+  if (late !== null && late !== undefined) {
+    setValue("late-steps", late, String(late));
+    $("chip-late").classList.toggle("warn", late > 0);
+  }
   setValue("mission-time", m.t, "t " + fmt(m.t, 1) + " s");
 }
 
