@@ -69,11 +69,13 @@ class Mission:
                 last[0] = m
                 self.sent[round(m["t"], 6)] = m
 
+        pacer = RealtimePacer(self.config.timestep, speedup)
+        self.station.late_steps = lambda: pacer.late_steps  # the page's late-step readout
         self.sim = Simulation(
             self.scenario,
             self.config,
             field_provider=_wall()[1],
-            sinks=[self.station.sink, record, RealtimePacer(self.config.timestep, speedup)],
+            sinks=[self.station.sink, record, pacer],
             operator=self.operator,
         )
         self.error: BaseException | None = None
@@ -143,6 +145,8 @@ def test_four_areas_show_the_telemetry_and_screenshots(browser, tmp_path: Path) 
             assert shown["status"] == msg["status"]
             assert shown["law"] == msg["law"] in ("analytic", "mpc")  # the law that decided the step
             assert shown["link"] == "ok"
+            assert shown["late-steps"] == str(msg["late_steps"])  # the paced loop's late periods
+            assert not page.locator("#chip-late").is_hidden()
             # the text a person reads agrees with the value (2 decimals)
             assert text["v-filtered"] == f"{msg['speed_filtered']:.2f}"
             assert text["clearance"] == f"{msg['clearance']:.2f} m"
