@@ -106,10 +106,10 @@ def main(argv: list[str] | None = None) -> int:
     variants: list[tuple[str, StereoProcessor]] = []
     for mode in ("sgbm", "hh4"):
         variants.append((f"sgbm mode {mode}, 0-95 px", StereoProcessor(calib, StereoParams(sgbm_mode=mode))))
-    for nd, mind in ((80, 2), (64, 2)):
-        variants.append(
-            (f"sgbm 3way, {mind}-{mind + nd - 1} px", StereoProcessor(calib, StereoParams(num_disparities=nd, min_disparity=mind)))
-        )
+    for near in (0.75, 0.95):
+        proc = StereoProcessor(calib, StereoParams(depth_range=(near, StereoParams().max_depth)))
+        lo, hi = proc.min_disparity, proc.min_disparity + proc.num_disparities - 1
+        variants.append((f"sgbm 3way, {lo}-{hi} px (depths from {proc.focal * proc.baseline / hi:.2f} m)", proc))
     variant_t: dict[str, list[float]] = {name: [] for name, _ in variants}
     variant_cpu: dict[str, list[float]] = {name: [] for name, _ in variants}
     rates: dict[str, list[dict[str, float]]] = {"sgbm": [], "bm": [], **{name: [] for name, _ in variants}}

@@ -184,14 +184,17 @@ class OccupancyMap:
             raise MapError(f"a point cloud must be (N, 3), got shape {pts.shape}")
         if o.size != 3 or not np.all(np.isfinite(o)):
             raise MapError(f"the sensor origin must be 3 finite values, got {o.tolist()}")
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        finite = np.isfinite(pts[:, 0] + pts[:, 1] + pts[:, 2])  # a nan or inf coordinate, or both infs
+        if not finite.all():
+            pts = pts[finite]
         if len(pts) == 0:
             return InsertStats(0, 0, 0)
         p = self.params
         d = pts - o
         r = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + d[:, 2] ** 2)
         keep = r > 1e-9
-        pts, d, r = pts[keep], d[keep], r[keep]
+        if not keep.all():
+            pts, d, r = pts[keep], d[keep], r[keep]
         unit = d / r[:, None]
         limited = p.max_range > 0
         is_hit = (r <= p.max_range) if limited else np.ones(len(r), dtype=bool)

@@ -166,6 +166,14 @@ class StereoParams:
         lr_max_diff: left-right consistency tolerance, px. At least 1 with "sgbm": OpenCV's SGBM
             replaces any value <= 0 by 1, so its check cannot be switched off (refused here rather
             than silently kept); -1 switches StereoBM's check off.
+        depth_range: (nearest, farthest) depth to search, m, or None (the default: the search is
+            ``min_disparity`` and ``num_disparities`` as given). When set, both are derived from the
+            calibration: min_disparity = floor(f b / farthest - doffs) and num_disparities the
+            multiple of 16 that reaches ceil(f b / nearest - doffs). A surface nearer than
+            ``nearest`` is not just missed: part of it is matched at a wrong, smaller disparity,
+            i.e. as points *behind* it, whose rays then clear it from the map (measured: a fifth
+            of a wall's pixels 0.6 m away with the search stopping at 0.73 m); so ``nearest`` must
+            stay below the nearest an obstacle may come, about d_safe.
         min_depth: points nearer than this are dropped, m.
         max_depth: points beyond this are marked invalid for hits (the map clears free space up to
             its own max range instead), m.
@@ -190,6 +198,7 @@ class StereoParams:
     speckle_window: int = 100
     speckle_range: int = 2
     lr_max_diff: int = 1
+    depth_range: tuple[float, float] | None = None
     min_depth: float = 0.3
     max_depth: float = 20.0
     stride: int = 4
@@ -226,6 +235,11 @@ class StereoParams:
         object.__setattr__(self, "exposure_range", (lo, hi))
         if self.min_texture < 0:
             raise PerceptionError(f"StereoParams.min_texture = {self.min_texture}: 0 (off) or more")
+        if self.depth_range is not None:
+            near, far = (float(x) for x in self.depth_range)
+            if not (math.isfinite(near) and math.isfinite(far) and 0.0 < near < far):
+                raise PerceptionError(f"StereoParams.depth_range = {self.depth_range}: need 0 < nearest < farthest, m")
+            object.__setattr__(self, "depth_range", (near, far))
         if not 1 <= self.stride <= 32:
             raise PerceptionError(f"StereoParams.stride = {self.stride}: allowed range is [1, 32]")
 
@@ -279,6 +293,7 @@ class StereoProcessor:
         self.cx, self.cy = float(P1[0, 2]), float(P1[1, 2])
         self.doffs = float(P2[0, 2] - P1[0, 2])  # cx_r - cx_l of the rectified cameras, px
         self.baseline = c.baseline
+        self.min_disparity, self.num_disparities = self.search_range(p, self.focal, self.baseline, self.doffs)
         self._maps = [
             cv2.initUndistortRectifyMap(K, D, Rr, P, (w, h), cv2.CV_16SC2)
             for K, D, Rr, P in ((c.K1, c.D1, R1, P1), (c.K2, c.D2, R2, P2))
@@ -315,11 +330,32 @@ class StereoProcessor:
             raise CalibrationError(f"OpenCV could not rectify this calibration: {exc}") from exc
         return tuple(np.asarray(m, dtype=float) for m in (R1, R2, P1, P2))  # type: ignore[return-value]
 
+    @staticmethod
+    def search_range(params: StereoParams, focal: float, baseline: float, doffs: float = 0.0) -> tuple[int, int]:
+        """(minDisparity, numDisparities) the matcher searches, px: the parameters' own, or those
+        that cover ``depth_range`` for focal f (px), baseline b (m) and doffs (px).
+
+        Raises:
+            PerceptionError: a depth range whose disparities lie outside [-256, 512] px.
+        """
+        if params.depth_range is None:
+            return params.min_disparity, params.num_disparities
+        near, far = params.depth_range
+        lo = math.floor(focal * baseline / far - doffs)
+        hi = math.ceil(focal * baseline / near - doffs)
+        n = 16 * max(1, math.ceil((hi - lo + 1) / 16))
+        if lo < -256 or lo + n > 512:
+            raise PerceptionError(
+                f"StereoParams.depth_range = {params.depth_range} m needs disparities {lo}..{hi} px with "
+                f"f b = {focal * baseline:.3g} px m: outside [-256, 512]"
+            )
+        return lo, n
+
     def _make_matcher(self) -> cv2.StereoMatcher:
         p = self.params
         if p.matcher == "bm":
-            m = cv2.StereoBM.create(numDisparities=p.num_disparities, blockSize=max(p.block_size, 5))
-            m.setMinDisparity(p.min_disparity)
+            m = cv2.StereoBM.create(numDisparities=self.num_disparities, blockSize=max(p.block_size, 5))
+            m.setMinDisparity(self.min_disparity)
             m.setUniquenessRatio(p.uniqueness_ratio)
             m.setSpeckleWindowSize(p.speckle_window)
             m.setSpeckleRange(p.speckle_range)
@@ -328,8 +364,8 @@ class StereoProcessor:
             return m
         bs = p.block_size
         return cv2.StereoSGBM.create(
-            minDisparity=p.min_disparity,
-            numDisparities=p.num_disparities,
+            minDisparity=self.min_disparity,
+            numDisparities=self.num_disparities,
             blockSize=bs,
             P1=8 * bs * bs,
             P2=32 * bs * bs,
@@ -374,7 +410,7 @@ class StereoProcessor:
         raw = self._matcher.compute(left, right)
         d = raw.astype(np.float32) / 16.0
         # OpenCV marks invalid pixels with (minDisparity - 1) * 16
-        d[(raw < self.params.min_disparity * 16) | (d + np.float32(self.doffs) <= 0)] = np.nan
+        d[(raw < self.min_disparity * 16) | (d + np.float32(self.doffs) <= 0)] = np.nan
         k = (self.params.block_size + 2,) * 2
         lo, hi = self.params.exposure_range
         if lo > 0.0 or hi < 255.0:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -207,3 +209,39 @@ def test_clipped_black_sky_gives_no_phantom_points() -> None:
 
     assert phantoms(exposure_range=(0.0, 255.0)) > 500
     assert phantoms() == 0
+
+
+def test_a_depth_range_sets_the_disparity_search() -> None:
+    fb = RIG.focal * 0.22  # 29.5 px m
+    sp = StereoProcessor(calib(), StereoParams(depth_range=(0.62, 20.0)))
+    assert sp.min_disparity == int(fb / 20.0)  # 1 px: farther than 20 m is not searched
+    assert sp.num_disparities % 16 == 0 and sp.min_disparity + sp.num_disparities - 1 >= fb / 0.62
+    assert sp.num_disparities == 48
+    default = StereoProcessor(calib())
+    assert (default.min_disparity, default.num_disparities) == (0, 96)
+    for bad in ((0.0, 5.0), (3.0, 2.0), (0.5, math.inf)):
+        with pytest.raises(PerceptionError, match="depth_range"):
+            StereoParams(depth_range=bad)
+    with pytest.raises(PerceptionError, match="outside"):
+        StereoProcessor(calib(), StereoParams(depth_range=(0.01, 5.0)))
+
+
+def test_a_range_limited_search_measures_inside_and_misreads_nearer_surfaces() -> None:
+    fb = RIG.focal * 0.22
+    cam = StereoCamera(wall_world(3.0), RIG, seed=4)
+    f = cam.render(np.array([0.0, 0.0, 3.0]), yaw=0.0, time=0.0)
+    sp = StereoProcessor(cam.calibration(), StereoParams(depth_range=(1.0, 6.0)))
+    z = sp.depth(sp.disparity(f.left, f.right))
+    assert np.nanmedian(z[:100]) == pytest.approx(3.0, abs=0.1)
+    assert np.nanmax(z) <= fb / sp.min_disparity + 1e-3  # nothing beyond the search
+    # a wall 0.6 m ahead, nearer than the search's 1 m, comes out partly as points behind it
+    near = StereoCamera(wall_world(0.6), RIG, seed=4).render(np.array([0.0, 0.0, 3.0]), yaw=0.0, time=0.0)
+    wall = np.isfinite(near.depth) & (near.depth < 1.0)
+
+    def behind(depth_range: tuple[float, float]) -> float:
+        p = StereoProcessor(cam.calibration(), StereoParams(depth_range=depth_range))
+        zn = p.depth(p.disparity(near.left, near.right))
+        return float(np.mean(wall & np.isfinite(zn) & (zn > near.depth + 0.3)) / np.mean(wall))
+
+    assert behind((1.0, 6.0)) > 0.05
+    assert behind((0.5, 6.0)) < 0.01
