@@ -233,8 +233,10 @@ class OccupancyMap:
         end_flat: NDArray[np.int64],
         end_in: NDArray[np.bool_],
     ) -> NDArray[np.int64]:
-        """Distinct flat indices of the voxels the rays ``o + t unit``, 0 <= t < length, cross
-        before their end voxel (``end_flat``), sampled every ``ray_step`` voxel inside the grid.
+        """Distinct flat indices of the voxels the rays ``o + t unit`` cross before their end voxel
+        (``end_flat``), sampled inside the grid every ``ray_step`` voxel from the grid's entry up to
+        one step short of ``length`` (a sample nearer the end point falls in the end voxel or, for a
+        ray grazing a surface, in a voxel of that surface).
 
         The samples are computed in voxel units as int32 keys, ray by ray in a 2-D block per
         class of lengths (rays up to 8, 16, 32, ... voxels), so that a short ray does not pay
@@ -271,7 +273,7 @@ class OccupancyMap:
             first = float(np.floor(start[sel].min() / step))
             k_max = int(np.ceil(stop[sel].max() / step)) + 1 - int(first)
             t = ((first + np.arange(k_max, dtype=np.float32)) * np.float32(step))[None, :]
-            valid = (t >= start[sel, None]) & (t < stop[sel, None])
+            valid = (t >= start[sel, None]) & (t <= stop[sel, None] - step)
             flat = np.zeros(valid.shape, dtype=np.int32)
             for k in range(3):
                 c = o32[k] + u32[sel, k, None] * t

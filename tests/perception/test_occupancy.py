@@ -114,7 +114,7 @@ def test_free_space_is_every_voxel_sampled_along_each_ray() -> None:
         r = float(np.linalg.norm(d))
         end_key = tuple(np.floor(p / 0.1).astype(int))
         hits.add(end_key)
-        for t in np.arange(0.0, r / 0.1, 1.0):
+        for t in np.arange(0.0, np.floor(r / 0.1), 1.0):  # every voxel length, the last one short of the end
             key = tuple(np.floor((origin + d / r * t * 0.1) / 0.1).astype(int))
             if key != end_key and np.all(np.array(key) >= 0) and np.all(np.array(key) < shape):
                 free.add(key)
