@@ -10,7 +10,8 @@ time.
 Layout of Embree 4's ``RTCRayHit8`` (structure of arrays, 32-byte aligned), in 32-bit words of
 eight lanes each: ``org_x, org_y, org_z, tnear, dir_x, dir_y, dir_z, time, tfar, mask, id, flags``
 (the ray), then ``Ng_x, Ng_y, Ng_z, u, v, primID, geomID, instID[1]`` and, where the library has
-instance arrays, ``instPrimID[1]`` (the hit): 21 words of 8 lanes at most.
+instance arrays, ``instPrimID[1]`` (the hit): 21 words of 8 lanes at most. The kernel writes and
+reads it (its offsets live there, beside the compiled code that the on-disk cache keys on).
 """
 
 from __future__ import annotations
@@ -31,11 +32,6 @@ _BUFFER_TYPE_VERTEX = 1
 _FORMAT_UINT3 = 0x5003
 _FORMAT_FLOAT3 = 0x9003
 
-PACKET = 8  # rays per rtcIntersect8 call
-# word offsets (in units of PACKET lanes) inside RTCRayHit8
-RAY_WORDS = 21
-ORG, TNEAR, DIR, TIME, TFAR, MASK, ID, FLAGS = 0, 3, 4, 7, 8, 9, 10, 11
-PRIM_ID, GEOM_ID, INST_ID = 17, 18, 19
 
 
 def _library_paths() -> list[str]:

@@ -10,8 +10,9 @@ multiply-adds: ``fastmath=False``), so the two give the same images from the sam
 
 Rows run in parallel (``prange``) without the GIL. Compiled code is cached on disk
 (``cache=True``; numba picks ``__pycache__`` beside this file, else its user-wide cache directory or
-``NUMBA_CACHE_DIR``); where no cache directory is writable the kernel is compiled in memory
-at every start instead (a few seconds).
+``NUMBA_CACHE_DIR``): compiling takes about 10 s, once; a fresh process loads the cached code
+with its first pair (about 0.6 s with numba's import). Where no cache directory is writable the
+kernel is compiled in memory at every start instead.
 """
 
 from __future__ import annotations
@@ -24,7 +25,12 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-from .embree import DIR, FLAGS, GEOM_ID, ID, INST_ID, MASK, ORG, PACKET, PRIM_ID, RAY_WORDS, TFAR, TIME, TNEAR
+# Embree 4's RTCRayHit8 (see hardware/sim/embree.py): word offsets in units of PACKET lanes. They are
+# defined here, not imported: numba's cache keys on this file only, and the constants are compiled in.
+PACKET = 8  # rays per rtcIntersect8 call
+RAY_WORDS = 21
+ORG, TNEAR, DIR, TIME, TFAR, MASK, ID, FLAGS = 0, 3, 4, 7, 8, 9, 10, 11
+PRIM_ID, GEOM_ID, INST_ID = 17, 18, 19
 
 # one parallel launch at a time: numba's workqueue threading layer (the fallback where OpenMP and TBB
 # are missing) aborts the process on concurrent launches, and one launch already uses every core
