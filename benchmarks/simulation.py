@@ -8,9 +8,10 @@
    shading and noise of both images in one compiled kernel on every core; the numpy reference casts
    in numpy and applies the same image model in numpy (two threads, one image each). A second table
    splits the Embree pair's CPU time (all threads, ``time.process_time``) into its stages: the
-   noise draws (numpy), the kernel casting only (Embree and the exact hits), the whole kernel (the
-   texture, shading, noise and rounding are the difference) and the Python around it, and gives
-   the first pair's time of a fresh camera (the compiled kernel loaded from its cache).
+   noise draws (numpy), the kernel casting only (Embree and the exact hits), the whole kernel in one
+   launch (the texture, shading, noise and rounding are the difference) and the pair as ``render``
+   makes it (the kernel in a worker thread while the noise is drawn, then a short launch adding it),
+   and gives the first pair's time of a fresh camera (the compiled kernel loaded from its cache).
 2. **Truth-map mission.** ``mpc-teleop sim wall`` (58 s simulated) in this process: start-up (the
    scenario, the voxel map and its EDT, the controller) and the loop alone, as a real-time factor
    (simulated time over wall-clock time of the loop).
@@ -110,7 +111,10 @@ def render_stages(width: int, height: int, views: list[Any]) -> list[dict[str, A
         ("noise draws, 2 x N normals (numpy, one thread)", med["noise"]),
         ("kernel: Embree rays + exact hits (cast only)", med["cast"]),
         ("kernel: texture + shading + noise + uint8 (whole kernel - cast)", med["kernel"] - med["cast"]),
-        ("Python around the kernel (pair - kernel - noise)", med["pair"] - med["kernel"] - med["noise"]),
+        (
+            "pair - kernel - noise (the noise draws overlap the kernel in render)",
+            med["pair"] - med["kernel"] - med["noise"],
+        ),
         ("whole pair (render)", med["pair"]),
         ("first pair of a fresh camera, wall clock (cached kernel)", 1e3 * first),
     ]

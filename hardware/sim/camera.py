@@ -621,6 +621,7 @@ class EmbreeCaster:
         noise: NDArray[np.float32] | None = None,
         images: NDArray[np.uint8] | None = None,
         threads: int | None = None,
+        grey: NDArray[np.float32] | None = None,
     ) -> Hits:
         """Cast (and, with ``shading``, render into ``images``) the cameras at 4x4 ``poses``.
 
@@ -632,6 +633,8 @@ class EmbreeCaster:
             noise: (C, N) float32 standard normal draws per camera and pixel (None: no noise).
             images: (C, H, W) uint8 output, written when ``shading`` is given.
             threads: numba threads for this call (None: all).
+            grey: (C, H, W) float32: write the noise-free grey levels there instead of ``images``
+                (:meth:`finish` adds the noise and rounds).
 
         Returns:
             The first camera's hits.
@@ -676,7 +679,8 @@ class EmbreeCaster:
         shade = shading is not None
         mask = sh.tables.shape[1] - 2
         model = (sh.albedo, sh.tables, sh.inv_scales, sh.half_scales, mask, sh.inv_focal, shade, noise, sh.noise_std)
-        out = (images, depth, owner, lam)
+        grey = np.empty((0, 0, 0), dtype=np.float32) if grey is None else grey
+        out = (images, grey, depth, owner, lam)
         common = (height, rays.width, geometry, model, out)
         if self._scene is not None:
             rk.launch(rk.render_embree, self._intersect8, self._scene.handle, *common, threads=threads)
@@ -684,6 +688,20 @@ class EmbreeCaster:
             prims = np.stack([self._embreex_prims(T, rays) for T in poses])
             rk.launch(rk.render_given, prims, *common, threads=threads)
         return Hits(depth, owner, lam)
+
+    def finish(
+        self,
+        grey: NDArray[np.float32],
+        noise: NDArray[np.float32],
+        noise_std: np.float32,
+        images: NDArray[np.uint8],
+        threads: int | None = None,
+    ) -> None:
+        """Add ``noise_std`` times the (C, N) ``noise`` to the (C, H, W) noise-free ``grey`` levels
+        of :meth:`render` and round them into ``images``."""
+        from . import render_kernel as rk
+
+        rk.launch(rk.finish, grey, noise, noise_std, images, threads=threads)
 
     def _embreex_prims(self, T_wc: FloatArray, rays: CameraRays) -> NDArray[np.intp]:
         """Triangle ids hit by the rays, cast by embreex (-1: none)."""
@@ -847,24 +865,32 @@ class StereoCamera:
     def _pair(
         self, caster: EmbreeCaster, T_left: FloatArray, T_right: FloatArray
     ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.float32]]:
-        """Both images and the left depth in one launch of the compiled kernel (the same image
-        model as :meth:`_image`, operation for operation, and the same noise streams)."""
+        """Both images and the left depth from the compiled kernel (the same image model as
+        :meth:`_image`, operation for operation, and the same noise streams). In parallel, the
+        kernel runs in the worker thread (without the GIL) while this one draws the noise (numpy,
+        with the GIL); a short second launch adds it."""
         r = self.rig
-        noise = None
-        if r.noise_std > 0:
-            noise = np.empty((2, r.width * r.height), dtype=np.float32)
+        n = r.width * r.height
+        poses = [T_left, T_right]
+        images = np.empty((2, r.height, r.width), dtype=np.uint8)
+        threads = None if self.parallel else 1
+        noise = np.empty((2, n), dtype=np.float32) if r.noise_std > 0 else None
+        if noise is not None and self.parallel:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(1, thread_name_prefix="stereo-render")
+            grey = np.empty((2, r.height, r.width), dtype=np.float32)
+            job = self._pool.submit(
+                caster.render, poses, self.rays, self._light, self._shading, None, images, None, grey
+            )
             for k in range(2):
                 self._rngs[k].standard_normal(out=noise[k], dtype=np.float32)
-        images = np.empty((2, r.height, r.width), dtype=np.uint8)
-        hits = caster.render(
-            [T_left, T_right],
-            self.rays,
-            self._light,
-            self._shading,
-            noise,
-            images,
-            threads=None if self.parallel else 1,
-        )
+            hits = job.result()
+            caster.finish(grey, noise, self._shading.noise_std, images)
+        else:
+            if noise is not None:
+                for k in range(2):
+                    self._rngs[k].standard_normal(out=noise[k], dtype=np.float32)
+            hits = caster.render(poses, self.rays, self._light, self._shading, noise, images, threads=threads)
         return images[0], images[1], hits.t.astype(np.float32).reshape(r.height, r.width)
 
     def render(

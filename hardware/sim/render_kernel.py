@@ -3,8 +3,8 @@
 For each image row of each camera of a pair: Embree casts the row's rays eight at a time
 (``rtcIntersect8``, :mod:`hardware.sim.embree`), each hit is moved onto the exact primitive in float64
 (the plane of a box face or cap, the quadratic of a cylinder side), then the procedural texture, the
-Lambert shading, the camera's Gaussian noise (drawn by numpy beforehand, one stream per camera) and
-the rounding to grey levels. The arithmetic is that of the numpy path of
+Lambert shading, the camera's Gaussian noise (drawn by numpy, one stream per camera, before the
+launch, or while it runs and then added by :func:`finish`) and the rounding to grey levels. The arithmetic is that of the numpy path of
 :mod:`hardware.sim.camera` operation for operation (float32 where it is float32 there, no fused
 multiply-adds: ``fastmath=False``), so the two give the same images from the same hits.
 
@@ -153,7 +153,7 @@ def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: 
     rx, ry, rx32, ry32, origins, origins32, Rs, Rs32, n_cams, nums, tri_owner, tri_lambert = geometry[:12]
     tri_cylinder, cylinders, light = geometry[12:]
     albedo, tables, inv_scales, half_scales, mask, inv_focal, shade, noise, noise_std = model
-    images, depth, owner_out, lambert_out = out
+    images, grey_out, depth, owner_out, lambert_out = out
     origin = origins[cam]
     R = Rs[cam]
     o32 = origins32[cam]
@@ -210,6 +210,7 @@ def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: 
     tex = np.empty(W, np.float32)
     _texture_row(px, py, pz, fp, tables, inv_scales, half_scales, mask, tex)
     noisy = noise.shape[1] > 0
+    deferred = grey_out.shape[0] > 0
     for col in range(W):
         grey = np.float32(0.0)
         owner = owners[col]
@@ -217,10 +218,27 @@ def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: 
             grey = albedo[owner] * (np.float32(0.35) + np.float32(0.65) * lams[col])
             grey *= np.float32(0.15) + np.float32(0.8) * tex[col]
             grey *= np.float32(255.0)
+        if deferred:  # the noise is drawn meanwhile: finish() adds it
+            grey_out[cam, row, col] = grey
+            continue
         if noisy:
             grey += noise_std * noise[cam, base + col]
         grey = min(max(grey, np.float32(0.0)), np.float32(255.0))
         images[cam, row, col] = np.uint8(np.rint(grey))
+
+
+@_jit(parallel=True, nogil=True)
+def finish(grey: Any, noise: Any, noise_std: Any, images: Any) -> None:
+    """Noise and rounding of noise-free (C, H, W) float32 grey levels into the uint8 ``images``, as
+    :func:`_row` does them: ``noise`` (C, H W) float32 standard normal draws, ``noise_std`` float32."""
+    C, H, W = grey.shape
+    for job in nb.prange(C * H):
+        cam = job // H
+        row = job - cam * H
+        for col in range(W):
+            g = grey[cam, row, col] + noise_std * noise[cam, row * W + col]
+            g = min(max(g, np.float32(0.0)), np.float32(255.0))
+            images[cam, row, col] = np.uint8(np.rint(g))
 
 
 @_jit(parallel=True, nogil=True)
@@ -242,8 +260,10 @@ def render_embree(intersect8: Any, scene: int, H: int, W: int, geometry: Any, mo
             lattices; float32 ``1 / s`` and ``s / 2`` per octave; S - 1; 1 / f, 1/px; False to
             compute the hits only; (C, N) float32 standard normal draws (or (C, 0): no noise); the
             float32 noise standard deviation, grey levels.
-        out: ``(images, depth, owner, lambert)``: (C, H, W) uint8 images; camera 0's (N,) depth, m
-            (inf: no hit), obstacle index (-1) and float32 Lambert term.
+        out: ``(images, grey, depth, owner, lambert)``: (C, H, W) uint8 images; (C, H, W) float32
+            noise-free grey levels written instead of the images (for :func:`finish`) unless it is
+            empty ((0, 0, 0)); camera 0's (N,) depth, m (inf: no hit), obstacle index (-1) and
+            float32 Lambert term.
     """
     lanes = PACKET
     origins32, Rs32 = geometry[5], geometry[7]
