@@ -8,7 +8,7 @@ timed, in wall-clock and in the thread's CPU time: the whole step (path scan, la
 reference, guidance, yaw, diagnostics). For the
 MPC rows also the QP call alone (``solve``), the solver's iterations, and the first input's error
 against the exact solution: quadprog (Goldfarb-Idnani dual active set, exact at its final active
-set) fed the same law inputs at each step, outside the timed part. Every solver solves the same condensed,
+set) fed the same law inputs after each step, outside its timing. Every solver solves the same condensed,
 strictly convex QP. ``p99_vs_analytic`` is the step p99 over the analytic row's, in the same process.
 
     python -m benchmarks.solver_timing --out DIR [--quick] [--cpus 2,1] [--horizons 25] [--solvers daqp,osqp]
@@ -42,9 +42,10 @@ EXACT = "quadprog"
 
 def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None) -> dict[str, Any]:
     """Fly ``scenario`` with ``law``; time every controller step. With ``exact`` (an MPC law with an
-    exact solver), each step's law input also goes to it, outside the timed part of the step (its
-    wall and CPU time are taken off), and the first inputs are compared. No input is kept: a heap
-    grown by the benchmark would lengthen the garbage collector's passes inside the timed steps."""
+    exact solver), each step's law input also goes to it after the step's timing has stopped (the
+    same inputs in the same order), and the first inputs are compared. Only the step's own law
+    input is held until then: a heap grown by the benchmark would lengthen the garbage collector's
+    passes inside the timed steps."""
     from hardware.sim.runner import SimOptions, Simulation
 
     sim = Simulation(scenario, cfg, SimOptions())
@@ -56,7 +57,7 @@ def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None) -> dict[str, Any]
     errors: list[float] = []
     solves: list[float] = []
     iters: list[int] = []
-    aside = [0.0, 0.0]  # wall, CPU time spent on the exact solution within the current step
+    pending: list[Any] = []  # this step's (law input, decision), for the exact solution after it
     run_law, run_step = law.step, controller.step
 
     def law_step(inp: Any) -> Any:
@@ -66,21 +67,20 @@ def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None) -> dict[str, Any]
             solves.append(last.solve_time)
             iters.append(last.iterations)
         if exact is not None:
-            c, t = time.thread_time(), time.perf_counter()
-            e = exact.step(inp)
-            if not d.fallback and not e.fallback:
-                errors.append(abs(d.acceleration - e.acceleration))
-            aside[0] += time.perf_counter() - t
-            aside[1] += time.thread_time() - c
+            pending.append((inp, d))
         return d
 
     def step(*args: Any, **kwargs: Any) -> Any:
-        aside[0] = aside[1] = 0.0
         c = time.thread_time()
         t = time.perf_counter()
         out = run_step(*args, **kwargs)
-        steps.append(time.perf_counter() - t - aside[0])
-        cpu.append(time.thread_time() - c - aside[1])
+        steps.append(time.perf_counter() - t)
+        cpu.append(time.thread_time() - c)
+        while pending:  # outside the timed part
+            inp, d = pending.pop(0)
+            e = exact.step(inp)
+            if not d.fallback and not e.fallback:
+                errors.append(abs(d.acceleration - e.acceleration))
         return out
 
     law.step = law_step
