@@ -151,6 +151,8 @@ class Controller:
         self._hold_index: float | None = None
         self._hold_point: FloatArray | None = None
         self._hold_direction: int | None = None  # the direction of travel when the hold began
+        self._retreat_memo: tuple[tuple[object, ...], float] | None = None  # the last hold point found
+        self.scanner.reset()
         self.law.reset()
         self.supervisor.reset()
         self.memory.reset()
@@ -205,12 +207,29 @@ class Controller:
         lookahead margin of path, and stops where going further back would come nearer the
         obstacle point ``obstacle`` again (a path that bends round it); it then keeps the best point
         reached."""
+        # the answer depends on the path, the index, the direction, the obstacle point and the
+        # field only: while a hold stands still on a field of the same version it is the last one
+        version = field.version
+        key = (getattr(field, "inner", field), version, index, s, tuple(obstacle.tolist()))
+        last = self._retreat_memo
+        if version is not None and last is not None and _same_key(last[0], key):
+            return last[1]
         av = self.config.avoidance
         _, idx, pos = self.scanner.points_ahead(index, -s, length=av.desired_distance + av.lookahead_margin)
         try:
             _, nearest = field.query(pos)
         except Exception:  # an unreadable map: stay where the reference is
             return index
+        back = self._retreat_point(idx, pos, nearest, obstacle)
+        self._retreat_memo = (key, back) if version is not None else None
+        return back
+
+    def _retreat_point(
+        self, idx: FloatArray, pos: FloatArray, nearest: FloatArray, obstacle: FloatArray
+    ) -> float:
+        """:meth:`_retreat`'s choice among the path points ``pos`` behind (indices ``idx``), given the
+        field's nearest obstacle points there."""
+        av = self.config.avoidance
         m = ellipsoid_norm_sq(nearest - pos, av.desired_distance, av.vertical_ratio)
         if np.all(np.isfinite(obstacle)):
             away = ellipsoid_norm_sq(obstacle[None, :] - pos, av.desired_distance, av.vertical_ratio)
@@ -488,6 +507,11 @@ class Controller:
 
 _PUSH_OUT_STEPS = 3  # projections of a reference inside d_safe out of it (one suffices off corners)
 _ZERO3 = (0.0, 0.0, 0.0)
+
+
+def _same_key(a: tuple[object, ...], b: tuple[object, ...]) -> bool:
+    """Equal memo keys: the same field object (identity), then equal values."""
+    return a[0] is b[0] and a[1:] == b[1:]
 
 
 def _floats3(v: FloatArray) -> tuple[float, float, float]:

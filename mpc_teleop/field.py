@@ -7,6 +7,7 @@ Implemented by the simulator's ground truth, the on-board voxel map's EDT and an
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Hashable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,6 +33,16 @@ class DistanceField(ABC):
         compares it with its own clock: a field that stops updating brings the MAV to a stop."""
         return float("inf")
 
+    @property
+    def version(self) -> Hashable | None:
+        """What the field's answers are: while one field object reports the same version (not
+        None), it answers every :meth:`query` and :meth:`observed` of the same points the same, so
+        the controller may reuse an answer from an earlier step (the path scan and the hold point
+        while the progress index stands still). A field fixed at construction reports a constant; a
+        map updated in place must report a new version with each update (its stamp alone does not
+        change the answers). None, the default: unknown, nothing is reused between steps."""
+        return None
+
     def observed(self, points: FloatArray) -> NDArray[np.bool_]:
         """Which of the (N, 3) points lie in space the map has observed (seen free or occupied).
 
@@ -53,6 +64,10 @@ class DistanceField(ABC):
 
 class EmptyField(DistanceField):
     """No obstacle anywhere (free space), always fresh."""
+
+    @property
+    def version(self) -> Hashable | None:
+        return 0  # never changes
 
     def query(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
         pts = np.atleast_2d(np.asarray(points, dtype=float))

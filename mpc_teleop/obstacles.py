@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Hashable
 from dataclasses import dataclass
 from typing import Any
 
@@ -113,6 +114,17 @@ class PathScan:
         return cls(False, direction, math.nan, math.inf, no_point, math.inf, clearance, free_index, **rest)
 
 
+@dataclass(frozen=True)
+class _ScanMemo:
+    """The last scan and what it was made from (:meth:`PathScanner.scan`)."""
+
+    field: object
+    version: Hashable
+    index: float
+    direction: int
+    scan: PathScan
+
+
 _NO_POINTS: FloatArray = np.zeros((0, 3))
 _NO_POINTS.flags.writeable = False
 _NO_INDEX = np.zeros(0, dtype=np.intp)
@@ -144,6 +156,11 @@ class PathScanner:
         self._arc = trajectory.arc_length
         self._n = trajectory.n
         self._length = trajectory.length
+        self._memo: _ScanMemo | None = None
+
+    def reset(self) -> None:
+        """Forget the last scan (it is reused only for the same field version, index and direction)."""
+        self._memo = None
 
     def points_ahead(
         self, index: float, direction: int, length: float | None = None
@@ -202,7 +219,41 @@ class PathScanner:
         return s, idx, pos
 
     def scan(self, index: float, direction: int, field: DistanceField, mav_position: FloatArray) -> PathScan:
-        """Closest obstacle along the path in ``direction`` from ``index`` (section III)."""
+        """Closest obstacle along the path in ``direction`` from ``index`` (section III).
+
+        The points ahead depend on the path, the index and the direction only, their answers on
+        the field: while all of these stand still (a hold, a stabilisation at rest) and the field
+        reports the same :attr:`~mpc_teleop.field.DistanceField.version`, the last scan is reused
+        and only the MAV's own clearance (and its distance to the obstacle) is queried anew.
+        """
+        version = field.version
+        inner = getattr(field, "inner", field)  # a CheckedField's field
+        memo = self._memo
+        if (
+            memo is not None
+            and version is not None
+            and memo.field is inner
+            and memo.index == index
+            and memo.direction == direction
+            and memo.version == version
+        ):
+            dist, _ = field.query(np.asarray(mav_position, dtype=float).reshape(1, 3))
+            last = memo.scan
+            return dataclasses.replace(
+                last,
+                clearance=float(dist[0]),
+                mav_distance=math.dist(last.obstacle, mav_position) if last.found else math.inf,
+            )
+        scan = self._scan(index, direction, field, mav_position)
+        if version is None:
+            self._memo = None
+        else:
+            scan.obstacle.flags.writeable = False  # shared with the next steps' scans
+            scan.collision_points.flags.writeable = False
+            self._memo = _ScanMemo(inner, version, index, direction, scan)
+        return scan
+
+    def _scan(self, index: float, direction: int, field: DistanceField, mav_position: FloatArray) -> PathScan:
         # one batched field query per step: the points ahead and the MAV
         s, idx, query = self._ahead(index, direction, self._steps, 1)
         query[-1] = mav_position

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Hashable
 from dataclasses import dataclass
 
 import numpy as np
@@ -140,6 +141,17 @@ class CheckedField(DistanceField):
     def stamp(self) -> float:
         """The inner field's stamp as screened (-inf when it was unusable), s."""
         return self._stamp
+
+    @property
+    def version(self) -> Hashable | None:
+        """The inner field's :attr:`~mpc_teleop.field.DistanceField.version` (None when it has none,
+        or reading it raises, or it is not hashable: nothing is then reused)."""
+        try:
+            version = getattr(self.inner, "version", None)
+            hash(version)
+        except Exception:  # a property that raises or an unhashable value: unknown
+            return None
+        return version
 
     def query(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
         pts = _float_rows(points)

@@ -305,9 +305,13 @@ class ObstacleMemory:
 
     def __init__(self) -> None:
         self.first_seen: dict[tuple[int, int, int], float] = {}
+        self._last_points: FloatArray | None = None  # the last read-only batch observed
+        self._last_age: tuple[tuple[int, int, int], int, float] | None = None  # cell, cells known, oldest
 
     def reset(self) -> None:
         self.first_seen.clear()
+        self._last_points = None
+        self._last_age = None
 
     def _oldest_around(self, key: tuple[int, int, int]) -> float:
         i, j, k = key
@@ -317,12 +321,19 @@ class ObstacleMemory:
         )
 
     def observe(self, points: FloatArray, now: float) -> None:
+        if points is self._last_points:
+            # the same read-only batch as the last call (a scan reused while the MAV holds): its
+            # cells are all known already (or the memory was full then, and it still is)
+            return
+        if isinstance(points, np.ndarray) and not points.flags.writeable:
+            self._last_points = points
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if not math.isfinite(float(pts.sum())):  # a finite sum: every coordinate is finite
+            pts = pts[np.all(np.isfinite(pts), axis=1)]
         if not len(pts) or len(self.first_seen) >= _MEMORY_CAP:
             return
         # the distinct cells (a set of tuples: np.unique over rows sorts, ten times dearer here)
-        cells = {(c[0], c[1], c[2]) for c in np.floor(pts / _MEMORY_CELL).astype(np.int64).tolist()}
+        cells = set(map(tuple, np.floor(pts / _MEMORY_CELL).astype(np.int64).tolist()))
         new = sorted(c for c in cells if c not in self.first_seen)
         times = [min(self._oldest_around(c), now) for c in new]  # from the cells known before
         self.first_seen.update(zip(new, times, strict=True))
@@ -330,8 +341,21 @@ class ObstacleMemory:
     def age(self, point: FloatArray, now: float) -> float:
         """How long the surface within one cell of ``point`` has been known, s (0 if never seen)."""
         p = np.asarray(point, dtype=float)
-        if not np.all(np.isfinite(p)):
-            return 0.0
-        i, j, k = (int(v) for v in np.floor(p / _MEMORY_CELL))
-        first = self._oldest_around((i, j, k))
+        if p.shape == (3,):
+            x, y, z = p.tolist()
+            if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+                return 0.0
+            key = (math.floor(x / _MEMORY_CELL), math.floor(y / _MEMORY_CELL), math.floor(z / _MEMORY_CELL))
+        else:
+            if not np.all(np.isfinite(p)):
+                return 0.0
+            i, j, k = (int(v) for v in np.floor(p / _MEMORY_CELL))
+            key = (i, j, k)
+        known = len(self.first_seen)  # cells are only ever added: the same count, the same memory
+        last = self._last_age
+        if last is not None and last[0] == key and last[1] == known:
+            first = last[2]
+        else:
+            first = self._oldest_around(key)
+            self._last_age = (key, known, first)
         return 0.0 if math.isinf(first) else max(now - first, 0.0)

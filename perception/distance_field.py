@@ -74,6 +74,12 @@ class GridDistanceField(DistanceField):
         self._stamp = float(value)
 
     @property
+    def version(self) -> int:
+        """Constant: the grids are fixed at construction (the stamp does not change the answers),
+        so the controller may reuse an answer between steps (:attr:`mpc_teleop.field.DistanceField.version`)."""
+        return 0
+
+    @property
     def nearest(self) -> NDArray[np.integer] | None:
         """(nx, ny, nz, 3) indices of each voxel's nearest occupied voxel (None: no obstacle)."""
         return self._nearest

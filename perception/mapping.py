@@ -117,6 +117,12 @@ class MapDistanceField(DistanceField):
     def stamp(self) -> float:
         return self._stamp
 
+    @property
+    def version(self) -> int:
+        """Constant: the grids are fixed at construction (the stamp does not change the answers),
+        so the controller may reuse an answer between steps (:attr:`mpc_teleop.field.DistanceField.version`)."""
+        return 0
+
     def observed(self, points: FloatArray) -> NDArray[np.bool_]:
         """Which points lie in observed voxels of the window (unknown space and the space outside
         the window are not observed)."""

@@ -270,3 +270,49 @@ def test_a_mav_that_starts_inside_d_safe_is_drawn_out_at_once(law, heading):
     assert np.all(np.diff(gaps) >= -1e-9)  # never closer to the wall than a step before
     assert gaps[-1] >= av.safety_distance
 
+
+
+class _Plane(DistanceField):
+    """A wall across the path at x = ``wall``, which may move in place (its version says so)."""
+
+    def __init__(self, wall: float, versioned: bool) -> None:
+        self.wall, self.versioned, self.moves = wall, versioned, 0
+
+    @property
+    def version(self):
+        return self.moves if self.versioned else None
+
+    def query(self, points):
+        points = np.atleast_2d(points)
+        nearest = points.copy()
+        nearest[:, 0] = self.wall
+        return np.abs(self.wall - points[:, 0]), nearest
+
+
+@pytest.mark.parametrize("law", ["analytic", "mpc"])
+def test_what_is_reused_while_holding_gives_the_same_flight_and_follows_a_moved_wall(straight_trajectory, law):
+    # a hold before a wall, then the wall moves 0.5 m nearer in place: a field that reports its
+    # version (answers reused while the hold stands still) flies exactly as one that does not
+    # (everything recomputed every step), and the hold point retreats with the wall
+    tr = straight_trajectory
+    flights = []
+    for versioned in (True, False):
+        field = _Plane(12.0, versioned)
+        i = float(tr.index_at_arc_length(8.0))
+        p, v = tr.sample(i)[0].copy(), np.zeros(3)
+        c = Controller(tr, ControllerConfig(law=law), initial_state=VehicleState(0.0, p, v))
+        c.reset(VehicleState(0.0, p, v), index=i)
+        rows = []
+        for k in range(900):
+            if k == 600:
+                field.wall, field.moves = 11.5, field.moves + 1
+            out = c.step(VehicleState(k * 0.01, p, v), OperatorInput(1.0), field)
+            d = out.diagnostics
+            rows.append([*d.reference_position, d.speed, d.index, d.clearance, *out.command.acceleration])
+            v = v + out.command.acceleration * 0.01
+            p = p + v * 0.01
+        flights.append(np.array(rows))
+    assert np.array_equal(flights[0], flights[1])
+    ref_x = flights[0][:, 0]
+    assert 12.0 - ref_x[590] == pytest.approx(1.2, abs=0.1)  # held at d_des
+    assert 11.5 - ref_x[-1] == pytest.approx(1.2, abs=0.1)  # and again after the wall moved

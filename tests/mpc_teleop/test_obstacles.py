@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from mpc_teleop.field import EmptyField
+from mpc_teleop.field import DistanceField, EmptyField
 from mpc_teleop.obstacles import PathScanner, ellipsoid_norm_sq, in_collision, lookahead_length
 from mpc_teleop.params import AvoidanceParams
 from tests.conftest import field_of, wall_world
@@ -80,3 +80,53 @@ def test_points_ahead_are_the_path_interpolated_at_each_scan_step(straight_traje
                 assert np.array_equal(pos, want)
                 assert idx[0] == index
                 assert np.array_equal(idx[1:], np.interp(arc, xp, np.flatnonzero(keep).astype(float))[1:])
+
+
+class _Movable(DistanceField):
+    """A wall at x = ``wall`` whose position may change in place; counts the points queried."""
+
+    def __init__(self, wall: float, version: int | None) -> None:
+        self.wall, self._version, self.queried = wall, version, 0
+
+    @property
+    def version(self):
+        return self._version
+
+    def query(self, points):
+        points = np.atleast_2d(points)
+        self.queried += len(points)
+        nearest = points.copy()
+        nearest[:, 0] = self.wall
+        return np.abs(self.wall - points[:, 0]), nearest
+
+
+def test_a_scan_is_reused_only_for_the_same_field_version_index_and_direction(straight_trajectory):
+    tr = straight_trajectory
+    i = float(tr.index_at_arc_length(8.0))
+    mav = np.array([7.9, 0.0, 2.0])
+    for version in (0, None):
+        sc = PathScanner(tr, AV, 1.0)
+        field = _Movable(12.0, version)
+        first = sc.scan(i, +1, field, mav)
+        n = field.queried
+        again = sc.scan(i, +1, field, mav + [0.05, 0.0, 0.0])  # the MAV moved, the index did not
+        assert again.index == first.index and np.array_equal(again.collision_points, first.collision_points)
+        assert again.clearance == pytest.approx(first.clearance - 0.05)  # the MAV's own, measured anew
+        assert again.mav_distance == pytest.approx(first.mav_distance - 0.05)
+        # a field of a known version is asked for the MAV's clearance only; one without, everything
+        assert field.queried - n == (1 if version is not None else n)
+        # the wall moved, and the field says so (a new version): the scan sees where it is now
+        field.wall = 11.0
+        if version is not None:
+            field._version = version + 1
+        moved = sc.scan(i, +1, field, mav)
+        assert tr.arc_length_at(moved.index) == pytest.approx(11.0 - 1.2, abs=0.12)
+        # the same index the other way, or another field object: scanned anew
+        assert not sc.scan(i, -1, field, mav).found
+        other = _Movable(10.5, 1 if version is None else version + 1)
+        assert tr.arc_length_at(sc.scan(i, +1, other, mav).index) == pytest.approx(10.5 - 1.2, abs=0.12)
+        here = sc.scan(i, +1, other, mav)
+        ahead = tr.arc_length_at(i + 30.0) - tr.arc_length_at(i)
+        assert sc.scan(i + 30.0, +1, other, mav).path_distance == pytest.approx(
+            here.path_distance - ahead, abs=0.06
+        )

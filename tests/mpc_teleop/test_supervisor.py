@@ -115,3 +115,24 @@ def test_obstacle_memory_ages_a_surface_and_keeps_a_sliding_wall_old():
     mem.observe(np.array([[9.0, 0.0, 1.0]]), 0.5)
     assert mem.age(np.array([9.0, 0.0, 1.0]), 0.6) == pytest.approx(0.1)  # a new surface, apart
     assert mem.age(np.array([math.nan, 0.0, 0.0]), 0.5) == 0.0
+
+
+def test_obstacle_memory_reuses_nothing_that_changed():
+    mem = ObstacleMemory()
+    q = np.array([3.0, 3.0, 1.0])
+    assert mem.age(q, 1.0) == 0.0  # nothing known around q
+    mem.observe(np.array([[3.2, 3.0, 1.0]]), 1.0)  # a neighbouring cell, first seen now
+    assert mem.age(q, 3.0) == pytest.approx(2.0)  # the age around q follows the new cell
+    # a read-only batch observed again is known already; a writeable one changed in place is read anew
+    frozen = np.array([[7.0, 0.0, 1.0]])
+    frozen.flags.writeable = False
+    mem.observe(frozen, 4.0)
+    mem.observe(frozen, 5.0)
+    assert mem.age(frozen[0], 6.0) == pytest.approx(2.0)
+    batch = np.array([[11.0, 0.0, 1.0]])
+    mem.observe(batch, 6.0)
+    batch[0, 0] = 15.0
+    mem.observe(batch, 7.0)
+    assert mem.age(np.array([15.0, 0.0, 1.0]), 8.0) == pytest.approx(1.0)
+    mem.reset()
+    assert mem.age(q, 9.0) == 0.0
