@@ -84,10 +84,17 @@ class MappingChain:
         self.frames = 0
 
     def process(
-        self, left: np.ndarray, right: np.ndarray, T_world_cam: FloatArray, time_s: float, centre: ArrayLike
+        self,
+        left: np.ndarray,
+        right: np.ndarray,
+        T_world_cam: FloatArray,
+        time_s: float,
+        centre: ArrayLike,
+        stereo: StereoProcessor | None = None,
     ) -> MapDistanceField:
-        """One frame in, the refreshed field out (raises :class:`PerceptionError` on a bad frame)."""
-        out = self.stereo.process(left, right, T_world_cam, time_s)
+        """One frame in, the refreshed field out (raises :class:`PerceptionError` on a bad frame).
+        ``stereo``: the processor of another pair of the rig (default the chain's own)."""
+        out = (stereo or self.stereo).process(left, right, T_world_cam, time_s)
         if len(out.points) == 0:
             raise FrameError(f"frame at {time_s:.3f} s gave an empty point cloud")
         t0 = time.perf_counter()
@@ -124,6 +131,8 @@ class PerceivedMap:
         )
         self._pending: deque[tuple[float, MapDistanceField]] = deque()
         self.dropped: list[tuple[float, str]] = []
+        self._taken_stamp = math.nan  # stamp of the last period taken: the rig's other pairs share it
+        self._pairs: dict[bytes, StereoProcessor | None] = {}  # per mount (None: the chain's own)
 
     @property
     def map(self) -> OccupancyMap:
@@ -132,21 +141,37 @@ class PerceivedMap:
         return self.chain.map
 
     def feed(self, message: object, state: VehicleState | None) -> None:
-        """Take a stereo frame when one is due, placed with ``state`` (the pose at its stamp)."""
-        if not isinstance(message, StereoFrame) or not self.frames.due(message.stamp):
+        """Take a stereo frame when one is due, placed with ``state`` (the pose at its stamp), and
+        every other frame of that stamp (the rig's other pairs, told apart by their mounts, each
+        with its own stereo processor, fused into the one map)."""
+        if not isinstance(message, StereoFrame):
             return
-        self.frames.take(message.stamp)
+        if message.stamp != self._taken_stamp:
+            if not self.frames.due(message.stamp):
+                return
+            self.frames.take(message.stamp)
+            self._taken_stamp = message.stamp
         try:
             if state is None:
                 raise FrameError(f"frame at {message.stamp:.3f} s: no vehicle pose to place it with")
             if self.chain is None:
                 self.chain = MappingChain(message.calibration, self.region, self.params)
+            mount = np.asarray(message.body_to_camera, dtype=float).tobytes()
+            if mount not in self._pairs:
+                first = not self._pairs
+                self._pairs[mount] = (
+                    None if first else StereoProcessor(message.calibration, self.params.stereo)
+                )
             r = rotation(state.roll, state.pitch, state.yaw)
             T_wc = message.camera_pose(np.asarray(state.position, dtype=float), r)
-            fld = self.chain.process(message.left, message.right, T_wc, message.stamp, state.position)
+            fld = self.chain.process(
+                message.left, message.right, T_wc, message.stamp, state.position, self._pairs[mount]
+            )
         except Exception as exc:  # a bad frame is data: counted, never raised into the loop
             self.dropped.append((message.stamp, f"{type(exc).__name__}: {exc}"))
             return
+        if self._pending and self._pending[-1][0] == message.stamp + self.params.latency:
+            self._pending.pop()  # the field with this stamp's earlier pairs: this one has them all
         self._pending.append((message.stamp + self.params.latency, fld))
 
     def field(self, now: float) -> DistanceField:

@@ -35,6 +35,20 @@ def test_every_parameter_is_documented_with_its_default(group):
         )
 
 
+def test_the_simulators_rig_is_documented_with_its_defaults():
+    from hardware.sim.camera import StereoRig
+    from hardware.sim.rig import CameraRig
+
+    for group, cls in (("rig", CameraRig), ("rig.pair", StereoRig)):
+        section = CONFIGURATION.split(f"`[{group}]`", 1)[1].split("\n\n`[", 1)[0]
+        for f in dataclasses.fields(cls):
+            row = re.search(rf"^\| `{f.name}` \| `([^`]*)` \|", section, re.M)
+            assert row, f"{group}.{f.name} missing from docs/configuration.md"
+            default = "(StereoRig(),)" if f.name == "pairs" else str(f.default)
+            assert row.group(1) == default, f"{group}.{f.name}: documented {row.group(1)}, code {default}"
+    assert CameraRig().pairs == (StereoRig(),)
+
+
 def test_top_level_defaults():
     cfg = params.ControllerConfig()
     assert f"| `law` | `{cfg.law}` |" in CONFIGURATION
@@ -56,7 +70,9 @@ def test_readme_api_example_runs_and_stops_before_the_wall(tmp_path):
     assert blocks, "the README has no Python example"
     script = tmp_path / "example.py"
     script.write_text(blocks[0])
-    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    done = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=ROOT
+    )
     assert done.returncode == 0, done.stderr
     stopped = re.search(r"stopped (-?[\d.]+) m before the wall", done.stdout)
     assert stopped, done.stdout

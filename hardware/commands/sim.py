@@ -48,6 +48,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="state: the plant's (noisy) truth, or the on-board estimator (IMU + stereo VO + Kalman filter)",
     )
     p.add_argument(
+        "--rig",
+        choices=("recommended", "inspection"),
+        default="recommended",
+        help="the stereo pairs (with --map perceived): 'recommended', the inspection pair and an "
+        "obstacle pair facing the mission's direction of travel (hardware.sim.rig), or 'inspection', "
+        "the inspection pair alone (default recommended)",
+    )
+    p.add_argument(
         "--start",
         choices=("ground", "air"),
         default="ground",
@@ -71,7 +79,7 @@ def load_config(path: Path | None, law: str | None) -> ControllerConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hardware.sim import report, scenarios
+    from hardware.sim import report, rig, scenarios
     from hardware.sim.runner import SimOptions, Simulation
 
     scenario = scenarios.get(args.scenario)
@@ -97,6 +105,9 @@ def run(args: argparse.Namespace) -> int:
             state="estimated" if args.state == "estimated" else "truth",
             # paced to the wall clock, the camera's frames are rendered and mapped off the loop
             frame_worker=bool(args.realtime),
+            rig=rig.recommended(scenario, max_yaw_rate=cfg.speed.max_yaw_rate)
+            if args.map == "perceived" and args.rig == "recommended"
+            else None,
         ),
         sinks=session.sinks,
         operator=session.operator,

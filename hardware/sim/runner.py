@@ -12,6 +12,7 @@ land=True)`` flies the whole mission: take-off, tele-operation, landing.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -43,6 +44,7 @@ from .evaluator import Evaluator, episodes, stop_distances, summarize
 from .imu import Imu
 from .plant import PlantParams, QuadrotorPlant
 from .rangefinder import Rangefinder
+from .rig import CameraRig
 from .scenarios import Scenario, field_region
 from .sensors import FrameWorker, SimulatedCamera, SimulatedSensors
 from .world import World
@@ -50,6 +52,19 @@ from .world import World
 FloatArray = NDArray[np.float64]
 
 __all__ = ["SimOptions", "SimResult", "Simulation", "TruthField", "episodes", "stop_distances"]
+
+
+def _speed_limits(series: dict[str, FloatArray], timestep: float) -> dict[str, float]:
+    """Seconds of tele-operation spent under each reason of the avoidance's (``path_not_seen``: the
+    path ahead is unknown space), s."""
+    from mpc_teleop.laws.base import REASON_CODES
+
+    if "reason_code" not in series or "avoidance_active" not in series:
+        return {}
+    names = {code: reason.value for reason, code in REASON_CODES.items()}
+    active = np.asarray(series["avoidance_active"]) > 0
+    codes, counts = np.unique(np.asarray(series["reason_code"])[active].astype(int), return_counts=True)
+    return {names.get(int(c), str(c)): float(n * timestep) for c, n in zip(codes, counts, strict=True)}
 
 
 def _aligned(log: dict[str, FloatArray], t: FloatArray) -> dict[str, FloatArray]:
@@ -133,7 +148,9 @@ class SimOptions:
     state: str = "truth"  # truth: the autopilot's pose; estimated: the on-board estimator
     perception: PerceptionParams | None = None  # the perceived map's chain
     estimator: EstimatorParams | None = None  # the on-board estimator
-    rig: StereoRig | None = None  # the cameras (default 640x480 with the perceived map, else 320x240)
+    # the stereo pairs (hardware.sim.rig; a StereoRig: that pair alone; default the inspection pair
+    # alone, 640x480 with the perceived map, else 320x240)
+    rig: CameraRig | StereoRig | None = None
     # render and map the camera's frames in a worker thread, off the control loop (runs paced to
     # real time: the results then depend on the wall clock; False: in the loop, deterministic)
     frame_worker: bool = False
@@ -145,6 +162,8 @@ class SimOptions:
             raise ValueError(f"SimOptions.state = {self.state!r}: 'truth' or 'estimated'")
         if self.start_on_ground and self.start_offset[2] != 0:
             raise ValueError("SimOptions: a start on the ground takes no vertical start_offset")
+        if self.rig is not None and not isinstance(self.rig, CameraRig | StereoRig):
+            raise ValueError(f"SimOptions.rig = {self.rig!r}: a CameraRig, a StereoRig or None")
 
 
 @dataclass
@@ -216,11 +235,12 @@ class Simulation:
         self.state_provider = state_provider
         self.estimator = state_provider if isinstance(state_provider, Estimator) else None
         self.perceived = field_provider if isinstance(field_provider, PerceivedMap) else None
-        camera = self._camera()
+        self.cameras = self._camera() or []
+        camera: list[SimulatedCamera] | None = self.cameras
         map_source = self._map_source(field_provider)
         self.frame_worker: FrameWorker | None = None
-        if camera is not None and opts.frame_worker:
-            self.frame_worker = FrameWorker(camera, self.plant, map_source, self.estimator is not None)
+        if self.cameras and opts.frame_worker:
+            self.frame_worker = FrameWorker(self.cameras, self.plant, map_source, self.estimator is not None)
             map_source, camera = self.frame_worker, None
         self.sensors = SimulatedSensors(
             self.plant,
@@ -253,19 +273,29 @@ class Simulation:
         self.controller = self.runtime.controller
         self.controller.set_command_latency(opts.command_latency)  # the link's latency is known here
 
-    def _camera(self) -> SimulatedCamera | None:
-        """The stereo rig, rendering for the consumers that need images (none: no camera)."""
-        rates = []
-        if self.perceived is not None:
-            rates.append(self.perceived.params.camera_rate_hz)
-        if self.estimator is not None:
-            rates.append(self.estimator.params.camera_rate_hz)
-        if not rates:
+    def _camera(self) -> list[SimulatedCamera] | None:
+        """The rig's cameras, rendering for the consumers that need images, the odometry's pair
+        first (none: no camera). The odometry's pair renders at the mapping's and the odometry's
+        rates, the others only for the mapping (without a perceived map, only the odometry's)."""
+        map_rates = [self.perceived.params.camera_rate_hz] if self.perceived is not None else []
+        odo_rates = [self.estimator.params.camera_rate_hz] if self.estimator is not None else []
+        if not map_rates and not odo_rates:
             return None
         rig = self.options.rig
         if rig is None:
-            rig = StereoRig() if self.perceived is not None else StereoRig().scaled(2.0)
-        return SimulatedCamera(StereoCamera(self.scenario.world, rig, seed=self.options.seed), rates)
+            rig = CameraRig.single() if self.perceived is not None else CameraRig.single().scaled(2.0)
+        elif isinstance(rig, StereoRig):
+            rig = CameraRig.single(rig)
+        world, seed = self.scenario.world, self.options.seed
+        cameras = [SimulatedCamera(StereoCamera(world, rig.odometry_pair, seed=seed), map_rates + odo_rates)]
+        if map_rates:
+            cameras += [
+                # the same seed: the texture is the world's, the same for every pair
+                SimulatedCamera(StereoCamera(world, pair, seed=seed), map_rates)
+                for k, pair in enumerate(rig.pairs)
+                if k != rig.odometry
+            ]
+        return cameras
 
     def _params(self) -> RuntimeParams:
         return RuntimeParams(
@@ -321,6 +351,15 @@ class Simulation:
             summary["perception"] = self.perceived.stats()
         if self.frame_worker is not None:
             summary["frame_worker"] = self.frame_worker.stats()
+        summary["speed_limits_s"] = _speed_limits(series, cfg.timestep)
+        if self.cameras:
+            summary["rig"] = [
+                {
+                    "yaw_deg": round(math.degrees(c.camera.rig.yaw), 1),
+                    "pitch_deg": round(math.degrees(c.camera.rig.pitch), 1),
+                }
+                for c in self.cameras
+            ]
         return SimResult(
             self.scenario, cfg, series, summary, last_feasible, fld, {"events": out.summary["events"]}
         )

@@ -6,10 +6,12 @@
   :class:`~perception.messages.ImuSample` (HIGHRES_IMU) per sample, at the IMU's rate;
 - the downward telemeter (:class:`~hardware.sim.rangefinder.Rangefinder`): a
   :class:`~perception.messages.RangeSample` (DISTANCE_SENSOR) at its rate, when in range;
-- the stereo camera (:class:`SimulatedCamera` over :class:`~hardware.sim.camera.StereoCamera`): a
-  :class:`~perception.messages.StereoFrame` with its calibration and mounting. A pair is rendered
-  once and shared by every consumer (mapping, odometry); the camera renders at the union of the
-  consumers' rates, each consumer keeping the frames of its own rate.
+- the stereo cameras (:class:`SimulatedCamera` over :class:`~hardware.sim.camera.StereoCamera`, one
+  per pair of the rig, :mod:`hardware.sim.rig`): a :class:`~perception.messages.StereoFrame` with
+  its calibration and mounting. A pair is rendered once and shared by every consumer (mapping,
+  odometry); each camera renders at the union of its consumers' rates, each consumer keeping the
+  frames of its own rate. The odometry's pair comes first in each period's messages; the other
+  pairs follow with the same stamp (the mapping takes them all, the odometry only the first).
 
 :class:`SimulatedSensors` is a sensor source of :class:`hardware.runtime.Runtime` (``poll(now)``).
 The same objects serve the simulated autopilot's MAVLink stream and camera transport. In a run
@@ -142,7 +144,8 @@ class FrameWorker:
     the camera in the loop (:class:`SimulatedCamera` in :class:`SimulatedSensors`), deterministic.
 
     Args:
-        camera: the simulated stereo rig.
+        camera: the simulated stereo rig, or the rig's cameras, the odometry's first (its schedule
+            decides when a frame is due; the other pairs are rendered with it, for the map only).
         plant: the vehicle it is mounted on.
         map: the map source fed with the rendered frames (in the worker thread).
         frames_to_state: return the finished frames from :meth:`poll` (for an on-board estimator).
@@ -158,7 +161,7 @@ class FrameWorker:
 
     def __init__(
         self,
-        camera: SimulatedCamera,
+        camera: SimulatedCamera | Sequence[SimulatedCamera],
         plant: QuadrotorPlant,
         map: Any,
         frames_to_state: bool = False,
@@ -171,10 +174,13 @@ class FrameWorker:
         self._pool = ThreadPoolExecutor(
             1, thread_name_prefix="sensor-frames", initializer=_lower_priority, initargs=(niceness,)
         )
+        cameras = [camera] if isinstance(camera, SimulatedCamera) else list(camera)
+        camera = cameras[0]
         if warm_up:  # in the worker, so that the renderer's own threads start from it
             pose = BodyPose.of(plant)
             self._pool.submit(camera.camera.render, pose.position, pose.yaw, pose.pitch, pose.roll).result()
         self.camera = camera
+        self.others = cameras[1:]
         self.plant = plant
         self.map = map
         self.frames_to_state = frames_to_state
@@ -230,6 +236,8 @@ class FrameWorker:
         frame = self.camera.render(request.pose, request.stamp)
         self._rendered.append(frame)  # to the odometry at the next period
         self.map.feed(frame, state)
+        for other in self.others:  # the rig's other pairs, same exposure, for the map
+            self.map.feed(other.render(request.pose, request.stamp), state)
         return frame
 
     def close(self) -> None:
@@ -264,7 +272,7 @@ class SimulatedSensors:
         plant: the simulated vehicle they are mounted on.
         imu: the autopilot's inertial stream (None: not sent).
         rangefinder: the downward telemeter (None: none).
-        camera: the stereo camera (None: none).
+        camera: the stereo camera, or the rig's cameras, the odometry's first (None: none).
     """
 
     def __init__(
@@ -272,12 +280,15 @@ class SimulatedSensors:
         plant: QuadrotorPlant,
         imu: Imu | None = None,
         rangefinder: Rangefinder | None = None,
-        camera: SimulatedCamera | None = None,
+        camera: SimulatedCamera | Sequence[SimulatedCamera] | None = None,
     ) -> None:
         self.plant = plant
         self.imu = imu
         self.rangefinder = rangefinder
-        self.camera = camera
+        self.cameras = (
+            [] if camera is None else [camera] if isinstance(camera, SimulatedCamera) else list(camera)
+        )
+        self.camera = self.cameras[0] if self.cameras else None
 
     def poll(self, now: float) -> list[SensorMessage]:
         """The messages due at ``now`` (the plant's time), in the order a vehicle delivers them:
@@ -288,8 +299,8 @@ class SimulatedSensors:
             if s is not None:
                 out.append(s.attitude())
                 out.append(s)
-        if self.camera is not None:
-            frame = self.camera.poll(self.plant, now)
+        for camera in self.cameras:
+            frame = camera.poll(self.plant, now)
             if frame is not None:
                 out.append(frame)
         if self.rangefinder is not None:
@@ -299,8 +310,12 @@ class SimulatedSensors:
         return out
 
     def stats(self) -> dict[str, Any]:
-        """Frames rendered and their render time (ms, p50), for the run's report."""
-        if self.camera is None or not self.camera.render_time:
+        """Frames rendered (every pair's) and their render time (ms, p50), for the run's report."""
+        times = [t for c in self.cameras for t in c.render_time]
+        if not times:
             return {"frames_rendered": 0}
-        ms = np.asarray(self.camera.render_time) * 1e3
-        return {"frames_rendered": self.camera.frames, "render_p50_ms": float(np.percentile(ms, 50))}
+        ms = np.asarray(times) * 1e3
+        return {
+            "frames_rendered": sum(c.frames for c in self.cameras),
+            "render_p50_ms": float(np.percentile(ms, 50)),
+        }
