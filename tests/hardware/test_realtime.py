@@ -35,7 +35,9 @@ def test_realtime_perceived_map_keeps_the_loop_running_while_frames_are_processe
     tmp_path, capsys, state: str
 ) -> None:
     out = tmp_path / "run"
+    # the inspection pair alone: the loop against one pair's frames (the recommended rig renders two)
     args = ["sim", "wall", "--map", "perceived", "--state", state, "--realtime", "--start", "air"]
+    args += ["--rig", "inspection"]
     args += ["--duration", "2.0", "--no-plots", "--quiet", "--no-log", "--out", str(out)]
     assert main(args) == 0
     summary = json.loads((out / "summary.json").read_text())

@@ -92,3 +92,27 @@ def test_the_pairs_render_together_and_fuse_into_one_map() -> None:
     beside_left, beside_ahead = np.array([[0.0, 2.5, 1.5]]), np.array([[2.5, 0.0, 1.5]])
     assert f_fused.query(beside_left)[0][0] < 0.7 and f_fused.query(beside_ahead)[0][0] < 0.7
     assert f_single.query(beside_left)[0][0] > 1.5
+
+
+def test_the_frame_worker_renders_every_pair_for_the_map() -> None:
+    from hardware.sim.sensors import FrameWorker
+
+    world = _box_world()
+    rig = CameraRig.with_travel_pair(math.pi / 2, StereoRig(width=320, height=240, noise_std=0.0))
+    plant = QuadrotorPlant(PlantParams(), np.array([0.0, 0.0, 1.5]), 0.0)
+    cams = [SimulatedCamera(StereoCamera(world, p), [10.0]) for p in rig.pairs]
+    region = (np.array([-4.0, -4.0, 0.0]), np.array([4.0, 4.0, 3.0]))
+    fused = PerceivedMap(region, PerceptionParams())
+    worker = FrameWorker(cams, plant, fused, frames_to_state=True, warm_up=False)
+    state = VehicleState(0.0, np.array([0.0, 0.0, 1.5]), np.zeros(3), 0.0)
+    try:
+        (request,) = worker.poll(0.0)
+        worker.feed(request, state)
+    finally:
+        worker.close()
+    assert fused.stats()["frames"] == 2 and fused.stats()["dropped"] == 0
+    assert fused.field(0.0).observed(np.array([[0.0, 2.0, 1.5]]))[0]  # the second pair's view
+    to_state = worker.poll(0.1)
+    assert [f.body_to_camera[0, 2] for f in to_state if isinstance(f, StereoFrame)] == [
+        1.0
+    ]  # odometry's only
