@@ -86,7 +86,8 @@ def render_stages(width: int, height: int, views: list[Any]) -> list[dict[str, A
     res = f"{width}x{height}"
     caster = cam.caster
     if not (isinstance(caster, EmbreeCaster) and caster.compiled):
-        return [{"resolution": res, "stage": "(no compiled kernel: numba is missing)", "cpu_ms": float("nan")}]
+        missing = "(no compiled kernel: numba is missing)"
+        return [{"resolution": res, "stage": missing, "cpu_ms": float("nan")}]
     n = width * height
     noise = np.empty((2, n), dtype=np.float32)
     images = np.empty((2, height, width), dtype=np.uint8)

@@ -564,7 +564,7 @@ class EmbreeCaster:
 
     Args:
         world: the scene.
-        rig: the stereo rig (unused but for its type: the rays come with each call).
+        rig: the stereo rig (the casters' common signature; the rays come with each call).
         tolerance: the cylinders' tessellation tolerance, m.
         direct: call Embree's C API from the kernel when the library opens (False: embreex casts).
         compiled: use the numba kernel (None: when numba imports).
@@ -678,7 +678,8 @@ class EmbreeCaster:
         )
         shade = shading is not None
         mask = sh.tables.shape[1] - 2
-        model = (sh.albedo, sh.tables, sh.inv_scales, sh.half_scales, mask, sh.inv_focal, shade, noise, sh.noise_std)
+        texture = (sh.albedo, sh.tables, sh.inv_scales, sh.half_scales, mask, sh.inv_focal)
+        model = (*texture, shade, noise, sh.noise_std)
         grey = np.empty((0, 0, 0), dtype=np.float32) if grey is None else grey
         out = (images, grey, depth, owner, lam)
         common = (height, rays.width, geometry, model, out)

@@ -4,9 +4,10 @@ For each image row of each camera of a pair: Embree casts the row's rays eight a
 (``rtcIntersect8``, :mod:`hardware.sim.embree`), each hit is moved onto the exact primitive in float64
 (the plane of a box face or cap, the quadratic of a cylinder side), then the procedural texture, the
 Lambert shading, the camera's Gaussian noise (drawn by numpy, one stream per camera, before the
-launch, or while it runs and then added by :func:`finish`) and the rounding to grey levels. The arithmetic is that of the numpy path of
-:mod:`hardware.sim.camera` operation for operation (float32 where it is float32 there, no fused
-multiply-adds: ``fastmath=False``), so the two give the same images from the same hits.
+launch, or while it runs and then added by :func:`finish`) and the rounding to grey levels. The
+arithmetic is that of the numpy path of :mod:`hardware.sim.camera` operation for operation (float32
+where it is float32 there, no fused multiply-adds: ``fastmath=False``), so the two give the same
+images from the same hits.
 
 Rows run in parallel (``prange``) without the GIL. Compiled code is cached on disk
 (``cache=True``; numba picks ``__pycache__`` beside this file, else its user-wide cache directory or
@@ -43,7 +44,8 @@ def launch(kernel: Any, *args: Any, threads: int | None = None) -> None:
     with LAUNCH_LOCK:
         previous = nb.get_num_threads()
         if threads is not None:
-            nb.set_num_threads(max(1, min(threads, nb.config.NUMBA_NUM_THREADS)))  # type: ignore[attr-defined]
+            most = nb.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]
+            nb.set_num_threads(max(1, min(threads, most)))
         try:
             kernel(*args)
         finally:
