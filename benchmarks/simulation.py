@@ -101,8 +101,7 @@ def render_stages(width: int, height: int, views: list[Any]) -> list[dict[str, A
     for p, yaw, pitch, roll in views:
         poses = list(cam.poses(p, yaw, pitch, roll))
         c0 = time.process_time()
-        for k in range(2):
-            cam._rngs[k].standard_normal(out=noise[k], dtype=np.float32)
+        cam._draw_noise(noise)
         cpu["noise"].append(time.process_time() - c0)
         cpu_of("cast", caster.render, poses, cam.rays, cam._light, None)
         cpu_of("kernel", caster.render, poses, cam.rays, cam._light, cam._shading, noise, images)

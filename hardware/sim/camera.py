@@ -863,13 +863,22 @@ class StereoCamera:
         img = np.rint(grey, out=grey).astype(np.uint8).reshape(r.height, r.width)
         return img, depth.astype(np.float32).reshape(r.height, r.width)
 
+    def _draw_noise(self, noise: NDArray[np.float32], chunk: int = 32768) -> None:
+        """Each camera's next standard normal draws into its row of ``noise`` (C, N), in chunks:
+        numpy holds the GIL while it draws, and between chunks other threads (a control loop) get
+        it back within a fraction of a millisecond. Consecutive draws continue the same stream, so
+        the values are those of one draw of N."""
+        for k in range(len(noise)):
+            for start in range(0, noise.shape[1], chunk):
+                self._rngs[k].standard_normal(out=noise[k, start : start + chunk], dtype=np.float32)
+
     def _pair(
         self, caster: EmbreeCaster, T_left: FloatArray, T_right: FloatArray
     ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.float32]]:
         """Both images and the left depth from the compiled kernel (the same image model as
         :meth:`_image`, operation for operation, and the same noise streams). In parallel, the
         kernel runs in the worker thread (without the GIL) while this one draws the noise (numpy,
-        with the GIL); a short second launch adds it."""
+        with the GIL, in chunks); a short second launch adds it."""
         r = self.rig
         n = r.width * r.height
         poses = [T_left, T_right]
@@ -883,14 +892,12 @@ class StereoCamera:
             job = self._pool.submit(
                 caster.render, poses, self.rays, self._light, self._shading, None, images, None, grey
             )
-            for k in range(2):
-                self._rngs[k].standard_normal(out=noise[k], dtype=np.float32)
+            self._draw_noise(noise)
             hits = job.result()
             caster.finish(grey, noise, self._shading.noise_std, images)
         else:
             if noise is not None:
-                for k in range(2):
-                    self._rngs[k].standard_normal(out=noise[k], dtype=np.float32)
+                self._draw_noise(noise)
             hits = caster.render(poses, self.rays, self._light, self._shading, noise, images, threads=threads)
         return images[0], images[1], hits.t.astype(np.float32).reshape(r.height, r.width)
 
