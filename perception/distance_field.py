@@ -109,9 +109,15 @@ class GridDistanceField(DistanceField):
         centre = self._nearest_flat[flat] * self.resolution + self._centre0
         off = centre - pts
         d = off * off
-        d = np.sqrt(d.sum(axis=1))
+        d = np.sqrt(np.add.reduce(d, axis=1))
         half = 0.5 * self.resolution
         dist = d - half
+        if float(dist.min()) > 0.0 and half >= 1e-12:
+            # the common case: no point in an obstacle's voxel and none NaN, so d > half >= 1e-12
+            # and both clamps below would change nothing
+            off *= (dist / d)[:, None]
+            off += pts
+            return dist, off
         inside = ~(dist > 0.0)  # in the obstacle's voxel (or a non-finite point)
         np.maximum(dist, 0.0, out=dist)
         surface = pts + off * (dist / np.maximum(d, 1e-12))[:, None]
