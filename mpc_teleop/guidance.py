@@ -113,7 +113,7 @@ def saturate3(x: float, y: float, z: float, gains: GuidanceParams) -> Vec3:
 
 def is_saturated(u: FloatArray | Vec3, gains: GuidanceParams) -> bool:
     """Whether ``u`` sits on a bound of :func:`saturate_acceleration` (to the nearest 0.1 %)."""
-    x, y, z = (float(v) for v in u)
+    x, y, z = u if type(u) is tuple else (float(v) for v in u)
     h = float(np.hypot(x, y))
     return h >= 0.999 * gains.max_horizontal_acceleration or abs(z) >= 0.999 * gains.max_vertical_acceleration
 
@@ -245,7 +245,7 @@ def acceleration_to_attitude(
     bounded by ``max_thrust``. Rotating f into the yaw frame, f' = Rz(-yaw) f, gives
     pitch = atan2(f'_x, f'_z) and roll = atan2(-f'_y, sqrt(f'_x^2 + f'_z^2)).
     """
-    ux, uy, uz = (float(x) for x in u)
+    ux, uy, uz = u if type(u) is tuple else (float(x) for x in u)
     fz = max(uz + vehicle.gravity, 0.1 * vehicle.gravity)  # never a free fall or an inverted attitude
     c, s = math.cos(yaw), math.sin(yaw)
     fx = c * ux + s * uy

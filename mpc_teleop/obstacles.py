@@ -239,10 +239,20 @@ class PathScanner:
         ):
             dist, _ = field.query(np.asarray(mav_position, dtype=float).reshape(1, 3))
             last = memo.scan
-            return dataclasses.replace(
-                last,
-                clearance=float(dist[0]),
-                mav_distance=math.dist(last.obstacle, mav_position) if last.found else math.inf,
+            return PathScan(
+                last.found,
+                last.direction,
+                last.index,
+                last.path_distance,
+                last.obstacle,
+                math.dist(last.obstacle, mav_position) if last.found else math.inf,
+                float(dist[0]),
+                last.free_index,
+                last.status_blind,
+                last.reason_blind,
+                last.collision_points,
+                last.unseen_distance,
+                last.unseen_index,
             )
         scan = self._scan(index, direction, field, mav_position)
         if version is None:
@@ -269,8 +279,10 @@ class PathScanner:
         inside = m <= 1.0
         any_inside = bool(inside.any())
         seen = nearest[inside] if any_inside else _NO_POINTS
-        observed = np.asarray(field.observed(pos), dtype=bool)
-        if observed.all():
+        # a checked field of the interface's default observed() knows every point: nothing unseen
+        everything = getattr(field, "observes_everything", False)
+        observed = None if everything else np.asarray(field.observed(pos), dtype=bool)
+        if observed is None or observed.all():
             unseen, unseen_index = math.inf, math.nan
         else:
             u = int(np.argmin(observed))  # the first point not observed

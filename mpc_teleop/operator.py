@@ -44,9 +44,18 @@ class SanitizedInput:
 
 def sanitize(raw: OperatorInput, max_speed: float, max_yaw_rate: float) -> SanitizedInput:
     """Clamp to the bounds; replace NaN or inf by zero."""
+    speed, yaw_rate = raw.speed, raw.yaw_rate
+    if (
+        type(raw) is OperatorInput
+        and type(speed) is float
+        and type(yaw_rate) is float
+        and abs(speed) <= max_speed  # False for NaN
+        and abs(yaw_rate) <= max_yaw_rate
+        and type(raw.yaw_mode) is YawMode
+    ):
+        return SanitizedInput(raw, False, False)  # finite and within bounds: nothing to change
     rejected = False
     clamped = False
-    speed, yaw_rate = raw.speed, raw.yaw_rate
     if not isinstance(speed, int | float) or not math.isfinite(speed):
         speed, rejected = 0.0, True
     if not isinstance(yaw_rate, int | float) or not math.isfinite(yaw_rate):

@@ -7,6 +7,7 @@ the active index set S+ = {i..n} or S- = {i..0}.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,7 +65,7 @@ def path_tangent(reference_velocity: FloatArray) -> FloatArray:
     """Unit direction of increasing progress at an index, from the trajectory's velocity there
     (``trajectory.sample(index)[1]``); zero where the trajectory is at rest (its two ends)."""
     v = np.asarray(reference_velocity, dtype=float)
-    return v / max(float(np.linalg.norm(v)), 1e-9)
+    return v / max(math.sqrt(float(v @ v)), 1e-9)  # np.linalg.norm's own sqrt(v . v), without its checks
 
 
 def advance(index: float, mu: float, n: int) -> float:

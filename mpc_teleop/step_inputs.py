@@ -136,6 +136,12 @@ class CheckedField(DistanceField):
     def __init__(self, inner: object, stamp: float) -> None:
         self.inner = inner
         self._stamp = stamp
+        # a field that keeps the interface's default observed() knows the whole world
+        try:
+            method = getattr(inner, "observed", None)
+            self.observes_everything = getattr(method, "__func__", None) is DistanceField.observed
+        except Exception:  # an attribute that raises: ask it (and fail closed) when scanning
+            self.observes_everything = False
 
     @property
     def stamp(self) -> float:
@@ -189,6 +195,8 @@ class CheckedField(DistanceField):
         """The inner field's observed space; an answer of the wrong shape counts as nothing
         observed (unknown space fails closed)."""
         pts = _float_rows(points)
+        if self.observes_everything:
+            return np.ones(len(pts), dtype=bool)
         answer = getattr(self.inner, "observed", None)
         if answer is None:
             return np.ones(len(pts), dtype=bool)

@@ -249,8 +249,13 @@ class DaqpSolver(QpSolver):
         if exitflag != 1:
             return _failed(_DAQP_STATUS.get(exitflag, f"exit flag {exitflag}"), self._n, t0, iters)
         x = np.asarray(x, dtype=float)
-        found = bool(x.shape == (self._n,) and np.all(np.isfinite(x)))
+        found = x.shape == (self._n,) and _all_finite(x)
         return QpResult(found, x, "solved" if found else "non-finite", iters, time.perf_counter() - t0)
+
+
+def _all_finite(x: FloatArray) -> bool:
+    """Every entry finite: a finite sum says so in one reduction (inf and NaN propagate into it)."""
+    return math.isfinite(float(x.sum())) or bool(np.all(np.isfinite(x)))
 
 
 #: DAQP's exit flags (its documentation, "parameters")
