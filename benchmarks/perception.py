@@ -101,9 +101,11 @@ def main(argv: list[str] | None = None) -> int:
     per_leg: dict[str, Any] = {}
     sgbm = StereoProcessor(calib, StereoParams(matcher="sgbm"))
     bm = StereoProcessor(calib, StereoParams(matcher="bm"))
-    # the default matcher's alternatives, on the same images: OpenCV's other SGBM modes (MODE_SGBM
-    # is single-threaded, HH4 runs in parallel) and shorter disparity searches
+    # the default matcher's alternatives, on the same images: full rows instead of pairs of rows
+    # averaged, OpenCV's other SGBM modes (MODE_SGBM is single-threaded, HH4 runs in parallel) and
+    # shorter disparity searches
     variants: list[tuple[str, StereoProcessor]] = []
+    variants.append(("sgbm 3way, 0-95 px, rows not averaged", StereoProcessor(calib, StereoParams(row_binning=1))))
     for mode in ("sgbm", "hh4"):
         variants.append((f"sgbm mode {mode}, 0-95 px", StereoProcessor(calib, StereoParams(sgbm_mode=mode))))
     for near in (0.75, 0.95):

@@ -178,6 +178,13 @@ class StereoParams:
         max_depth: points beyond this are marked invalid for hits (the map clears free space up to
             its own max range instead), m.
         stride: keep every stride-th pixel in each direction for the point cloud.
+        row_binning: rows averaged in groups of this many before matching (1: off). The rows of a
+            rectified pair are its epipolar lines, so the average of rows 2i and 2i+1 of the left
+            image matches the average of the same rows of the right one, at full horizontal (that
+            is, disparity) resolution: 2 halves the matcher's work, and on the simulator's images
+            it covered as many pixels with half the bad-1px rate (the average halves the sensor
+            noise's variance). The disparity map is returned at full size, each matched row copied
+            to the rows it covers; the cloud places a pixel at its group's centre row.
         min_texture: pixels whose mean horizontal gradient |dI/du| over the matching window is below
             this are invalid, grey levels per px (0: off, the default). Off because on top of SGBM's
             own uniqueness and speckle filters such a mask dropped about a fifth of the valid pixels
@@ -202,6 +209,7 @@ class StereoParams:
     min_depth: float = 0.3
     max_depth: float = 20.0
     stride: int = 4
+    row_binning: int = 2
     min_texture: float = 0.0
     exposure_range: tuple[float, float] = (4.0, 251.0)
 
@@ -242,6 +250,8 @@ class StereoParams:
             object.__setattr__(self, "depth_range", (near, far))
         if not 1 <= self.stride <= 32:
             raise PerceptionError(f"StereoParams.stride = {self.stride}: allowed range is [1, 32]")
+        if not 1 <= self.row_binning <= 4:
+            raise PerceptionError(f"StereoParams.row_binning = {self.row_binning}: allowed range is [1, 4]")
 
 
 @dataclass
@@ -308,8 +318,10 @@ class StereoProcessor:
         self._matcher = self._make_matcher()
         self.last_time = -math.inf
         u, v = np.meshgrid(np.arange(0, w, p.stride), np.arange(0, h, p.stride))
+        b = p.row_binning
+        vc = b * (v // b) + (b - 1) / 2  # the centre row of the group a row's disparity was matched on
         self._u = ((u - self.cx) / self.focal).astype(np.float32)
-        self._v = ((v - self.cy) / self.focal).astype(np.float32)
+        self._v = ((vc - self.cy) / self.focal).astype(np.float32)
 
     @staticmethod
     def _rectify_calibration(c: StereoCalibration) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -407,6 +419,12 @@ class StereoProcessor:
             FrameError: not two uint8 grey images of the calibrated size.
         """
         self.check_images(left, right)
+        b = self.params.row_binning
+        full_h, w = left.shape
+        rows = full_h // b
+        if b > 1:  # rows averaged in groups of b (INTER_AREA at an integer factor is the mean)
+            left = cv2.resize(left[: rows * b], (w, rows), interpolation=cv2.INTER_AREA)
+            right = cv2.resize(right[: rows * b], (w, rows), interpolation=cv2.INTER_AREA)
         raw = self._matcher.compute(left, right)
         d = raw.astype(np.float32) / 16.0
         # OpenCV marks invalid pixels with (minDisparity - 1) * 16
@@ -421,7 +439,11 @@ class StereoProcessor:
             # gradient (flat, or a horizontal edge against a dark background) matches anywhere
             gx = np.abs(cv2.Sobel(left, cv2.CV_32F, 1, 0, ksize=3)) * np.float32(1 / 8)
             d[cv2.boxFilter(gx, -1, k) < self.params.min_texture] = np.nan
-        return d
+        if b == 1:
+            return d
+        out = np.full((full_h, w), np.nan, dtype=np.float32)
+        out[: rows * b] = np.repeat(d, b, axis=0)
+        return out
 
     def depth(self, disparity: NDArray[np.float32]) -> NDArray[np.float32]:
         """Z = f b / (d + doffs) along the rectified optical axis, m (nan where invalid)."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -76,8 +78,14 @@ def test_occupied_voxels_and_distances_agree_with_octomap(clouds) -> None:
     assert np.mean(s_ours[both] == s_ref[both]) > 0.99
     assert np.mean(s_ours[s_ref == FREE] == FREE) > 0.85
     # the voxels OctoMap holds occupied are occupied here too, never free; on the ray-cast images a
-    # probe near the wall's top edge finds one of 36 that no end point of ours fell in (unknown here)
-    theirs_occupied = s_ours[s_ref == OCCUPIED]
+    # probe near the wall's top edge finds one of 36 that no end point of ours fell in (unknown here).
+    # Except within a voxel of max_range: OctoMap's discretized insertion tests the range at the end
+    # voxel's centre, ours at the end point, so a point just beyond it in a voxel whose centre is
+    # just inside is a hit there and only clears free space here
+    origins = np.array([o for _, o in clouds])
+    from_sensor = np.linalg.norm(probe[:, None, :] - origins[None, :, :], axis=2)
+    at_range = np.any(np.abs(from_sensor - params.max_range) < 0.1 * math.sqrt(3), axis=1)
+    theirs_occupied = s_ours[(s_ref == OCCUPIED) & ~at_range]
     assert not np.any(theirs_occupied == FREE)
     assert np.mean(theirs_occupied == OCCUPIED) > 0.95
     # distances: ours (surface) and DynamicEDT3D's (voxel centres) differ by about half a voxel

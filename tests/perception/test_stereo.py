@@ -207,8 +207,10 @@ def test_clipped_black_sky_gives_no_phantom_points() -> None:
         z = sp.depth(sp.disparity(f.left, f.right))
         return int((sky & (z < 5.0)).sum())
 
-    assert phantoms(exposure_range=(0.0, 255.0)) > 500
-    assert phantoms() == 0
+    # matched row by row, and on rows averaged in pairs (which halves the noise, not the phantoms)
+    for rows in (1, 2):
+        assert phantoms(exposure_range=(0.0, 255.0), row_binning=rows) > 200
+        assert phantoms(row_binning=rows) == 0
 
 
 def test_a_depth_range_sets_the_disparity_search() -> None:
@@ -245,3 +247,28 @@ def test_a_range_limited_search_measures_inside_and_misreads_nearer_surfaces() -
 
     assert behind((1.0, 6.0)) > 0.05
     assert behind((0.5, 6.0)) < 0.01
+
+
+def test_rows_averaged_in_pairs_match_as_the_full_rows_do() -> None:
+    cam = StereoCamera(wall_world(3.0), RIG, seed=4)
+    f = cam.render(np.array([0.0, 0.0, 3.0]), yaw=0.0, time=0.0)
+    out = {}
+    for rows in (1, 2):
+        sp = StereoProcessor(cam.calibration(), StereoParams(num_disparities=48, row_binning=rows))
+        d = sp.disparity(f.left, f.right)
+        assert d.shape == (240, 320)
+        out[rows] = (d, bad_pixel_rates(d, f.depth, sp.focal, sp.baseline))
+    (d1, r1), (d2, r2) = out[1], out[2]
+    assert np.array_equal(d2[0::2], d2[1::2], equal_nan=True)  # each matched row covers two
+    assert np.nanmedian(d2[:100]) == pytest.approx(np.nanmedian(d1[:100]), abs=0.1)
+    assert r2["density"] > r1["density"] - 0.02
+    assert r2["bad_1px_valid"] < max(2 * r1["bad_1px_valid"], 0.01)
+
+
+def test_the_cloud_places_a_pixel_at_the_centre_of_its_row_group() -> None:
+    sp = StereoProcessor(calib(), StereoParams(stride=8, row_binning=2))
+    disp = np.full((240, 320), np.nan, dtype=np.float32)
+    disp[8:10] = RIG.focal * 0.22 / 2.0  # the group of rows 8 and 9, 2 m ahead
+    pts, _, _ = sp.cloud(disp, np.eye(4))
+    assert len(pts) == 40 and np.allclose(pts[:, 2], 2.0, atol=1e-5)
+    assert np.allclose(pts[:, 1], (8.5 - RIG.K[1, 2]) / RIG.focal * 2.0, atol=1e-5)
