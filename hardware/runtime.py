@@ -398,6 +398,9 @@ class Runtime:
         """One control period (see the module docstring)."""
         now = self.now = status.time
         self._status = status
+        latency = getattr(self.link, "command_latency", None)  # a link that measures it (TIMESYNC)
+        if isinstance(latency, float) and latency != self.controller.command_latency:
+            self.controller.set_command_latency(latency)
         st = self.mission.state
         if not status.connected:
             if st in _AIRBORNE or st in (State.WAITING, State.FAILSAFE_LAND):

@@ -18,7 +18,12 @@ What it does on the wire:
 - as an observer of the runtime's steps, sends the on-board estimate to the autopilot as external
   vision (:mod:`hardware.mavlink.vision`) when ``vision_output`` says so;
 - stops streaming when the autopilot's heartbeat is lost (``connected`` False: the autopilot's own
-  offboard-loss failsafe takes over).
+  offboard-loss failsafe takes over);
+- measures the command latency: once a second a TIMESYNC request (``tc1 = 0``, ``ts1`` our clock,
+  ns); the autopilot's answer echoes ``ts1``, and half the round trip is the one-way latency
+  (:attr:`MavlinkLink.command_latency`: the median of the last round trips; the runtime hands it to
+  the controller's stopping distance). Not in lockstep: there the autopilot's clock, not the wall's,
+  is the vehicle's time.
 
 Clock: the runtime's clock is the autopilot's (``time_boot`` of its messages), so that sensor stamps,
 the camera's and the control clock agree. In lockstep each new ATTITUDE_QUATERNION is a period; in
@@ -48,6 +53,7 @@ from .errors import ConnectError, ModeError, ParamError
 from .sensor_stream import decode_distance_sensor, decode_highres_imu
 
 OPERATOR_MESSAGES = ("MANUAL_CONTROL", "RC_CHANNELS")
+_ROUND_TRIPS = 9  # TIMESYNC round trips the latency is the median of
 
 
 @dataclass(frozen=True)
@@ -137,6 +143,11 @@ class MavlinkLink:
         self.lost = False
         #: the estimate's position covariance now (3x3, m^2), for ODOMETRY; None: a third of the trace
         self.position_covariance: Callable[[], Any] | None = None
+        #: controller-to-autopilot latency measured by TIMESYNC, s (None: no round trip yet)
+        self.command_latency: float | None = None
+        self._timesync_sent: dict[int, float] = {}  # ts1 (ns) -> wall time sent, s
+        self._round_trips: list[float] = []
+        self._last_timesync = -math.inf
 
     # -- clock ---------------------------------------------------------------------------------
     def wall(self) -> float:
@@ -247,10 +258,24 @@ class MavlinkLink:
             self.landed_state = int(msg.landed_state)
         elif kind == "COMMAND_ACK":
             self._command_ack(int(msg.command), int(msg.result))
-        elif kind in ("STATUSTEXT", "SYS_STATUS", "TIMESYNC", "PARAM_VALUE"):
+        elif kind == "TIMESYNC":
+            self._timesync(msg)
+        elif kind in ("STATUSTEXT", "SYS_STATUS", "PARAM_VALUE"):
             pass
         else:
             self.link.counters.unexpected += 1
+
+    def _timesync(self, msg: Any) -> None:
+        """An answer to our TIMESYNC request (``tc1`` set, ``ts1`` ours): half its round trip."""
+        sent = self._timesync_sent.pop(int(msg.ts1), None)
+        if int(msg.tc1) == 0 or sent is None:
+            return  # the autopilot's own request, or an answer to nothing we sent
+        rtt = self.wall() - sent
+        if not 0.0 <= rtt < 5.0:
+            return
+        self._round_trips = [*self._round_trips[-(_ROUND_TRIPS - 1) :], rtt]
+        rt = sorted(self._round_trips)
+        self.command_latency = 0.5 * rt[len(rt) // 2]
 
     def _command_ack(self, command: int, result: int) -> None:
         accepted = result == m.MAV_RESULT_ACCEPTED
@@ -301,6 +326,16 @@ class MavlinkLink:
                         m.MAV_TYPE_ONBOARD_CONTROLLER, m.MAV_AUTOPILOT_INVALID, 0, 0, m.MAV_STATE_ACTIVE
                     )
                 )
+
+    def _request_timesync(self) -> None:
+        w = self.wall()
+        if self.p.lockstep or w - self._last_timesync < 1.0:
+            return
+        self._last_timesync = w
+        ts1 = int(w * 1e9) + 1  # never 0
+        self._timesync_sent = {k: t for k, t in self._timesync_sent.items() if w - t < 5.0}
+        self._timesync_sent[ts1] = w
+        self.link.send(lambda mav: mav.timesync_encode(0, ts1))
 
     def _command_long(self, command: int, *params: float) -> None:
         ps = (list(params) + [0.0] * 7)[:7]
@@ -398,6 +433,7 @@ class MavlinkLink:
     def next(self) -> VehicleStatus | None:
         """The next period's status; None when none came (a lockstep autopilot that went quiet)."""
         self._heartbeat()
+        self._request_timesync()
         if self.p.lockstep:
             t_end = self.wall() + 0.2
             while not self._new_attitude and self.wall() < t_end and not self.lost:
