@@ -9,9 +9,10 @@
 - the stereo cameras (:class:`SimulatedCamera` over :class:`~hardware.sim.camera.StereoCamera`, one
   per pair of the rig, :mod:`hardware.sim.rig`): a :class:`~perception.messages.StereoFrame` with
   its calibration and mounting. A pair is rendered once and shared by every consumer (mapping,
-  odometry); each camera renders at the union of its consumers' rates, each consumer keeping the
-  frames of its own rate. The odometry's pair comes first in each period's messages; the other
-  pairs follow with the same stamp (the mapping takes them all, the odometry only the first).
+  odometry). The odometry's pair runs at the fastest consumer's rate, each consumer keeping the
+  frames of its own rate; it comes first in each period's messages, and the other pairs (for the
+  mapping only) are rendered at the instants of its frames that the mapping takes, with the same
+  stamp (the mapping takes them all, the odometry only the first).
 
 :class:`SimulatedSensors` is a sensor source of :class:`hardware.runtime.Runtime` (``poll(now)``).
 The same objects serve the simulated autopilot's MAVLink stream and camera transport. In a run
@@ -45,7 +46,13 @@ from .rangefinder import Rangefinder
 
 
 class SimulatedCamera:
-    """The simulated stereo rig on the plant, rendering a pair when any consumer wants one.
+    """The simulated stereo rig on the plant: a camera with one frame rate, the fastest of its
+    consumers' (a real camera's one clock); a slower consumer takes, by its own
+    :class:`~perception.messages.FrameSchedule`, the first frame at or after each of its periods.
+    Rendering at the union of the consumers' schedules instead would cost a pair per distinct
+    instant (10 Hz and 15 Hz: 20 pairs per second, not 15). A pair of the rig for the mapping only
+    has the mapping's rate and is polled at the instants the odometry's pair exposes
+    (:class:`SimulatedSensors`), so that it takes the frames the mapping takes.
 
     Args:
         camera: the ray-cast stereo rig.
@@ -56,16 +63,16 @@ class SimulatedCamera:
         self.camera = camera
         self.calibration = camera.calibration()
         self.mount = np.asarray(camera.poses(np.zeros(3), 0.0, 0.0, 0.0)[0], dtype=float)
-        self.schedules = [FrameSchedule(r) for r in rates_hz]
+        self.schedule = FrameSchedule(max(rates_hz))
         self.frames = 0
         self.render_time: list[float] = []
 
     def due(self, now: float) -> bool:
-        """A frame is wanted at ``now`` by some consumer (their schedules then advance past it)."""
-        due = [s for s in self.schedules if s.due(now)]
-        for s in due:
-            s.take(now)
-        return bool(due)
+        """A frame is due at ``now`` (the camera's clock then advances past it)."""
+        if not self.schedule.due(now):
+            return False
+        self.schedule.take(now)
+        return True
 
     def render(self, pose: BodyPose, now: float) -> StereoFrame:
         """The pair seen from ``pose``, stamped ``now``."""
@@ -236,8 +243,9 @@ class FrameWorker:
         frame = self.camera.render(request.pose, request.stamp)
         self._rendered.append(frame)  # to the odometry at the next period
         self.map.feed(frame, state)
-        for other in self.others:  # the rig's other pairs, same exposure, for the map
-            self.map.feed(other.render(request.pose, request.stamp), state)
+        for other in self.others:  # the rig's other pairs, same exposure, when the map takes it
+            if other.due(request.stamp):
+                self.map.feed(other.render(request.pose, request.stamp), state)
         return frame
 
     def close(self) -> None:
@@ -299,10 +307,14 @@ class SimulatedSensors:
             if s is not None:
                 out.append(s.attitude())
                 out.append(s)
-        for camera in self.cameras:
-            frame = camera.poll(self.plant, now)
-            if frame is not None:
+        if self.cameras:
+            frame = self.cameras[0].poll(self.plant, now)
+            if frame is not None:  # the other pairs expose with it, when the mapping takes a frame
                 out.append(frame)
+                for camera in self.cameras[1:]:
+                    other = camera.poll(self.plant, now)
+                    if other is not None:
+                        out.append(other)
         if self.rangefinder is not None:
             r = self.rangefinder.measure(self.plant)
             if r is not None:
