@@ -14,10 +14,17 @@
    and gives the first pair's time of a fresh camera (the compiled kernel loaded from its cache).
 2. **Truth-map mission.** ``mpc-teleop sim wall`` (58 s simulated) in this process: start-up (the
    scenario, the voxel map and its EDT, the controller) and the loop alone, as a real-time factor
-   (simulated time over wall-clock time of the loop).
+   (simulated time over wall-clock time of the loop, and over its CPU time), with the controller's
+   own step per period and the rest of the loop per period (plant, sensors, evaluator, series).
 3. **Full stack.** ``mpc-teleop sim wall --map perceived --state estimated`` as a user runs it (a
-   subprocess, no plots): its wall-clock time, against the 58 s mission.
-4. ``--profile``: the full-stack mission once more in this process under cProfile (the main thread's
+   subprocess, no plots; take-off and landing included): its wall-clock and CPU time, against the
+   58 s mission, and the shares of that wall clock spent rendering, in the map's chain (stereo,
+   occupancy, EDT) and in the visual odometry.
+4. **Real time.** ``mpc-teleop sim wall --map perceived --realtime`` (the scripted operator, from
+   the air; ``--realtime-duration`` seconds): the late steps (periods begun more than 2 ms after
+   their wall-clock deadline), the wall-clock period's p50 / p99 / max, the frames the off-loop
+   worker delivered and skipped, and a frame's latency.
+5. ``--profile``: the full-stack mission once more in this process under cProfile (the main thread's
    CPU time, ``time.thread_time``), the top functions by cumulative time written to
    ``OUT/simulation_profile.txt``.
 
@@ -29,6 +36,7 @@ Times are wall clock on whatever else the machine is doing; the ratios come from
 from __future__ import annotations
 
 import math
+import resource
 import subprocess
 import sys
 import tempfile
@@ -146,15 +154,21 @@ def truth_mission(duration: float | None) -> dict[str, Any]:
     if duration is not None:
         scenario = dataclasses.replace(scenario, duration=min(duration, scenario.duration))
     sim = Simulation(scenario, ControllerConfig(), SimOptions(seed=0))
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     result = sim.run()
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
+    steps = max(len(result.series["t"]), 1)
+    step_s = float(np.nansum(result.series["step_time"]))  # the controller's own steps, wall clock
     return {
         "mission": "sim wall (truth map)",
         "simulated_s": scenario.duration,
         "startup_s": t1 - t0,
         "loop_s": t2 - t1,
+        "loop_cpu_s": c2 - c1,
         "real_time_factor": scenario.duration / (t2 - t1),
+        "real_time_factor_cpu": scenario.duration / (c2 - c1),
+        "controller_step_ms": 1e3 * step_s / steps,
+        "outside_controller_us": 1e6 * max(t2 - t1 - step_s, 0.0) / steps,
         "collisions": result.summary["collisions"],
         "min_obstacle_distance_m": result.summary["min_obstacle_distance_m"],
     }
@@ -179,12 +193,15 @@ def full_stack_mission(duration: float | None) -> dict[str, Any]:
         out = Path(tmp) / "run"
         cmd = [sys.executable, "-m", "hardware.cli", *full_stack_args(out, duration)]
         t0 = time.perf_counter()
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
         wall = time.perf_counter() - t0
         row: dict[str, Any] = {
             "mission": "sim wall --map perceived --state estimated",
             "simulated_s": simulated,
             "wall_clock_s": wall,
+            "cpu_s": (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime),
             "real_time_factor": simulated / wall,
             "exit_status": proc.returncode,
         }
@@ -195,9 +212,61 @@ def full_stack_mission(duration: float | None) -> dict[str, Any]:
         row["collisions"] = summary.get("collisions")
         row["min_obstacle_distance_m"] = summary.get("min_obstacle_distance_m")
         row["safety_breaches"] = summary.get("safety_breaches")
+        flown = summary.get("mission_duration_s")  # tele-operation with take-off and landing
+        if flown:
+            row["simulated_s"] = flown
+            row["real_time_factor"] = flown / wall
+        sensor = summary.get("sensor_time", {})
+        row["sensor_time"] = sensor
+        for key in ("render_s", "mapping_s", "vo_s"):  # shares of the wall clock
+            if key in sensor:
+                row[key.replace("_s", "_share")] = sensor[key] / wall
         perception = out / "perception.json"
         if perception.exists():
             row["perception"] = json.loads(perception.read_text())
+    return row
+
+
+def realtime_args(out: Path, duration: float) -> list[str]:
+    args = ["sim", "wall", "--map", "perceived", "--realtime", "--start", "air", "--no-plots", "--quiet"]
+    return args + ["--no-log", "--duration", f"{duration:g}", "--out", str(out)]
+
+
+def realtime_mission(duration: float) -> dict[str, Any]:
+    """``sim wall --map perceived --realtime`` (the scripted operator, from the air, no page) in a
+    subprocess: the loop paced at 100 Hz of wall clock with the frames rendered and mapped off it;
+    its late steps and wall-clock period (p50, p99), and what the frame worker managed."""
+    import json
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        cmd = [sys.executable, "-m", "hardware.cli", *realtime_args(out, duration)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        row: dict[str, Any] = {
+            "mission": "sim wall --map perceived --realtime",
+            "simulated_s": duration,
+            "exit_status": proc.returncode,
+        }
+        if proc.returncode != 0:
+            row["error"] = proc.stderr.strip().splitlines()[-1:] or ["?"]
+            return row
+        summary = json.loads((out / "summary.json").read_text())
+    rt = summary.get("realtime", {})
+    frames = summary.get("frame_worker", {})
+    row.update(
+        {
+            "late_steps": summary.get("late_steps"),
+            "paced_steps": rt.get("paced_steps"),
+            "period_p50_ms": rt.get("period_p50_ms"),
+            "period_p99_ms": rt.get("period_p99_ms"),
+            "period_max_ms": rt.get("period_max_ms"),
+            "frames_delivered": frames.get("frames_delivered"),
+            "frames_skipped": frames.get("frames_skipped"),
+            "frame_latency_p50_ms": frames.get("frame_latency_p50_ms"),
+            "collisions": summary.get("collisions"),
+            "min_obstacle_distance_m": summary.get("min_obstacle_distance_m"),
+        }
+    )
     return row
 
 
@@ -228,7 +297,14 @@ def main(argv: list[str] | None = None) -> int:
     p = base_parser(NAME, __doc__.splitlines()[0] if __doc__ else NAME)
     p.add_argument("--poses", type=int, default=40, help="poses per renderer and resolution (default 40)")
     p.add_argument("--numpy-poses", type=int, default=12, help="poses for the numpy reference (default 12)")
-    p.add_argument("--no-full-stack", action="store_true", help="skip the full-stack mission")
+    p.add_argument(
+        "--no-full-stack",
+        action="store_true",
+        help="skip the missions with a camera (the full stack and the real-time run)",
+    )
+    p.add_argument(
+        "--realtime-duration", type=float, default=20.0, help="real-time run, s of wall clock (default 20)"
+    )
     p.add_argument("--profile", action="store_true", help="profile the full-stack mission (cProfile)")
     args = p.parse_args(argv)
     n_engine = 6 if args.quick else args.poses
@@ -255,6 +331,7 @@ def main(argv: list[str] | None = None) -> int:
     missions = [truth_mission(duration)]
     if not args.no_full_stack:
         missions.append(full_stack_mission(duration))
+        missions.append(realtime_mission(3.0 if args.quick else args.realtime_duration))
     profile = profile_full_stack(args.out, duration) if args.profile else None
 
     render_table = markdown_table(render_rows, ("resolution", "renderer", "p50_ms", "p95_ms", "p99_ms", "n"))
@@ -264,17 +341,51 @@ def main(argv: list[str] | None = None) -> int:
         "simulated_s",
         "startup_s",
         "loop_s",
+        "loop_cpu_s",
         "wall_clock_s",
+        "cpu_s",
         "real_time_factor",
+        "real_time_factor_cpu",
         "collisions",
         "min_obstacle_distance_m",
     )
     mission_table = markdown_table(missions, mission_cols)
+    split_cols = (
+        "mission",
+        "controller_step_ms",
+        "outside_controller_us",
+        "render_share",
+        "mapping_share",
+        "vo_share",
+    )
+    split_table = markdown_table([m for m in missions if "realtime" not in m["mission"]], split_cols)
+    realtime = [m for m in missions if "realtime" in m["mission"]]
+    realtime_cols = (
+        "mission",
+        "simulated_s",
+        "late_steps",
+        "paced_steps",
+        "period_p50_ms",
+        "period_p99_ms",
+        "period_max_ms",
+        "frames_delivered",
+        "frames_skipped",
+        "frame_latency_p50_ms",
+    )
+    realtime_table = markdown_table(realtime, realtime_cols) if realtime else ""
     command = " ".join(["python -m benchmarks.simulation", *(sys.argv[1:] if argv is None else argv)])
     text = (
         f"Stereo pair render time (wall clock, warehouse, poses along the wall and aisles):\n\n{render_table}\n\n"
         f"Embree pair, CPU time per stage (all threads, median per pair):\n\n{stage_table}\n\n"
-        f"Missions:\n\n{mission_table}\n\n`{command}`"
+        f"Missions:\n\n{mission_table}\n\n"
+        f"Where the missions' time goes (controller step per period, the truth-map loop's rest per "
+        f"period; shares of the full stack's wall clock):\n\n{split_table}\n\n"
+        + (
+            f"Real-time run (late step: a period begun > 2 ms after its deadline):\n\n{realtime_table}\n\n"
+            if realtime
+            else ""
+        )
+        + f"`{command}`"
     )
     print(text)
     write_json(

@@ -316,6 +316,20 @@ class Simulation:
             return provider
         return _PlantMap(provider, self.plant)
 
+    def _sensor_time(self) -> dict[str, Any]:
+        """Wall-clock seconds the run spent on its camera: rendering the pairs, the map's chain
+        (stereo, occupancy, EDT) and the visual odometry, with the pairs rendered."""
+        out: dict[str, Any] = {
+            "frames_rendered": sum(c.frames for c in self.cameras),
+            "render_s": float(sum(sum(c.render_time) for c in self.cameras)),
+        }
+        chain = self.perceived.chain if self.perceived is not None else None
+        if chain is not None:
+            out["mapping_s"] = float(sum(sum(v) for v in chain.timings.values()))
+        if self.estimator is not None:
+            out["vo_s"] = float(sum(r.frame_time for r in self.estimator.vo_results))
+        return out
+
     def run(self) -> SimResult:
         opts = self.options
         cfg = self.config
@@ -360,6 +374,8 @@ class Simulation:
                 }
                 for c in self.cameras
             ]
+        if self.cameras:
+            summary["sensor_time"] = self._sensor_time()
         return SimResult(
             self.scenario, cfg, series, summary, last_feasible, fld, {"events": out.summary["events"]}
         )

@@ -28,3 +28,12 @@ def test_poses_follow_the_wall_and_the_aisles() -> None:
     assert len(views) == 6
     xs = [float(p[0]) for p, *_ in views]
     assert min(xs) >= 5.0 and max(xs) <= 20.0  # inside the warehouse, along both paths
+
+
+def test_the_realtime_row_reports_the_late_steps_and_the_period() -> None:
+    row = simulation.realtime_mission(1.5)
+    assert row["exit_status"] == 0, row.get("error")
+    assert isinstance(row["late_steps"], int) and row["late_steps"] >= 0
+    assert row["paced_steps"] >= 140
+    assert 0 < row["period_p50_ms"] <= row["period_p99_ms"] <= row["period_max_ms"]
+    assert row["frames_delivered"] >= 1 and row["collisions"] == 0
