@@ -374,7 +374,6 @@ class Simulation:
                 }
                 for c in self.cameras
             ]
-        if self.cameras:
             summary["sensor_time"] = self._sensor_time()
         return SimResult(
             self.scenario, cfg, series, summary, last_feasible, fld, {"events": out.summary["events"]}
