@@ -2,11 +2,13 @@
 
 Stereo pairs are rendered along two legs of the warehouse missions (the wall leg, camera facing the
 inspected wall; the first aisle, camera along it); rendering is done first and not timed. Each
-frame then goes through disparity (SGBM, and BM for comparison), the world point cloud, insertion
-in the occupancy map and the windowed EDT refresh, timed stage by stage; the same clouds go into
-pyoctomap (insertion, then DynamicEDT3D over the same window). Accuracy: disparity bad-pixel rates
-at 1 and 3 px against the rendered depth, occupied-voxel precision and recall against the exact
-geometry, and the distance field's error against the exact distance.
+frame then goes through disparity (SGBM), the world point cloud, insertion in the occupancy map and
+the windowed EDT refresh, timed stage by stage (wall clock: the frame's latency; and the process's
+CPU time, all threads); the same clouds go into pyoctomap (insertion, then DynamicEDT3D over the
+same window). The same images also go through BM and SGBM's alternatives (every row matched, the
+other SGBM modes, shorter disparity searches). Accuracy: disparity bad-pixel rates at 1 and 3 px
+against the rendered depth, occupied-voxel precision and recall against the exact geometry, and the
+distance field's error against the exact distance.
 
     python -m benchmarks.perception --out runs/benchmarks [--quick]
 """
