@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import MapError
+from .ray_kernel import carve_kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -99,9 +100,13 @@ class OccupancyMap:
     Args:
         lo, hi: corners of the mapped volume, world ENU, m.
         params: resolution, sensor model and clamping.
+        compiled: carve free space with the compiled kernel of :mod:`perception.ray_kernel` (the
+            same voxels, several times faster); None: where numba is installed; False: numpy.
     """
 
-    def __init__(self, lo: ArrayLike, hi: ArrayLike, params: OccupancyParams | None = None) -> None:
+    def __init__(
+        self, lo: ArrayLike, hi: ArrayLike, params: OccupancyParams | None = None, compiled: bool | None = None
+    ) -> None:
         self.params = p = params or OccupancyParams()
         lo_a, hi_a = np.asarray(lo, dtype=float).reshape(3), np.asarray(hi, dtype=float).reshape(3)
         if not (np.all(np.isfinite(lo_a)) and np.all(np.isfinite(hi_a)) and np.all(hi_a > lo_a)):
@@ -124,9 +129,14 @@ class OccupancyMap:
         self._strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], dtype=np.int64)
         self._mark = np.zeros(size, dtype=np.int32)  # half the memory traffic of int64 in _unique
         self._is_hit = np.zeros(size, dtype=bool)
+        self._kernel = carve_kernel() if compiled is not False else None
+        if compiled and self._kernel is None:
+            raise MapError("OccupancyMap(compiled=True) needs numba, which is not installed")
+        self._stamps = np.zeros(size if self._kernel is not None else 1, dtype=np.int32)
+        self._stamp = 0
         # write every page now: zeroed pages the kernel hands out lazily would otherwise be faulted
         # in by the first clouds that reach them, making those insertions several times slower
-        for a in (self.logodds, self.observed, self._mark, self._is_hit):
+        for a in (self.logodds, self.observed, self._mark, self._is_hit, self._stamps):
             a.fill(0)
         self.updates = 0
 
@@ -260,6 +270,17 @@ class OccupancyMap:
         top = (np.asarray(self.shape) - 1).astype(np.float32)
         o32 = ((o - self.origin) * inv).astype(np.float32)  # the origin in voxel units
         u32 = unit.astype(np.float32)
+        if self._kernel is not None:
+            if self._stamp >= 2**31 - 2:  # stamps wrapped: start again from a clean scratch
+                self._stamps.fill(0)
+                self._stamp = 0
+            self._stamp += 1
+            bound = int(np.sum(np.ceil((stop - start) / step))) + 2 * len(stop)
+            keys = np.empty(min(bound, self._stamps.size), dtype=np.int64)
+            n = self._kernel(
+                o32, u32, start, stop, end_flat, top, self._strides, step, self._stamps, self._stamp, keys
+            )
+            return keys[:n]
         strides = self._strides.astype(np.int32)
         out = []
         edge = 8.0

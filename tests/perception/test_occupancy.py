@@ -97,15 +97,15 @@ def test_random_clouds_keep_the_log_odds_clamped_and_the_states_consistent(seed:
     assert np.array_equal(s == OCCUPIED, m.occupied()) and np.array_equal(s == UNKNOWN, ~m.observed)
 
 
-
-def test_free_space_is_every_voxel_sampled_along_each_ray() -> None:
+@pytest.mark.parametrize("compiled", [False, True])
+def test_free_space_is_every_voxel_sampled_along_each_ray(compiled: bool) -> None:
     # rays of every length class to distinct end voxels, against a plain per-ray, per-sample walk
     rng = np.random.default_rng(3)
     origin = np.array([0.33, 2.47, 1.52])
     ends = np.unique(np.floor(rng.uniform([0.0, 0.0, 0.0], [6.0, 5.0, 3.0], (3000, 3)) / 0.1), axis=0)
     pts = (ends + rng.uniform(0.2, 0.8, ends.shape)) * 0.1
     # (no ray longer than max_range: cut rays would end in shared voxels, which are merged)
-    m = OccupancyMap((0.0, 0.0, 0.0), (6.0, 5.0, 3.0), OccupancyParams(max_range=10.0))
+    m = OccupancyMap((0.0, 0.0, 0.0), (6.0, 5.0, 3.0), OccupancyParams(max_range=10.0), compiled=compiled)
     m.insert_point_cloud(pts, origin)
     shape = np.array(m.shape)
     free, hits = set(), set()
@@ -124,3 +124,22 @@ def test_free_space_is_every_voxel_sampled_along_each_ray() -> None:
     assert ours_hits == hits and len(free) > 5000
     # float32 samples on a voxel face may fall on the other side of it
     assert len(ours_free ^ free) < 0.002 * len(free)
+
+
+@settings(max_examples=30, derandomize=True, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 300), outside=st.booleans())
+def test_the_compiled_carving_gives_the_numpy_maps(seed: int, n: int, outside: bool) -> None:
+    rng = np.random.default_rng(seed)
+    maps = [
+        small_map(max_range=1.5),
+        OccupancyMap((0.0, 0.0, 0.0), (2.0, 1.0, 1.0), OccupancyParams(max_range=1.5), compiled=False),
+    ]
+    assert maps[0]._kernel is not None and maps[1]._kernel is None
+    for _ in range(3):
+        # the sensor inside the grid or outside it (its rays then enter the grid part-way)
+        origin = rng.uniform([-1.0, -0.5, -0.5], [0.0, 1.5, 1.5]) if outside else rng.uniform(0.1, 0.9, 3)
+        pts = rng.uniform([-0.2, -0.2, -0.2], [2.2, 1.2, 1.2], (n, 3))
+        stats = [m.insert_point_cloud(pts, origin) for m in maps]
+        assert stats[0] == stats[1]
+    assert np.array_equal(maps[0].logodds, maps[1].logodds)
+    assert np.array_equal(maps[0].observed, maps[1].observed)
