@@ -143,3 +143,18 @@ def test_the_compiled_carving_gives_the_numpy_maps(seed: int, n: int, outside: b
         assert stats[0] == stats[1]
     assert np.array_equal(maps[0].logodds, maps[1].logodds)
     assert np.array_equal(maps[0].observed, maps[1].observed)
+
+
+def test_without_numba_the_numpy_carving_is_used(monkeypatch) -> None:
+    import sys
+
+    from perception import ray_kernel
+
+    monkeypatch.setitem(sys.modules, "numba", None)  # import numba now fails
+    monkeypatch.setattr(ray_kernel, "_KERNEL", [])
+    m = small_map()
+    assert m._kernel is None
+    m.insert_point_cloud([[1.05, 0.05, 0.05]], [0.05, 0.05, 0.05])
+    assert np.allclose(m.logodds[:10, 0, 0], L_MISS, atol=1e-6)
+    with pytest.raises(MapError, match="numba"):
+        OccupancyMap((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), compiled=True)
