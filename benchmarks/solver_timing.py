@@ -11,7 +11,12 @@ against the exact solution: quadprog (Goldfarb-Idnani dual active set, exact at 
 set) fed the same law inputs after each step, outside its timing. Every solver solves the same condensed,
 strictly convex QP. ``p99_vs_analytic`` is the step p99 over the analytic row's, in the same process.
 
-    python -m benchmarks.solver_timing --out DIR [--quick] [--cpus 2,1] [--horizons 25] [--solvers daqp,osqp]
+With ``--replays R`` each flight's controller inputs are also replayed R times into fresh
+controllers, and each step's least CPU time over the replays is reported (``replay_cpu_*``): on a
+loaded machine the slowest steps of one flight are not the same steps in the next, and the least
+over a few replays is what each step itself costs.
+
+    python -m benchmarks.solver_timing --out DIR [--quick] [--cpus 2,1] [--horizons 25] [--solvers daqp,osqp] [--replays 5]
 """
 
 from __future__ import annotations
@@ -40,7 +45,7 @@ QUICK_SOLVERS = ("daqp", "osqp")
 EXACT = "quadprog"
 
 
-def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None) -> dict[str, Any]:
+def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None, replays: int = 0) -> dict[str, Any]:
     """Fly ``scenario`` with ``law``; time every controller step. With ``exact`` (an MPC law with an
     exact solver), each step's law input also goes to it after the step's timing has stopped (the
     same inputs in the same order), and the first inputs are compared. Only the step's own law
@@ -58,6 +63,7 @@ def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None) -> dict[str, Any]
     solves: list[float] = []
     iters: list[int] = []
     pending: list[Any] = []  # this step's (law input, decision), for the exact solution after it
+    calls: list[Any] = []  # with replays: each step's inputs, the field's stamp, the command sent
     run_law, run_step = law.step, controller.step
 
     def law_step(inp: Any) -> Any:
@@ -81,12 +87,14 @@ def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None) -> dict[str, Any]
             e = exact.step(inp)
             if not d.fallback and not e.fallback:
                 errors.append(abs(d.acceleration - e.acceleration))
+        if replays:
+            calls.append((args, kwargs, args[2].stamp, out.command.thrust))
         return out
 
     law.step = law_step
     controller.step = step  # type: ignore[method-assign]
     res = sim.run()
-    return {
+    flown = {
         "steps": steps,
         "cpu": cpu,
         "errors": errors,
@@ -94,10 +102,41 @@ def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None) -> dict[str, Any]
         "iters": iters,
         "fallbacks": int(res.summary["fallbacks"]),
     }
+    if replays:
+        flown.update(_replay(scenario, cfg, calls, replays, controller.command_latency))
+    return flown
+
+
+def _replay(scenario: Any, cfg: Any, calls: list[Any], replays: int, latency: float) -> dict[str, Any]:
+    """The flight's controller inputs fed ``replays`` times to fresh controllers, one step after the
+    other without the simulator in between; per step the least CPU time over the replays. Under
+    load the slowest steps of a flight are not the same steps from one run to the next (the
+    scheduler's preemptions and the cache refills after them land anywhere): the least over a few
+    replays is what each step itself costs. ``same``: every replay sent the flight's commands."""
+    import numpy as np
+
+    from mpc_teleop.controller import Controller
+
+    best = np.full(len(calls), np.inf)
+    same = True
+    for _ in range(replays):
+        controller = Controller(scenario.trajectory, cfg, initial_state=calls[0][0][0])
+        controller.set_command_latency(latency)
+        for k, (args, kwargs, stamp, thrust) in enumerate(calls):
+            args[2].stamp = stamp
+            c = time.thread_time()
+            out = controller.step(*args, **kwargs)
+            best[k] = min(best[k], time.thread_time() - c)
+            same = same and out.command.thrust == thrust
+    return {"replay_cpu": best.tolist(), "replay_same": same}
 
 
 def _worker(
-    cpus: int, quick: bool, horizons: list[int] | None = None, only: list[str] | None = None
+    cpus: int,
+    quick: bool,
+    horizons: list[int] | None = None,
+    only: list[str] | None = None,
+    replays: int = 0,
 ) -> dict[str, Any]:
     restricted = restrict_cpus(cpus)
     import numpy as np
@@ -117,7 +156,7 @@ def _worker(
         solvers = [s for s in only if s in installed]
     exact_name = EXACT if EXACT in installed else "daqp"
     cfg0 = ControllerConfig(law="analytic")
-    flown = _fly(scenario, cfg0, AnalyticLaw(cfg0, scenario.trajectory))
+    flown = _fly(scenario, cfg0, AnalyticLaw(cfg0, scenario.trajectory), replays=replays)
     analytic = percentiles(flown["steps"], 1e3)
     analytic_cpu = percentiles(flown["cpu"], 1e3)
     rows = [
@@ -135,6 +174,7 @@ def _worker(
             "fallbacks": 0,
             "p99_over_period": analytic["p99"] / (cfg0.timestep * 1e3),
             "steps": analytic["n"],
+            **_replay_columns(flown),
         }
     ]
     for horizon in horizons or (QUICK_HORIZONS if quick else HORIZONS):
@@ -147,7 +187,7 @@ def _worker(
             build = time.perf_counter() - t0
             # the exact solution of the same problems: the same law inputs, in the same order
             exact = MpcLaw(cfg.replace(mpc=mpc.replace(solver=exact_name)), scenario.trajectory)
-            flown = _fly(scenario, cfg, law, exact)
+            flown = _fly(scenario, cfg, law, exact, replays)
             errors = flown["errors"]
             step = percentiles(flown["steps"], 1e3)
             step_cpu = percentiles(flown["cpu"], 1e3)
@@ -175,30 +215,51 @@ def _worker(
                     "fallbacks": flown["fallbacks"],
                     "p99_over_period": step["p99"] / (cfg.timestep * 1e3),
                     "steps": step["n"],
+                    **_replay_columns(flown),
                 }
             )
     load = os.getloadavg()
     return {"restriction": restricted, "rows": rows, "exact": exact_name, "load_average": load}
 
 
+def _replay_columns(flown: dict[str, Any]) -> dict[str, Any]:
+    """The replays' per-step least CPU time, p50 and p99, ms (nothing without replays)."""
+    if "replay_cpu" not in flown:
+        return {}
+    least = percentiles(flown["replay_cpu"], 1e3)
+    return {
+        "replay_cpu_p50_ms": least["p50"],
+        "replay_cpu_p99_ms": least["p99"],
+        "replay_same": flown["replay_same"],
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     p = base_parser(NAME, __doc__ or "")
     p.add_argument("--cpus", default="2,1", help="CPU counts to run on, each in its own process")
     p.add_argument("--horizons", default="", help="horizons N to run, comma-separated (default 15,25,40)")
-    p.add_argument("--solvers", default="", help="solvers to run, comma-separated (default: every installed one)")
+    p.add_argument(
+        "--solvers", default="", help="solvers to run, comma-separated (default: every installed one)"
+    )
+    p.add_argument(
+        "--replays",
+        type=int,
+        default=0,
+        help="replay each flight's controller inputs this many times; report each step's least CPU time",
+    )
     p.add_argument("--worker", type=int, default=None, help=argparse_hidden())
     args = p.parse_args(argv)
     horizons = [int(x) for x in args.horizons.split(",") if x]
     only = [x for x in args.solvers.split(",") if x]
     if args.worker is not None:
-        print(json.dumps(_worker(args.worker, args.quick, horizons, only)))
+        print(json.dumps(_worker(args.worker, args.quick, horizons, only, args.replays)))
         return 0
     runs = []
     for n in (int(x) for x in args.cpus.split(",")):
         cmd = [sys.executable, "-m", f"benchmarks.{NAME}", "--worker", str(n)] + (
             ["--quick"] if args.quick else []
         )
-        cmd += ["--horizons", args.horizons, "--solvers", args.solvers]
+        cmd += ["--horizons", args.horizons, "--solvers", args.solvers, "--replays", str(args.replays)]
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
         runs.append(json.loads(out.strip().splitlines()[-1]))
     rows = [r for run in runs for r in run["rows"]]
@@ -223,6 +284,8 @@ def main(argv: list[str] | None = None) -> int:
         "fallbacks",
         "p99_over_period",
     ]
+    if args.replays:
+        cols += ["replay_cpu_p50_ms", "replay_cpu_p99_ms", "replay_same"]
     lines = [
         f"# Whole control step per law and QP solver, wall mission ({'quick' if args.quick else 'full'})",
         "",
@@ -233,11 +296,20 @@ def main(argv: list[str] | None = None) -> int:
             for r in runs
         ),
         "Load average (1, 5, 15 min) at the end of each process: "
-        + "; ".join(f"{len(r['restriction']['cpus'])} core(s): {', '.join(f'{x:.1f}' for x in r['load_average'])}" for r in runs)
+        + "; ".join(
+            f"{len(r['restriction']['cpus'])} core(s): {', '.join(f'{x:.1f}' for x in r['load_average'])}"
+            for r in runs
+        )
         + ". The machine is shared: timings are noisy.",
         f"first_input_err: |u_0 - u_0({runs[0]['exact']})|, the exact solution of the same QP, m/s^2. "
         "step: the whole Controller.step, wall clock; cpu: the same step in the thread's CPU time "
-        "(what the step itself costs, without the time the scheduler gave other processes); solve: the QP call alone.",
+        "(what the step itself costs, without the time the scheduler gave other processes); solve: the QP call alone."
+        + (
+            f" replay_cpu: per step, the least CPU time over {args.replays} replays of the flight's controller inputs "
+            "into fresh controllers (replay_same: they sent the flight's commands)."
+            if args.replays
+            else ""
+        ),
         "",
         markdown_table(rows, cols),
     ]
@@ -265,7 +337,10 @@ def _plot(rows: list[dict[str, Any]], out: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(9, 4))
-    labels = [f"{r['solver']}\nN={r['horizon']}\n{r['cpus']}c" if r["horizon"] else f"{r['solver']}\n{r['cpus']}c" for r in rows]
+    labels = [
+        f"{r['solver']}\nN={r['horizon']}\n{r['cpus']}c" if r["horizon"] else f"{r['solver']}\n{r['cpus']}c"
+        for r in rows
+    ]
     x = range(len(rows))
     ax.bar([i - 0.2 for i in x], [r["step_p50_ms"] for r in rows], 0.4, label="p50")
     ax.bar([i + 0.2 for i in x], [r["step_p99_ms"] for r in rows], 0.4, label="p99")

@@ -4,7 +4,7 @@ from benchmarks import solver_timing
 
 
 def test_quick_run_writes_the_table_and_json(tmp_path, capsys):
-    assert solver_timing.main(["--quick", "--cpus", "1", "--out", str(tmp_path)]) == 0
+    assert solver_timing.main(["--quick", "--cpus", "1", "--replays", "1", "--out", str(tmp_path)]) == 0
     data = json.loads((tmp_path / "solver_timing.json").read_text())
     rows = data["rows"]
     assert [r["solver"] for r in rows] == ["analytic", "daqp", "osqp"]
@@ -18,4 +18,7 @@ def test_quick_run_writes_the_table_and_json(tmp_path, capsys):
     assert daqp["first_input_err_max"] < 1e-4
     assert osqp["first_input_err_max"] > daqp["first_input_err_max"]
     assert daqp["fallbacks"] == 0
+    # the replays sent the flights' commands again
+    for r in rows:
+        assert r["replay_same"] is True and 0 < r["replay_cpu_p50_ms"] <= r["replay_cpu_p99_ms"]
     assert "| solver |" in capsys.readouterr().out
