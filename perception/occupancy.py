@@ -262,7 +262,7 @@ class OccupancyMap:
         unit, end_flat = unit[rep], end_flat[rep]
         start, stop = self._span(o, unit, length[rep])
         start, stop = start * inv, stop * inv  # in voxels
-        live = stop > start
+        live = (stop > start) & np.isfinite(stop)  # (the span is finite: the grid is)
         if not live.all():
             unit, start, stop, end_flat = unit[live], start[live], stop[live], end_flat[live]
         if stop.size == 0:

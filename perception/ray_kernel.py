@@ -67,7 +67,7 @@ def _compile() -> Callable[..., int] | None:
                 flat = 0
                 for a in range(3):
                     c = o32[a] + u32[i, a] * t
-                    if c < 0.0:
+                    if not c >= 0.0:  # also a nan: never an index outside the grid
                         c = np.float32(0.0)
                     elif c > top[a]:
                         c = top[a]
