@@ -190,8 +190,8 @@ class PathScanner:
         # the points before the end of the trajectory, then the end itself once
         count = int(steps.searchsorted(room, side="left"))
         m = min(count + 1, len(steps))
-        s: FloatArray = np.multiply(steps[:m], float(direction))
-        s += s0
+        # s0 + s * step: the sum or the difference, the same values in one operation
+        s: FloatArray = np.add(steps[:m], s0) if direction > 0 else np.subtract(s0, steps[:m])
         if count < len(steps):
             s[count] = end
         # np.interp of positions and indices over arc length, its terms from one table: sample j
@@ -201,22 +201,26 @@ class PathScanner:
         j = xp.searchsorted(s, side="right")
         j -= 1
         top = self._top
-        past = m > 0 and int(j[-1] if direction > 0 else j[0]) > top
-        beyond = j > top if past else None
-        np.minimum(j, top, out=j)
-        t = self._table[j]  # slope, value and arc length of sample j
-        rows = t[:, :4] * (t[:, 8:9] - s[:, None])
+        past = m > 0 and int(j[-1] if direction > 0 else j[0]) > top  # s is monotonic
+        beyond = None
+        if past:
+            beyond = j > top
+            np.minimum(j, top, out=j)
+        t = self._table.take(j, axis=0)  # slope, value and arc length of sample j
+        # (x, y, z, index) per point, with ``extra`` spare rows after them; the positions are a
+        # view of the first three columns
+        out = np.empty((m + extra, 4))
+        rows = out[:m]
+        np.multiply(t[:, :4], t[:, 8:9] - s[:, None], out=rows)
         np.subtract(t[:, 4:8], rows, out=rows)
         if beyond is not None:
             rows[beyond] = self._values[-1]
         if count < len(steps) and direction < 0:  # the start itself: its sample exactly
             rows[count] = self._values[0]
-        pos = np.empty((m + extra, 3))
-        pos[:m] = rows[:, :3]
-        idx = rows[:, 3].copy()
+        idx = rows[:, 3]
         if m:
             idx[0] = index
-        return s, idx, pos
+        return s, idx, out[:, :3]
 
     def scan(self, index: float, direction: int, field: DistanceField, mav_position: FloatArray) -> PathScan:
         """Closest obstacle along the path in ``direction`` from ``index`` (section III).
@@ -274,11 +278,14 @@ class PathScanner:
         h = nearest - pos
         h *= h
         m = h @ self._weights  # ellipsoid_norm_sq of eq. (14)
-        if math.isnan(float(m.sum())):  # a non-finite offset is never inside
-            m[np.isnan(m)] = np.inf
-        inside = m <= 1.0
-        any_inside = bool(inside.any())
-        seen = nearest[inside] if any_inside else _NO_POINTS
+        if len(m) and float(m.min()) > 1.0:  # nothing inside, and no NaN (the minimum would be NaN)
+            any_inside, seen = False, _NO_POINTS
+        else:
+            if math.isnan(float(m.sum())):  # a non-finite offset is never inside
+                m[np.isnan(m)] = np.inf
+            inside = m <= 1.0
+            any_inside = bool(inside.any())
+            seen = nearest[inside] if any_inside else _NO_POINTS
         # a checked field of the interface's default observed() knows every point: nothing unseen
         everything = getattr(field, "observes_everything", False)
         observed = None if everything else np.asarray(field.observed(pos), dtype=bool)

@@ -106,7 +106,7 @@ class GridDistanceField(DistanceField):
         # the controller queries ~120 points per step
         ijk = ((pts - self.origin) * (1.0 / self.resolution)).astype(np.intp)  # floor once clamped at 0
         flat = np.ravel_multi_index(ijk.T, self.occupied.shape, mode="clip")
-        centre = self._nearest_flat[flat] * self.resolution + self._centre0
+        centre = self._nearest_flat.take(flat, axis=0) * self.resolution + self._centre0
         off = centre - pts
         d = off * off
         d = np.sqrt(np.add.reduce(d, axis=1))

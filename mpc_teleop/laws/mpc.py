@@ -214,7 +214,7 @@ class MpcLaw(SpeedLaw):
         k = i.astype(int)
         np.minimum(k, tr.n - 1, out=k)
         w = i - k
-        return tr.position[k] + w[:, None] * self._path_steps[k]
+        return tr.position.take(k, axis=0) + w[:, None] * self._path_steps.take(k, axis=0)
 
     def problem(self, inp: LawInput) -> tuple[QpVectors, float, float, float, np.ndarray]:
         """The QP vectors of this step and the values they came from (direction frame):
