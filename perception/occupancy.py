@@ -132,11 +132,12 @@ class OccupancyMap:
         self._kernel = carve_kernel() if compiled is not False else None
         if compiled and self._kernel is None:
             raise MapError("OccupancyMap(compiled=True) needs numba, which is not installed")
-        self._stamps = np.zeros(size if self._kernel is not None else 1, dtype=np.int32)
+        # the kernel stamps the voxels it has taken in _mark with a negative number per insertion:
+        # _unique only writes positions (>= 0) there, so the two never mistake each other's marks
         self._stamp = 0
         # write every page now: zeroed pages the kernel hands out lazily would otherwise be faulted
         # in by the first clouds that reach them, making those insertions several times slower
-        for a in (self.logodds, self.observed, self._mark, self._is_hit, self._stamps):
+        for a in (self.logodds, self.observed, self._mark, self._is_hit):
             a.fill(0)
         self.updates = 0
 
@@ -271,14 +272,14 @@ class OccupancyMap:
         o32 = ((o - self.origin) * inv).astype(np.float32)  # the origin in voxel units
         u32 = unit.astype(np.float32)
         if self._kernel is not None:
-            if self._stamp >= 2**31 - 2:  # stamps wrapped: start again from a clean scratch
-                self._stamps.fill(0)
+            if self._stamp <= -(2**31) + 2:  # stamps used up: start again from a clean scratch
+                self._mark.fill(0)
                 self._stamp = 0
-            self._stamp += 1
+            self._stamp -= 1
             bound = int(np.sum(np.ceil((stop - start) / step))) + 2 * len(stop)
-            keys = np.empty(min(bound, self._stamps.size), dtype=np.int64)
+            keys = np.empty(min(bound, self._mark.size), dtype=np.int64)
             n = self._kernel(
-                o32, u32, start, stop, end_flat, top, self._strides, step, self._stamps, self._stamp, keys
+                o32, u32, start, stop, end_flat, top, self._strides, step, self._mark, self._stamp, keys
             )
             return keys[:n]
         strides = self._strides.astype(np.int32)

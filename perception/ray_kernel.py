@@ -48,7 +48,7 @@ def _compile() -> Callable[..., int] | None:
     ) -> int:
         """Write into ``out`` the distinct flat keys of the samples t = k step (float32), start <= t
         <= stop - step, of the rays o32 + t u32 (voxel units), other than each ray's end voxel and
-        not yet stamped in ``mark``; returns how many."""
+        not yet stamped ``stamp`` in ``mark`` (stamping them); returns how many."""
         step32 = np.float32(step)
         count = 0
         for i in range(u32.shape[0]):

@@ -158,3 +158,15 @@ def test_without_numba_the_numpy_carving_is_used(monkeypatch) -> None:
     assert np.allclose(m.logodds[:10, 0, 0], L_MISS, atol=1e-6)
     with pytest.raises(MapError, match="numba"):
         OccupancyMap((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), compiled=True)
+
+
+def test_the_compiled_carving_starts_its_stamps_again_cleanly() -> None:
+    rng = np.random.default_rng(7)
+    compiled = small_map(max_range=1.5)
+    plain = OccupancyMap((0.0, 0.0, 0.0), (2.0, 1.0, 1.0), OccupancyParams(max_range=1.5), compiled=False)
+    compiled._stamp = -(2**31) + 4  # two insertions before the stamps run out
+    for _ in range(4):
+        pts, origin = rng.uniform([-0.2, -0.2, -0.2], [2.2, 1.2, 1.2], (200, 3)), rng.uniform(0.1, 0.9, 3)
+        assert compiled.insert_point_cloud(pts, origin) == plain.insert_point_cloud(pts, origin)
+    assert compiled._stamp == -2
+    assert np.array_equal(compiled.logodds, plain.logodds)
