@@ -41,3 +41,27 @@ def test_wall_approach_is_a_prefix_of_the_wall_mission() -> None:
         a.trajectory.position[-1], w.trajectory.position[-1]
     )
     assert a.duration == 1.0 + (16.0 - 9.0) + 3.0  # to the crates at 1 m/s, then 3 s pushing on
+
+
+@pytest.mark.slow
+def test_the_recommended_rig_flies_the_first_approach_with_unknown_space_failing_closed() -> None:
+    # an obstacle pair facing the direction of travel (the body's left: the MAV faces the wall and
+    # flies along it) observes the path ahead, so the fail-closed default flies the approach that
+    # the inspection pair alone waits at (x stays 9 m, "path ahead not seen")
+    from hardware.sim.rig import recommended
+
+    sc = scenarios.wall_approach(start_x=9.0)
+    cfg = ControllerConfig()
+    assert not cfg.avoidance.unseen_counts_as_free
+    rig = recommended(sc)
+    assert len(rig.pairs) == 2
+    opts = SimOptions(map="perceived", state="estimated", rig=rig)
+    res = Simulation(sc, cfg, opts).run()
+    s, av = res.summary, cfg.avoidance
+    assert s["collisions"] == 0 and s["safety_breaches"] == 0
+    assert s["min_obstacle_distance_m"] >= av.desired_distance - 0.15
+    x = res.series["x"]
+    assert x.max() > 16.0 - av.activation_distance  # it flew the approach into d_act of the crates
+    assert x.max() < 16.0 - av.desired_distance + 0.1  # and stopped before d_des
+    assert s["speed_limits_s"].get("path_not_seen", 0.0) < 1.0
+    assert s["perception"]["dropped"] == 0 and s["position_error_max_m"] < 0.2
