@@ -99,8 +99,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--camera-rates",
         default="10,15",
-        help="frame rates of the camera's consumers, Hz: frames come at their union (default 10,15: the "
-        "perceived map's and the estimator's)",
+        help="frame rates of the camera's consumers, Hz: the camera runs at the fastest, each consumer "
+        "taking the first frame of each of its periods (default 10,15: the perceived map's and the estimator's)",
     )
     p.add_argument(
         "--camera-outage",
