@@ -8,7 +8,7 @@ timed, in wall-clock and in the thread's CPU time: the whole step (path scan, la
 reference, guidance, yaw, diagnostics). For the
 MPC rows also the QP call alone (``solve``), the solver's iterations, and the first input's error
 against the exact solution: quadprog (Goldfarb-Idnani dual active set, exact at its final active
-set) fed the same law inputs after each step, outside its timing. Every solver solves the same condensed,
+set) fed the same law inputs, in a second flight of the same mission that is not timed. Every solver solves the same condensed,
 strictly convex QP. ``p99_vs_analytic`` is the step p99 over the analytic row's, in the same process.
 
 With ``--replays R`` each flight's controller inputs are also replayed R times into fresh
@@ -48,7 +48,8 @@ EXACT = "quadprog"
 def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None, replays: int = 0) -> dict[str, Any]:
     """Fly ``scenario`` with ``law``; time every controller step. With ``exact`` (an MPC law with an
     exact solver), each step's law input also goes to it after the step's timing has stopped (the
-    same inputs in the same order), and the first inputs are compared. Only the step's own law
+    same inputs in the same order), and the first inputs are compared (the benchmark times a
+    flight without it and compares in another). Only the step's own law
     input is held until then: a heap grown by the benchmark would lengthen the garbage collector's
     passes inside the timed steps."""
     from hardware.sim.runner import SimOptions, Simulation
@@ -186,9 +187,13 @@ def _worker(
             law = MpcLaw(cfg, scenario.trajectory)
             build = time.perf_counter() - t0
             # the exact solution of the same problems: the same law inputs, in the same order
+            flown = _fly(scenario, cfg, law, replays=replays)
+            # the exact solution of the same problems in a second, untimed flight (the same law
+            # inputs in the same order: the flight is deterministic), so that its solves' cache
+            # traffic between the steps does not land in the timed ones
             exact = MpcLaw(cfg.replace(mpc=mpc.replace(solver=exact_name)), scenario.trajectory)
-            flown = _fly(scenario, cfg, law, exact, replays)
-            errors = flown["errors"]
+            checked = _fly(scenario, cfg, MpcLaw(cfg, scenario.trajectory), exact)
+            errors = checked["errors"]
             step = percentiles(flown["steps"], 1e3)
             step_cpu = percentiles(flown["cpu"], 1e3)
             solve = percentiles(flown["solves"], 1e3)
