@@ -52,8 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         choices=("recommended", "inspection"),
         default="recommended",
         help="the stereo pairs (with --map perceived): 'recommended', the inspection pair and an "
-        "obstacle pair facing the mission's direction of travel (hardware.sim.rig), or 'inspection', "
-        "the inspection pair alone (default recommended)",
+        "obstacle pair facing the mission's direction of travel, with the stereo speckle window the "
+        "obstacle pair needs (hardware.sim.rig), or 'inspection', the inspection pair alone with the "
+        "mapping's defaults (default recommended)",
     )
     p.add_argument(
         "--start",
@@ -93,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
     from hardware.gui.session import SimSession
 
     session = SimSession(args, scenario, cfg, out)
+    recommended_rig = args.map == "perceived" and args.rig == "recommended"
     sim = Simulation(
         session.scenario,
         cfg,
@@ -105,9 +107,8 @@ def run(args: argparse.Namespace) -> int:
             state="estimated" if args.state == "estimated" else "truth",
             # paced to the wall clock, the camera's frames are rendered and mapped off the loop
             frame_worker=bool(args.realtime),
-            rig=rig.recommended(scenario, max_yaw_rate=cfg.speed.max_yaw_rate)
-            if args.map == "perceived" and args.rig == "recommended"
-            else None,
+            rig=rig.recommended(scenario, max_yaw_rate=cfg.speed.max_yaw_rate) if recommended_rig else None,
+            perception=rig.recommended_perception() if recommended_rig else None,
         ),
         sinks=session.sinks,
         operator=session.operator,

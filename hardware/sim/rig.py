@@ -28,10 +28,15 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from mpc_teleop.operator import YawMode
+from perception.pipeline import PerceptionParams
 
 from .camera import CameraError, StereoRig
 
 MAX_PAIRS = 4  # enough for every horizontal direction with 100-degree pairs; each costs a render
+#: the stereo speckle filter's window with the recommended rig, px: the obstacle pair looks down
+#: the hall at far, faint walls, where SGBM matches noise into blobs of 100-400 px that put phantom
+#: obstacles 0.6-0.9 m ahead of the camera (the default, 100 px, keeps them)
+RECOMMENDED_SPECKLE_WINDOW = 400
 
 
 @dataclass(frozen=True)
@@ -121,3 +126,10 @@ def recommended(scenario: Any, inspection: StereoRig | None = None, max_yaw_rate
     if abs(math.remainder(yaw - ins.yaw, 2 * math.pi)) <= math.radians(ins.fov_deg) / 4:
         return CameraRig.single(ins)
     return CameraRig.with_travel_pair(yaw, ins)
+
+
+def recommended_perception(base: PerceptionParams | None = None) -> PerceptionParams:
+    """The mapping chain's settings to fly the recommended rig with: ``base`` (default the
+    defaults) with the speckle window at :data:`RECOMMENDED_SPECKLE_WINDOW`."""
+    p = base or PerceptionParams()
+    return replace(p, stereo=replace(p.stereo, speckle_window=RECOMMENDED_SPECKLE_WINDOW))

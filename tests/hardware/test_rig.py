@@ -116,3 +116,13 @@ def test_the_frame_worker_renders_every_pair_for_the_map() -> None:
     assert [f.body_to_camera[0, 2] for f in to_state if isinstance(f, StereoFrame)] == [
         1.0
     ]  # odometry's only
+
+
+def test_the_recommended_perception_only_widens_the_speckle_filter() -> None:
+    from hardware.sim.rig import RECOMMENDED_SPECKLE_WINDOW, recommended_perception
+    from perception.stereo import StereoParams
+
+    p = recommended_perception()
+    assert p.stereo.speckle_window == RECOMMENDED_SPECKLE_WINDOW > StereoParams().speckle_window
+    assert p.stereo == StereoParams(speckle_window=RECOMMENDED_SPECKLE_WINDOW)
+    assert p.occupancy == PerceptionParams().occupancy and p.mapping == PerceptionParams().mapping
