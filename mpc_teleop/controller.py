@@ -209,7 +209,7 @@ class Controller:
         reached."""
         # the answer depends on the path, the index, the direction, the obstacle point and the
         # field only: while a hold stands still on a field of the same version it is the last one
-        version = field.version
+        version = getattr(field, "version", None)  # a duck-typed field may have none
         key = (getattr(field, "inner", field), version, index, s, tuple(obstacle.tolist()))
         last = self._retreat_memo
         if version is not None and last is not None and _same_key(last[0], key):

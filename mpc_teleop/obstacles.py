@@ -230,7 +230,7 @@ class PathScanner:
         reports the same :attr:`~mpc_teleop.field.DistanceField.version`, the last scan is reused
         and only the MAV's own clearance (and its distance to the obstacle) is queried anew.
         """
-        version = field.version
+        version = getattr(field, "version", None)  # a duck-typed field may have none
         inner = getattr(field, "inner", field)  # a CheckedField's field
         memo = self._memo
         if (

@@ -130,3 +130,22 @@ def test_a_scan_is_reused_only_for_the_same_field_version_index_and_direction(st
         assert sc.scan(i + 30.0, +1, other, mav).path_distance == pytest.approx(
             here.path_distance - ahead, abs=0.06
         )
+
+
+def test_a_field_without_a_version_is_scanned_afresh_every_time(straight_trajectory):
+    class Duck:  # only query(): no DistanceField base, no version, no observed()
+        def __init__(self) -> None:
+            self.points: list[int] = []
+
+        def query(self, points):
+            self.points.append(len(points))
+            return _Movable(12.0, None).query(points)
+
+    tr = straight_trajectory
+    sc, duck = PathScanner(tr, AV, 1.0), Duck()
+    i, mav = float(tr.index_at_arc_length(8.0)), np.array([7.9, 0.0, 2.0])
+    from mpc_teleop.step_inputs import CheckedField
+
+    for field in (CheckedField(duck, 0.0), CheckedField(duck, 0.0)):
+        assert sc.scan(i, +1, field, mav).found
+    assert len(duck.points) == 2 and duck.points[1] == duck.points[0] > 1  # the whole scan both times
