@@ -46,7 +46,7 @@ from .plant import PlantParams, QuadrotorPlant
 from .rangefinder import Rangefinder
 from .rig import CameraRig
 from .scenarios import Scenario, field_region
-from .sensors import FrameWorker, SimulatedCamera, SimulatedSensors
+from .sensors import FrameProcess, FrameWorker, SimulatedCamera, SimulatedSensors
 from .world import World
 
 FloatArray = NDArray[np.float64]
@@ -240,7 +240,11 @@ class Simulation:
         map_source = self._map_source(field_provider)
         self.frame_worker: FrameWorker | None = None
         if self.cameras and opts.frame_worker:
-            self.frame_worker = FrameWorker(self.cameras, self.plant, map_source, self.estimator is not None)
+            to_state = self.estimator is not None
+            if isinstance(map_source, PerceivedMap):  # the map's EDT holds the GIL: its own process
+                self.frame_worker = FrameProcess(self.cameras, self.plant, map_source, opts.seed, to_state)
+            else:  # rendering only (nogil): a thread
+                self.frame_worker = FrameWorker(self.cameras, self.plant, map_source, to_state)
             map_source, camera = self.frame_worker, None
         self.sensors = SimulatedSensors(
             self.plant,

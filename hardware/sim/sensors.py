@@ -22,13 +22,15 @@ paced to real time the camera's frames are rendered and mapped off the control t
 
 from __future__ import annotations
 
+import math
+import multiprocessing
 import os
 import sys
 import threading
 import time
 from collections import deque
 from collections.abc import Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, cast
 
@@ -38,6 +40,7 @@ from numpy.typing import NDArray
 from mpc_teleop.field import DistanceField
 from mpc_teleop.state import VehicleState
 from perception.messages import FrameSchedule, SensorMessage, StereoFrame
+from perception.pipeline import MappingChain
 
 from .camera import StereoCamera
 from .imu import Imu
@@ -150,6 +153,9 @@ class FrameWorker:
     are skipped, when a field arrives): this is for runs paced to real time; every other run keeps
     the camera in the loop (:class:`SimulatedCamera` in :class:`SimulatedSensors`), deterministic.
 
+    This worker is a thread (what rendering alone needs: the render kernel releases the
+    interpreter's lock); with the map chain, :class:`FrameProcess` runs it in a process instead.
+
     Args:
         camera: the simulated stereo rig, or the rig's cameras, the odometry's first (its schedule
             decides when a frame is due; the other pairs are rendered with it, for the map only).
@@ -178,7 +184,7 @@ class FrameWorker:
     ) -> None:
         self._switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(switch_interval)
-        self._pool = ThreadPoolExecutor(
+        self._pool: Executor = ThreadPoolExecutor(
             1, thread_name_prefix="sensor-frames", initializer=_lower_priority, initargs=(niceness,)
         )
         cameras = [camera] if isinstance(camera, SimulatedCamera) else list(camera)
@@ -191,7 +197,7 @@ class FrameWorker:
         self.plant = plant
         self.map = map
         self.frames_to_state = frames_to_state
-        self._job: Future[StereoFrame] | None = None
+        self._job: Any = None  # the frame in the worker: a future (None: idle)
         self._rendered: deque[StereoFrame] = deque()  # rendered, not yet handed to the loop
         self.requested = 0
         self.skipped = 0
@@ -271,6 +277,159 @@ class FrameWorker:
         if self.errors:
             out["first_failure"] = self.errors[0]
         return out
+
+
+# -- the frame worker in its own process ----------------------------------------------------------
+_CHILD: dict[str, Any] = {}  # the worker process's cameras and map chain
+
+
+def _child_start(world: Any, pairs: list[tuple[Any, float]], seed: int, map: Any, niceness: int) -> None:
+    """The worker process's start: its own cameras (the rig's pairs, the odometry's first, with
+    their frame rates) and map chain, and one warm-up pair (the renderer's kernel loaded)."""
+    _lower_priority(niceness)
+    cams = [SimulatedCamera(StereoCamera(world, rig, seed=seed), [rate]) for rig, rate in pairs]
+    cams[0].camera.render(np.zeros(3), 0.0)
+    _CHILD.update(cameras=cams, map=map)
+
+
+def _child_frame(
+    request: FrameRequest, state: VehicleState | None, send_frame: bool
+) -> tuple[StereoFrame | None, tuple[float, DistanceField] | None]:
+    """One frame in the worker process: the odometry's pair rendered, the map chain run on it and
+    on the other pairs the map takes at this stamp; back: the pair (when the state source wants it)
+    and the map's new field with the time it is due (None: the map took nothing new)."""
+    cams, m = _CHILD["cameras"], _CHILD["map"]
+    before = m.field(-math.inf)
+    frame = cams[0].render(request.pose, request.stamp)
+    m.feed(frame, state)
+    for other in cams[1:]:
+        if other.due(request.stamp):
+            m.feed(other.render(request.pose, request.stamp), state)
+    due = request.stamp + m.params.latency
+    fld = m.field(due)
+    return (frame if send_frame else None), (None if fld is before else (due, fld))
+
+
+def _child_end() -> tuple[Any, list[tuple[float, str]], list[tuple[int, list[float]]]]:
+    """The worker process's map chain (its map, timings and frame count), the frames its map
+    dropped, and each camera's frame count and render times, for the run's report."""
+    m = _CHILD["map"]
+    chain = m.chain
+    kept = None if chain is None else (chain.map, chain.timings, chain.frames)
+    return kept, list(m.dropped), [(c.frames, list(c.render_time)) for c in _CHILD["cameras"]]
+
+
+class FrameProcess(FrameWorker):
+    """:class:`FrameWorker` with the rendering and the map's chain in a process of their own.
+
+    In a thread of the simulator's process the chain's distance transform (the ``edt`` package)
+    holds the interpreter's lock for its 10-40 ms: the control thread could not run meanwhile, a
+    late step per map update. Here the worker process holds its own cameras (the same rig, seed
+    and frame rates) and its own map chain (a copy of ``map`` as it was before the first frame);
+    a frame's request (the true pose and the period's state) goes to it, and its products come
+    back: the map's new field (a window of the EDT, a few MB) and, for the odometry, the pair.
+    The loop's side is :class:`FrameWorker`'s: the newest field whose time has come, skipped
+    frames counted. At :meth:`close` the process's map (occupancy grid, per-stage times, frames
+    and drops) and render times are copied into ``map`` and the cameras for the run's report.
+
+    Args:
+        camera: the rig's cameras, the odometry's first.
+        plant: the vehicle.
+        map: the :class:`~perception.pipeline.PerceivedMap` (its copy is fed in the process).
+        seed: the cameras' seed (their texture and noise).
+        frames_to_state: send the pairs back for the state source (an on-board estimator).
+        niceness: the worker process's priority below the simulator's (Linux ``nice``).
+    """
+
+    def __init__(
+        self,
+        camera: SimulatedCamera | Sequence[SimulatedCamera],
+        plant: QuadrotorPlant,
+        map: Any,
+        seed: int,
+        frames_to_state: bool = False,
+        niceness: int = 10,
+    ) -> None:
+        cameras = [camera] if isinstance(camera, SimulatedCamera) else list(camera)
+        pairs = [(c.camera.rig, 1.0 / c.schedule.period) for c in cameras]
+        self._switch_interval = sys.getswitchinterval()
+        self._pool: Executor = ProcessPoolExecutor(
+            1,
+            mp_context=multiprocessing.get_context("spawn"),  # no fork of a process with threads
+            initializer=_child_start,
+            initargs=(cameras[0].camera.world, pairs, seed, map, niceness),
+        )
+        self._pool.submit(int).result()  # started and warmed up before the loop begins
+        self.camera = cameras[0]
+        self.others = cameras[1:]
+        self.plant = plant
+        self.map = map
+        self.frames_to_state = frames_to_state
+        self._job = None
+        self._rendered = deque()
+        self._fields: deque[tuple[float, DistanceField]] = deque()
+        self._current: DistanceField | None = None
+        self.requested = self.skipped = self.delivered = self.failed = self.periods_busy = 0
+        self.deliveries = []
+        self.errors = []
+        self._stamp = math.nan
+        self._closed = False
+
+    def poll(self, now: float) -> list[Any]:
+        job = self._job
+        if job is not None and job.done() and job.exception() is None:
+            frame, fld = job.result()
+            if frame is not None:
+                self._rendered.append(frame)
+            if fld is not None:
+                self._fields.append(fld)
+            self._job = _Done(self._stamp)
+        return super().poll(now)
+
+    def feed(self, message: Any, state: VehicleState | None) -> None:
+        if isinstance(message, FrameRequest):
+            self._job = self._pool.submit(_child_frame, message, state, self.frames_to_state)
+            self._stamp = message.stamp
+
+    def field(self, now: float) -> DistanceField:
+        while self._fields and self._fields[0][0] <= now + 1e-9:
+            self._current = self._fields.popleft()[1]
+        return self._current if self._current is not None else cast(DistanceField, self.map.field(now))
+
+    def close(self) -> None:
+        """Wait for the frame in the process, copy its map and render times here, stop it."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            kept, dropped, cams = self._pool.submit(_child_end).result()
+        except Exception as exc:  # the report then lacks the process's figures, the run stands
+            self.errors.append(f"{type(exc).__name__}: {exc}"[:200])
+        else:
+            if kept is not None and hasattr(self.map, "chain"):
+                occupancy, timings, frames = kept
+                chain = MappingChain.__new__(MappingChain)  # the process's chain, without its matchers
+                chain.map, chain.timings, chain.frames = occupancy, timings, frames
+                self.map.chain = chain
+            if hasattr(self.map, "dropped"):
+                self.map.dropped = dropped
+            for c, (frames_rendered, times) in zip([self.camera, *self.others], cams, strict=True):
+                c.frames, c.render_time = frames_rendered, times
+        self._pool.shutdown(wait=True)
+
+
+@dataclass(frozen=True)
+class _Done:
+    """A frame of the worker process whose products were taken: what :meth:`FrameWorker.poll`
+    counts as delivered (its exposure ``stamp``, s)."""
+
+    stamp: float
+
+    def done(self) -> bool:
+        return True
+
+    def result(self) -> _Done:
+        return self
 
 
 class SimulatedSensors:
