@@ -16,6 +16,7 @@ from scipy.ndimage import distance_transform_edt
 from mpc_teleop.field import DistanceField
 
 from .errors import MapError
+from .field_kernel import query_kernel, warm_up
 
 FloatArray = NDArray[np.float64]
 
@@ -30,6 +31,9 @@ class GridDistanceField(DistanceField):
         stamp: time of the data, s (inf: always fresh).
         nearest: the EDT's nearest occupied voxel per voxel, (nx, ny, nz, 3) integer indices, as
             :attr:`nearest` gives it (a cached field); computed when None.
+        compiled: answer queries with the compiled loop of :mod:`perception.field_kernel` (the same
+            answers, bit for bit, in a few microseconds); None: where numba is installed; False:
+            numpy. The kernel is compiled (or loaded from numba's cache) here, not in a query.
     """
 
     def __init__(
@@ -39,6 +43,7 @@ class GridDistanceField(DistanceField):
         resolution: float,
         stamp: float = np.inf,
         nearest: NDArray[np.integer] | None = None,
+        compiled: bool | None = None,
     ):
         occ = np.asarray(occupied, dtype=bool)
         if occ.ndim != 3 or min(occ.shape) < 1:
@@ -64,6 +69,22 @@ class GridDistanceField(DistanceField):
         else:
             self._nearest = None
         self._centre0 = self.origin + 0.5 * self.resolution
+        self._kernel = query_kernel() if compiled is not False else None
+        if compiled and self._kernel is None:
+            raise MapError("GridDistanceField(compiled=True) needs numba, which is not installed")
+        if self._nearest is None:
+            self._kernel = None  # nothing to look up: the answer is inf everywhere
+        if self._kernel is not None:
+            self._shape = np.array(occ.shape, dtype=np.int64)
+            self._inv_res = 1.0 / self.resolution
+            warm_up(
+                self._kernel, self.origin, self.resolution, self._shape, self._nearest_flat, self._centre0
+            )
+
+    @property
+    def compiled(self) -> bool:
+        """Queries are answered by the compiled kernel (False: by numpy)."""
+        return self._kernel is not None
 
     @property
     def stamp(self) -> float:
@@ -102,6 +123,18 @@ class GridDistanceField(DistanceField):
             pts = pts[None, :]
         if self._nearest is None:
             return np.full(len(pts), np.inf), np.full((len(pts), 3), np.nan)
+        if self._kernel is not None and pts.ndim == 2 and pts.shape[1] == 3:
+            return self._kernel(
+                pts,
+                self.origin,
+                self._inv_res,
+                self.resolution,
+                self._shape,
+                self._nearest_flat,
+                self._centre0,
+            )
+        if len(pts) == 0:
+            return np.zeros(0), np.zeros((0, 3))
         # voxel of each point (clamped), then its nearest occupied voxel's centre: few numpy calls,
         # the controller queries ~120 points per step
         ijk = ((pts - self.origin) * (1.0 / self.resolution)).astype(np.intp)  # floor once clamped at 0
