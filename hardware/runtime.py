@@ -31,6 +31,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from mpc_teleop.collector import tune_for_control_loop
 from mpc_teleop.controller import Controller, Diagnostics
 from mpc_teleop.field import DistanceField
 from mpc_teleop.guidance import acceleration_to_attitude, pd_feedforward
@@ -385,6 +386,7 @@ class Runtime:
             raise
         self.mission.request(State.WAITING, status.time, "vehicle link up")
         next_status: VehicleStatus | None = status
+        tune_for_control_loop()
         while not self.done:
             if next_status is not None:
                 if self.pacer is not None:
