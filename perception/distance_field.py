@@ -81,6 +81,16 @@ class GridDistanceField(DistanceField):
                 self._kernel, self.origin, self.resolution, self._shape, self._nearest_flat, self._centre0
             )
 
+    def __getstate__(self) -> dict[str, object]:
+        # the compiled kernel is not sent (a process that receives the field loads its own)
+        state = dict(self.__dict__)
+        state["_kernel"] = self._kernel is not None
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._kernel = query_kernel() if state["_kernel"] else None
+
     @property
     def compiled(self) -> bool:
         """Queries are answered by the compiled kernel (False: by numpy)."""

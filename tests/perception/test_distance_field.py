@@ -104,3 +104,16 @@ def test_compiled_without_numba_is_a_clear_error(monkeypatch: pytest.MonkeyPatch
     f = df.GridDistanceField(occ, ORIGIN, 0.1)
     assert not f.compiled
     assert f.query(np.array([[0.0, -1.5, 1.0]]))[0][0] > 0.0
+
+
+def test_pickled_field_answers_the_same(
+    grids: tuple[np.ndarray, GridDistanceField, GridDistanceField],
+) -> None:
+    import pickle
+
+    _, compiled, plain = grids
+    pts = np.random.default_rng(5).uniform(-1.0, 3.0, size=(50, 3))
+    for f in (compiled, plain):
+        g = pickle.loads(pickle.dumps(f))
+        assert g.compiled == f.compiled
+        _same(g.query(pts), f.query(pts))
