@@ -16,7 +16,7 @@ from scipy.ndimage import distance_transform_edt
 from mpc_teleop.field import DistanceField
 
 from .errors import MapError
-from .field_kernel import query_kernel, warm_up
+from .field_kernel import kernel_table, query_kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -77,9 +77,8 @@ class GridDistanceField(DistanceField):
         if self._kernel is not None:
             self._shape = np.array(occ.shape, dtype=np.int64)
             self._inv_res = 1.0 / self.resolution
-            warm_up(
-                self._kernel, self.origin, self.resolution, self._shape, self._nearest_flat, self._centre0
-            )
+            self._origin_c = np.ascontiguousarray(self.origin)
+            self._table = kernel_table(self._nearest_flat)
 
     def __getstate__(self) -> dict[str, object]:
         # the compiled kernel is not sent (a process that receives the field loads its own)
@@ -134,13 +133,15 @@ class GridDistanceField(DistanceField):
         if self._nearest is None:
             return np.full(len(pts), np.inf), np.full((len(pts), 3), np.nan)
         if self._kernel is not None and pts.ndim == 2 and pts.shape[1] == 3:
+            if not pts.flags.writeable:
+                pts = pts.copy()  # the kernel's signatures take writeable arrays
             return self._kernel(
                 pts,
-                self.origin,
+                self._origin_c,
                 self._inv_res,
                 self.resolution,
                 self._shape,
-                self._nearest_flat,
+                self._table,
                 self._centre0,
             )
         if len(pts) == 0:

@@ -11,8 +11,9 @@ distance 0 and that voxel's centre; a non-finite point, when some point is insid
 the two paths give the same bits; numpy stays the fallback where numba is missing (the two are
 compared in the tests).
 
-Compiled code is cached on disk (``cache=True``) where a cache directory is writable; the field
-compiles (or loads) it at construction, never in a query.
+The kernel has explicit signatures: it is compiled (or loaded from numba's on-disk cache,
+``cache=True``, where a cache directory is writable) when the first field is built, never in a
+query.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 _KERNEL: list[Callable[..., Any] | None] = []
 
@@ -115,18 +117,24 @@ def _compile() -> Callable[..., Any] | None:
                 dist[p] = 0.0
         return dist, surface
 
+    # explicit signatures: compiled (or loaded from the cache) here, once, and never again in a
+    # query; a C-contiguous batch passes as one of any layout
+    points = nb.types.Array(nb.float64, 2, "A")
+    vector = nb.types.Array(nb.float64, 1, "C")
+    answer = nb.types.Tuple((nb.types.Array(nb.float64, 1, "C"), nb.types.Array(nb.float64, 2, "C")))
+    signatures = [
+        answer(points, vector, nb.float64, nb.float64, nb.types.Array(nb.int64, 1, "C"), table, vector)
+        for table in (nb.types.Array(nb.int16, 2, "C"), nb.types.Array(nb.int32, 2, "C"))
+    ]
+    options: dict[str, Any] = {"nogil": True, "fastmath": False, "error_model": "numpy"}
     try:
-        return nb.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(query)
+        return nb.njit(signatures, cache=True, **options)(query)
     except RuntimeError:  # "no locator available": nowhere to write the cache
-        return nb.njit(cache=False, nogil=True, fastmath=False, error_model="numpy")(query)
+        return nb.njit(signatures, cache=False, **options)(query)
 
 
-def warm_up(
-    kernel: Callable[..., Any], origin: Any, resolution: float, shape: Any, nearest: Any, centre0: Any
-) -> None:
-    """Compile (or load) the kernel for this field's arrays and for both layouts of points the
-    controller passes (a C-contiguous batch and a view of the first three columns of a wider
-    array), so that no query compiles."""
-    pts = np.zeros((1, 4))
-    for batch in (pts[:, :3], np.zeros((1, 3))):
-        kernel(batch, origin, 1.0 / resolution, resolution, shape, nearest, centre0)
+def kernel_table(nearest: NDArray[np.integer]) -> NDArray[np.integer]:
+    """The (M, 3) nearest-voxel table as the kernel takes it: C-contiguous int16 or int32."""
+    if nearest.dtype not in (np.int16, np.int32):
+        nearest = nearest.astype(np.int32)
+    return np.ascontiguousarray(nearest)

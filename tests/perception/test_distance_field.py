@@ -117,3 +117,15 @@ def test_pickled_field_answers_the_same(
         g = pickle.loads(pickle.dumps(f))
         assert g.compiled == f.compiled
         _same(g.query(pts), f.query(pts))
+
+
+def test_no_query_compiles(grids: tuple[np.ndarray, GridDistanceField, GridDistanceField]) -> None:
+    _, compiled, plain = grids
+    kernel = query_kernel()
+    known = list(kernel.signatures)  # type: ignore[union-attr]
+    pts = np.random.default_rng(6).uniform(-1.0, 3.0, size=(20, 3))
+    frozen = pts.copy()
+    frozen.flags.writeable = False
+    for batch in (pts, np.asfortranarray(pts), pts[::2], frozen, pts[:1], pts.tolist()):
+        _same(compiled.query(batch), plain.query(batch))
+    assert list(kernel.signatures) == known  # type: ignore[union-attr]
