@@ -19,8 +19,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .errors import ConfigError
 from .field import DistanceField
 from .params import AvoidanceParams
+from .scan_kernel import ahead_kernel
 from .trajectory import Trajectory
 
 FloatArray = NDArray[np.float64]
@@ -133,7 +135,16 @@ _NO_INDEX = np.zeros(0, dtype=np.intp)
 class PathScanner:
     """Scans the path ahead for eq. (14); built once per trajectory, called every control step."""
 
-    def __init__(self, trajectory: Trajectory, avoidance: AvoidanceParams, max_speed: float) -> None:
+    def __init__(
+        self,
+        trajectory: Trajectory,
+        avoidance: AvoidanceParams,
+        max_speed: float,
+        compiled: bool | None = None,
+    ) -> None:
+        """``compiled``: compute the points ahead with the compiled loop of
+        :mod:`mpc_teleop.scan_kernel` (the same points, bit for bit); None: where numba is
+        installed; False: numpy."""
         self.trajectory = trajectory
         self.avoidance = avoidance
         self.length = lookahead_length(avoidance, max_speed)
@@ -157,6 +168,20 @@ class PathScanner:
         self._n = trajectory.n
         self._length = trajectory.length
         self._memo: _ScanMemo | None = None
+        # the compiled points ahead (None without numba: numpy), on writeable C-ordered copies
+        self._kernel = ahead_kernel() if compiled is not False else None
+        if compiled and self._kernel is None:
+            raise ConfigError("PathScanner(compiled=True) needs numba, which is not installed")
+        if self._kernel is not None:
+            self._kernel_args = tuple(
+                np.array(a, dtype=float, order="C")
+                for a in (self._arc, self._s, self._table, np.atleast_2d(self._values))
+            )
+
+    @property
+    def compiled(self) -> bool:
+        """The points ahead come from the compiled loop (False: from numpy)."""
+        return self._kernel is not None
 
     def reset(self) -> None:
         """Forget the last scan (it is reused only for the same field version, index and direction)."""
@@ -178,6 +203,24 @@ class PathScanner:
         self, index: float, direction: int, steps: NDArray[np.floating[Any]], extra: int
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """:meth:`points_ahead` with ``extra`` spare rows after the positions (one batch query)."""
+        kernel = self._kernel
+        if kernel is not None and index == index and steps.dtype == np.float64 and steps.flags.c_contiguous:
+            arc, xp, table, values = self._kernel_args
+            s_k, out_k = kernel(
+                float(index),
+                int(direction),
+                steps,
+                extra,
+                self._n,
+                arc,
+                float(self._length),
+                xp,
+                table,
+                values,
+                self._top,
+            )
+            m_k = len(s_k)
+            return s_k, out_k[:m_k, 3], out_k[:, :3]
         # Trajectory.arc_length_at, inlined
         n = self._n
         i = min(max(float(index), 0.0), float(n))

@@ -149,3 +149,49 @@ def test_a_field_without_a_version_is_scanned_afresh_every_time(straight_traject
     for field in (CheckedField(duck, 0.0), CheckedField(duck, 0.0)):
         assert sc.scan(i, +1, field, mav).found
     assert len(duck.points) == 2 and duck.points[1] == duck.points[0] > 1  # the whole scan both times
+
+
+@pytest.mark.skipif(
+    __import__("mpc_teleop.scan_kernel", fromlist=["x"]).ahead_kernel() is None, reason="no numba"
+)
+def test_compiled_points_ahead_are_numpys(straight_trajectory):
+    """The compiled points ahead are the numpy path's, bit for bit, anywhere on the path (and off
+    its ends), in both directions, for the scan's and any other length, with spare rows."""
+    from mpc_teleop.path import polyline
+    from mpc_teleop.trajectory import from_path
+
+    bent = from_path(polyline([[0, 0, 1.5], [6, 0, 1.5], [6, 5, 2.5], [1, 5, 2.5]], corner_radius=1.0))
+    rng = np.random.default_rng(4)
+    for tr in (straight_trajectory, bent):
+        fast, plain = PathScanner(tr, AV, 1.0, compiled=True), PathScanner(tr, AV, 1.0, compiled=False)
+        assert fast.compiled and not plain.compiled
+        odd = [0.0, float(tr.n), tr.n - 0.5, -3.0, tr.n + 2.5, np.inf, -np.inf, 1e-300]
+        for index in [*odd, *rng.uniform(0.0, tr.n, 80)]:
+            for s in (1, -1):
+                for length in (None, 0.0, 0.05, 2.3, 1e3):
+                    a, b = fast.points_ahead(index, s, length), plain.points_ahead(index, s, length)
+                    for x, y in zip(a, b, strict=True):
+                        assert x.shape == y.shape and np.array_equal(x, y)
+                a, b = fast._ahead(index, s, fast._steps, 1), plain._ahead(index, s, plain._steps, 1)
+                assert all(np.array_equal(x[: len(a[0])], y[: len(b[0])]) for x, y in zip(a, b, strict=True))
+                assert a[2].shape == b[2].shape == (len(a[0]) + 1, 3)
+        with pytest.raises(ValueError):  # a NaN index: the numpy path's error (the step reads a blind scan)
+            fast.points_ahead(float("nan"), 1)
+
+
+def test_scan_flies_the_same_compiled_or_not(straight_trajectory):
+    tr = straight_trajectory
+    field = field_of(wall_world(12.0))
+    fast, plain = PathScanner(tr, AV, 1.0), PathScanner(tr, AV, 1.0, compiled=False)
+    for index in np.linspace(0.0, tr.n, 40):
+        for s in (1, -1):
+            mav = np.array([tr.arc_length_at(index), 0.1, 2.0])
+            a, b = fast.scan(float(index), s, field, mav), plain.scan(float(index), s, field, mav)
+            assert (a.found, a.index, a.path_distance, a.clearance, a.free_index) == (
+                b.found,
+                b.index,
+                b.path_distance,
+                b.clearance,
+                b.free_index,
+            ) or (np.isnan(a.index) and np.isnan(b.index) and a.free_index == b.free_index)
+            assert np.array_equal(a.collision_points, b.collision_points)

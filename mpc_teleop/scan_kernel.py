@@ -1,0 +1,113 @@
+"""The path scan's points ahead, compiled (numba): one loop over the scanned points.
+
+:meth:`mpc_teleop.obstacles.PathScanner.points_ahead` computes the points at the progress index's
+arc length plus multiples of the scan spacing and interpolates positions and indices over arc
+length from one table of ``np.interp``'s own terms (slope, value and arc length per path sample).
+In numpy that is some fifteen array calls of about a microsecond each on ~120 points; here it is
+one loop with the same operations in the same order (no fused multiply-adds:
+``fastmath=False``), so the points are the same bits. The numpy path stays the fallback where
+numba is missing (the two are compared in the tests). The kernel has explicit signatures: it is
+compiled (or loaded from numba's on-disk cache, ``cache=True``) when the first scanner is built,
+never in a control step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+_KERNEL: list[Callable[..., Any] | None] = []
+
+
+def ahead_kernel() -> Callable[..., Any] | None:
+    """The compiled points-ahead loop (compiled, or loaded from numba's cache, on the first call),
+    or None without numba."""
+    if not _KERNEL:
+        _KERNEL.append(_compile())
+    return _KERNEL[0]
+
+
+def _compile() -> Callable[..., Any] | None:
+    try:
+        import numba as nb
+    except ImportError:
+        return None
+
+    def ahead(
+        index: float,
+        direction: int,
+        steps: Any,
+        extra: int,
+        n: int,
+        arc: Any,
+        length: float,
+        xp: Any,
+        table: Any,
+        values: Any,
+        top: int,
+    ) -> Any:
+        """(arc lengths (m,), rows (m + extra, 4) of x, y, z, index) of the points ahead of a
+        finite ``index``; the spare rows are left unset."""
+        i = min(max(index, 0.0), float(n))
+        k = min(int(i), n - 1)
+        a0 = arc[k]
+        s0 = a0 + (i - k) * (arc[k + 1] - a0)
+        forward = direction > 0
+        end = length if forward else 0.0
+        room = end - s0 if forward else s0
+        total = steps.shape[0]
+        count = 0  # steps < room (searchsorted, side left)
+        lo, hi = 0, total
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if steps[mid] < room:
+                lo = mid + 1
+            else:
+                hi = mid
+        count = lo
+        m = min(count + 1, total)
+        s = np.empty(m)
+        for p in range(m):
+            s[p] = steps[p] + s0 if forward else s0 - steps[p]
+        if count < total:
+            s[count] = end
+        out = np.empty((m + extra, 4))
+        nxp = xp.shape[0]
+        for p in range(m):
+            # the last sample j with xp[j] <= s (searchsorted, side right, less one)
+            lo, hi = 0, nxp
+            sp = s[p]
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if sp < xp[mid]:
+                    hi = mid
+                else:
+                    lo = mid + 1
+            j = lo - 1
+            if j > top:  # past the last segment: the last sample's value exactly
+                for c in range(4):
+                    out[p, c] = values[values.shape[0] - 1, c]
+                continue
+            if j < 0:
+                j += table.shape[0]  # numpy's take wraps a negative index
+            gap = table[j, 8] - sp
+            for c in range(4):
+                out[p, c] = table[j, 4 + c] - table[j, c] * gap
+        if count < total and not forward:  # the start itself: its sample exactly
+            for c in range(4):
+                out[count, c] = values[0, c]
+        out[0, 3] = index
+        return s, out
+
+    vector = nb.types.Array(nb.float64, 1, "C")
+    matrix = nb.types.Array(nb.float64, 2, "C")
+    signature = nb.types.Tuple((vector, matrix))(
+        nb.float64, nb.int64, vector, nb.int64, nb.int64, vector, nb.float64, vector, matrix, matrix, nb.int64
+    )
+    options: dict[str, Any] = {"nogil": True, "fastmath": False, "error_model": "numpy"}
+    try:
+        return nb.njit([signature], cache=True, **options)(ahead)
+    except RuntimeError:  # "no locator available": nowhere to write the cache
+        return nb.njit([signature], cache=False, **options)(ahead)
