@@ -18,22 +18,11 @@ from typing import Any
 
 import numpy as np
 
-_KERNEL: list[Callable[..., Any] | None] = []
+from .compiled import compiled_once
 
 
-def ahead_kernel() -> Callable[..., Any] | None:
-    """The compiled points-ahead loop (compiled, or loaded from numba's cache, on the first call),
-    or None without numba."""
-    if not _KERNEL:
-        _KERNEL.append(_compile())
-    return _KERNEL[0]
-
-
-def _compile() -> Callable[..., Any] | None:
-    try:
-        import numba as nb
-    except ImportError:
-        return None
+def _build(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
+    """The kernel and its signatures, from the ``numba`` module."""
 
     def ahead(
         index: float,
@@ -106,8 +95,9 @@ def _compile() -> Callable[..., Any] | None:
     signature = nb.types.Tuple((vector, matrix))(
         nb.float64, nb.int64, vector, nb.int64, nb.int64, vector, nb.float64, vector, matrix, matrix, nb.int64
     )
-    options: dict[str, Any] = {"nogil": True, "fastmath": False, "error_model": "numpy"}
-    try:
-        return nb.njit([signature], cache=True, **options)(ahead)
-    except RuntimeError:  # "no locator available": nowhere to write the cache
-        return nb.njit([signature], cache=False, **options)(ahead)
+    return ahead, [signature]
+
+
+ahead_kernel = compiled_once(_build)
+"""The compiled kernel (compiled, or loaded from numba's cache, on the first call), or None without
+numba."""

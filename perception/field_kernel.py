@@ -25,26 +25,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-_KERNEL: list[Callable[..., Any] | None] = []
+from mpc_teleop.compiled import compiled_once
 
 # an index this large or larger is out of int64's range: numpy's cast gives the minimum integer,
 # which the clip sends to voxel 0
 _INT_RANGE = 9.223372036854775808e18
 
 
-def query_kernel() -> Callable[..., Any] | None:
-    """The compiled query (compiled, or loaded from numba's cache, on the first call), or None
-    without numba."""
-    if not _KERNEL:
-        _KERNEL.append(_compile())
-    return _KERNEL[0]
-
-
-def _compile() -> Callable[..., Any] | None:
-    try:
-        import numba as nb
-    except ImportError:
-        return None
+def _build(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
+    """The kernel and its signatures, from the ``numba`` module."""
 
     def query(
         pts: Any, origin: Any, inv_res: float, res: float, shape: Any, nearest: Any, centre0: Any
@@ -126,11 +115,7 @@ def _compile() -> Callable[..., Any] | None:
         answer(points, vector, nb.float64, nb.float64, nb.types.Array(nb.int64, 1, "C"), table, vector)
         for table in (nb.types.Array(nb.int16, 2, "C"), nb.types.Array(nb.int32, 2, "C"))
     ]
-    options: dict[str, Any] = {"nogil": True, "fastmath": False, "error_model": "numpy"}
-    try:
-        return nb.njit(signatures, cache=True, **options)(query)
-    except RuntimeError:  # "no locator available": nowhere to write the cache
-        return nb.njit(signatures, cache=False, **options)(query)
+    return query, signatures
 
 
 def kernel_table(nearest: NDArray[np.integer]) -> NDArray[np.integer]:
@@ -138,3 +123,8 @@ def kernel_table(nearest: NDArray[np.integer]) -> NDArray[np.integer]:
     if nearest.dtype not in (np.int16, np.int32):
         nearest = nearest.astype(np.int32)
     return np.ascontiguousarray(nearest)
+
+
+query_kernel = compiled_once(_build)
+"""The compiled kernel (compiled, or loaded from numba's cache, on the first call), or None without
+numba."""
