@@ -81,6 +81,8 @@ class MappingChain:
         self.map = OccupancyMap(region[0], region[1], p.occupancy)
         self.transform = MapDistanceTransform(self.map, p.mapping)
         self.timings: dict[str, list[float]] = {k: [] for k in STAGES}
+        # seconds per map update (every pair of one stamp and the one EDT refresh), by stamp
+        self.update_seconds: dict[float, float] = {}
         self.frames = 0
 
     def process(
@@ -94,21 +96,39 @@ class MappingChain:
     ) -> MapDistanceField:
         """One frame in, the refreshed field out (raises :class:`PerceptionError` on a bad frame).
         ``stereo``: the processor of another pair of the rig (default the chain's own)."""
+        self.insert(left, right, T_world_cam, time_s, stereo)
+        return self.refresh(centre, time_s)
+
+    def insert(
+        self,
+        left: np.ndarray,
+        right: np.ndarray,
+        T_world_cam: FloatArray,
+        time_s: float,
+        stereo: StereoProcessor | None = None,
+    ) -> None:
+        """One frame's disparity and point cloud into the occupancy map, without the EDT refresh
+        (several pairs of one instant are inserted, then the field refreshed once)."""
         out = (stereo or self.stereo).process(left, right, T_world_cam, time_s)
         if len(out.points) == 0:
             raise FrameError(f"frame at {time_s:.3f} s gave an empty point cloud")
         t0 = time.perf_counter()
         self.map.insert_point_cloud(out.points, out.origin)
         t1 = time.perf_counter()
-        fld, stats = self.transform.refresh(centre, out.time)
         for k, v in (
             ("disparity", out.timings["disparity"] + out.timings["rectify"]),
             ("cloud", out.timings["cloud"]),
             ("insertion", t1 - t0),
-            ("edt", stats.seconds),
         ):
             self.timings[k].append(v)
+            self.update_seconds[time_s] = self.update_seconds.get(time_s, 0.0) + v
         self.frames += 1
+
+    def refresh(self, centre: ArrayLike, time_s: float) -> MapDistanceField:
+        """The windowed EDT around ``centre`` over everything inserted so far, stamped ``time_s``."""
+        fld, stats = self.transform.refresh(centre, time_s)
+        self.timings["edt"].append(stats.seconds)
+        self.update_seconds[time_s] = self.update_seconds.get(time_s, 0.0) + stats.seconds
         return fld
 
 
@@ -133,6 +153,9 @@ class PerceivedMap:
         self.dropped: list[tuple[float, str]] = []
         self._taken_stamp = math.nan  # stamp of the last period taken: the rig's other pairs share it
         self._pairs: dict[bytes, StereoProcessor | None] = {}  # per mount (None: the chain's own)
+        # the stamp whose pairs are in the occupancy map but not yet in a field, and its centre:
+        # the EDT is refreshed once per stamp, when its field is due or the next stamp begins
+        self._unrefreshed: tuple[float, FloatArray] | None = None
 
     @property
     def map(self) -> OccupancyMap:
@@ -149,6 +172,7 @@ class PerceivedMap:
         if message.stamp != self._taken_stamp:
             if not self.frames.due(message.stamp):
                 return
+            self._refresh_pending()  # the field of the stamp before holds its own pairs only
             self.frames.take(message.stamp)
             self._taken_stamp = message.stamp
         try:
@@ -164,18 +188,29 @@ class PerceivedMap:
                 )
             r = rotation(state.roll, state.pitch, state.yaw)
             T_wc = message.camera_pose(np.asarray(state.position, dtype=float), r)
-            fld = self.chain.process(
-                message.left, message.right, T_wc, message.stamp, state.position, self._pairs[mount]
-            )
+            self.chain.insert(message.left, message.right, T_wc, message.stamp, self._pairs[mount])
         except Exception as exc:  # a bad frame is data: counted, never raised into the loop
             self.dropped.append((message.stamp, f"{type(exc).__name__}: {exc}"))
             return
-        if self._pending and self._pending[-1][0] == message.stamp + self.params.latency:
-            self._pending.pop()  # the field with this stamp's earlier pairs: this one has them all
-        self._pending.append((message.stamp + self.params.latency, fld))
+        self._unrefreshed = (message.stamp, np.array(state.position, dtype=float))
+
+    def _refresh_pending(self) -> None:
+        """The EDT over the pairs inserted at the last stamp, queued as that stamp's field."""
+        if self._unrefreshed is None or self.chain is None:
+            return
+        stamp, centre = self._unrefreshed
+        self._unrefreshed = None
+        try:
+            fld = self.chain.refresh(centre, stamp)
+        except Exception as exc:  # as a bad frame: counted, never raised into the loop
+            self.dropped.append((stamp, f"{type(exc).__name__}: {exc}"))
+            return
+        self._pending.append((stamp + self.params.latency, fld))
 
     def field(self, now: float) -> DistanceField:
         """The newest field whose latency has passed by ``now`` (s)."""
+        if self._unrefreshed is not None and self._unrefreshed[0] + self.params.latency <= now + 1e-9:
+            self._refresh_pending()
         while self._pending and self._pending[0][0] <= now + 1e-9:
             self.current = self._pending.popleft()[1]
         return self.current
@@ -191,14 +226,13 @@ class PerceivedMap:
             out["first_drop"] = self.dropped[0][1]
         if chain is None:
             return out
-        total = None
         for k, v in chain.timings.items():
             a = np.asarray(v) * 1e3
             if a.size:
                 out[f"{k}_p50_ms"] = float(np.percentile(a, 50))
                 out[f"{k}_p95_ms"] = float(np.percentile(a, 95))
-                total = a if total is None else total + a
-        if total is not None:
+        if chain.update_seconds:  # per map update: every pair of one stamp and its one EDT
+            total = np.fromiter(chain.update_seconds.values(), dtype=float) * 1e3
             out["sum_p50_ms"] = float(np.percentile(total, 50))
             out["sum_p95_ms"] = float(np.percentile(total, 95))
         out["occupied_voxels"] = int(chain.map.occupied().sum())

@@ -315,7 +315,7 @@ def _child_end() -> tuple[Any, list[tuple[float, str]], list[tuple[int, list[flo
     dropped, and each camera's frame count and render times, for the run's report."""
     m = _CHILD["map"]
     chain = m.chain
-    kept = None if chain is None else (chain.map, chain.timings, chain.frames)
+    kept = None if chain is None else (chain.map, chain.timings, chain.update_seconds, chain.frames)
     return kept, list(m.dropped), [(c.frames, list(c.render_time)) for c in _CHILD["cameras"]]
 
 
@@ -407,9 +407,10 @@ class FrameProcess(FrameWorker):
             self.errors.append(f"{type(exc).__name__}: {exc}"[:200])
         else:
             if kept is not None and hasattr(self.map, "chain"):
-                occupancy, timings, frames = kept
+                occupancy, timings, updates, frames = kept
                 chain = MappingChain.__new__(MappingChain)  # the process's chain, without its matchers
                 chain.map, chain.timings, chain.frames = occupancy, timings, frames
+                chain.update_seconds = updates
                 self.map.chain = chain
             if hasattr(self.map, "dropped"):
                 self.map.dropped = dropped

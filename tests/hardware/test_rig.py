@@ -92,6 +92,9 @@ def test_the_pairs_render_together_and_fuse_into_one_map() -> None:
     beside_left, beside_ahead = np.array([[0.0, 2.5, 1.5]]), np.array([[2.5, 0.0, 1.5]])
     assert f_fused.query(beside_left)[0][0] < 0.7 and f_fused.query(beside_ahead)[0][0] < 0.7
     assert f_single.query(beside_left)[0][0] > 1.5
+    # the EDT is refreshed once per stamp, over both pairs, not once per pair
+    assert fused.chain is not None and len(fused.chain.timings["edt"]) == 1
+    assert len(fused.chain.timings["disparity"]) == 2 and list(fused.chain.update_seconds) == [0.0]
 
 
 def test_the_frame_worker_renders_every_pair_for_the_map() -> None:
