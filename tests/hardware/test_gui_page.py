@@ -12,13 +12,16 @@ import math
 import os
 import threading
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 
 from hardware.gui import GroundStation, GroundStationConfig, LiveOperator, RealtimePacer
 from hardware.sim import scenarios
 from hardware.sim.runner import Simulation, TruthField
 from hardware.sim.scenarios import field_region
+from mpc_teleop.field import DistanceField
 from mpc_teleop.params import ControllerConfig
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -48,7 +51,9 @@ def _wall():
 class Mission:
     """A wall mission paced at ``speedup`` times real time in a thread, with a ground station."""
 
-    def __init__(self, duration: float, speedup: float, interactive: bool = False) -> None:
+    def __init__(
+        self, duration: float, speedup: float, interactive: bool = False, field_provider: Any = None
+    ) -> None:
         self.scenario = dataclasses.replace(_wall()[0], duration=duration)
         self.config = ControllerConfig()
         self.operator = LiveOperator() if interactive else None
@@ -74,7 +79,7 @@ class Mission:
         self.sim = Simulation(
             self.scenario,
             self.config,
-            field_provider=_wall()[1],
+            field_provider=field_provider or _wall()[1],
             sinks=[self.station.sink, record, pacer],
             operator=self.operator,
         )
@@ -220,3 +225,48 @@ def test_on_screen_controls_fly_only_with_the_token(browser) -> None:
         time.sleep(mission.station.config.deadman_timeout + 0.3)
         assert op(0.0).speed == 0.0
     assert mission.error is None
+
+
+class _SeenUpTo(DistanceField):
+    """The wall's true field, observed only where x < ``x_max`` (a camera that never saw further)."""
+
+    def __init__(self, inner: DistanceField, x_max: float) -> None:
+        self.inner, self.x_max = inner, x_max
+
+    @property
+    def stamp(self) -> float:
+        return float(self.inner.stamp)
+
+    def query(self, points):
+        return self.inner.query(points)
+
+    def observed(self, points):
+        return np.atleast_2d(np.asarray(points, dtype=float))[:, 0] < self.x_max
+
+
+class _SeenUpToProvider:
+    def __init__(self, x_max: float) -> None:
+        self.truth, self.x_max = _wall()[1], x_max
+
+    def update(self, t: float, plant: Any = None) -> DistanceField:
+        return _SeenUpTo(self.truth.update(t, plant), self.x_max)
+
+
+def test_the_page_says_the_path_ahead_is_not_seen(browser) -> None:
+    # the wall mission starts at x = 5 m; its map has observed nothing beyond x = 9 m, and unknown
+    # space fails closed: the speed is limited, and the page says why in the words of the step
+    with Mission(duration=20.0, speedup=2.0, field_provider=_SeenUpToProvider(9.0)) as mission:
+        page = browser.new_page(viewport={"width": 390, "height": 844})
+        page.goto(mission.page_url)
+        page.wait_for_function(
+            "document.getElementById('reason').textContent.includes('path ahead not seen')", timeout=30000
+        )
+        shown, text = _values(page)
+        msg = mission.sent.get(round(float(shown["mission-time"]), 6))
+        assert msg is not None and "path ahead not seen" in msg["reason"]
+        assert text["reason"] == shown["reason"] == msg["reason"]
+        page.close()
+    assert mission.error is None
+    s = mission.result.summary
+    assert s["speed_limits_s"].get("path_not_seen", 0.0) > 1.0
+    assert max(mission.result.series["x"]) < 9.0 - ControllerConfig().avoidance.desired_distance + 0.1
