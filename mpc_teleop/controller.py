@@ -239,19 +239,13 @@ class Controller:
         outside = np.flatnonzero(m > 1.0)
         return float(idx[outside[0]] if outside.size else idx[int(np.argmax(m))])
 
-    def _outside_safety(
-        self, ref_pos: FloatArray, position: FloatArray, clearance: float, field: DistanceField
-    ) -> FloatArray:
+    def _outside_safety(self, ref_pos: FloatArray, field: DistanceField) -> FloatArray:
         """``ref_pos`` moved out to d_safe + the emergency release margin from the closest mapped
         obstacle, along the direction away from it (a few projection steps: a corner may need more
-        than one), when it lies closer than that; otherwise ``ref_pos`` itself. The MAV's own
-        clearance bounds the reference's (triangle inequality), so a MAV far from every obstacle
-        costs no field query."""
-        av = self.config.avoidance
-        target = av.safety_distance + av.emergency_release_margin
-        gap = float(np.linalg.norm(ref_pos - position))
-        if not math.isfinite(clearance) or clearance - gap >= target:
-            return ref_pos
+        than one), when it lies closer than that; otherwise ``ref_pos`` itself. The step calls it
+        only when the MAV's clearance less its distance to the reference (a lower bound of the
+        reference's clearance) does not clear that target."""
+        target = self.config.avoidance.safety_distance + self.config.avoidance.emergency_release_margin
         p = np.array(ref_pos, dtype=float)
         for _ in range(_PUSH_OUT_STEPS):
             try:
@@ -435,13 +429,12 @@ class Controller:
         # a reference inside d_safe (a MAV that starts or was pushed in there, where the path gives no
         # way out behind it) is moved out along the field's gradient: the MAV is drawn away from the
         # obstacle, never held where gusts can push it closer. Far from every obstacle (the MAV's
-        # clearance less its distance to the reference clears the target by more than rounding)
-        # _outside_safety would return the reference as it is: it is not called
+        # clearance less its distance to the reference clears the target) no field query is made
         clearance = scan.clearance
         if math.isfinite(clearance):
             gap = math.sqrt((ref3[0] - pos3[0]) ** 2 + (ref3[1] - pos3[1]) ** 2 + (ref3[2] - pos3[2]) ** 2)
             if clearance - gap < av.safety_distance + av.emergency_release_margin + 1e-9:
-                ref3 = _floats3(self._outside_safety(np.array(ref3), position, clearance, field))
+                ref3 = _floats3(self._outside_safety(np.array(ref3), field))
 
         # eq. (9) with the external force fed forward, and the attitude it needs
         frozen = status not in _OBSERVER_RUNS or not state.healthy
