@@ -605,7 +605,6 @@ class EmbreeCaster:
             self._embreex = rtcore_scene.EmbreeScene()
             if len(self.mesh.vertices):
                 TriangleMesh(self._embreex, self.mesh.vertices)
-        self._intersect8 = library.intersect8 if library is not None else None
 
     @property
     def direct(self) -> bool:
@@ -684,7 +683,8 @@ class EmbreeCaster:
         out = (images, grey, depth, owner, lam)
         common = (height, rays.width, geometry, model, out)
         if self._scene is not None:
-            rk.launch(rk.render_embree, self._intersect8, self._scene.handle, *common, threads=threads)
+            scene = self._scene
+            rk.launch(rk.render_embree, scene.intersect, scene.packet, scene.handle, *common, threads=threads)
         else:  # embreex casts (holding the GIL), the kernel does the rest
             prims = np.stack([self._embreex_prims(T, rays) for T in poses])
             rk.launch(rk.render_given, prims, *common, threads=threads)

@@ -3,15 +3,21 @@
 ``embreex`` (the Python binding) holds the GIL while it casts, one ray at a time, so the two images
 of a stereo pair cannot share the machine's cores through it. Its wheel carries the Embree 4 shared
 library itself; this module opens that library (or a system ``libembree4``), builds the same scene
-with the C API and hands out the scene handle and ``rtcIntersect8``, which the render kernel
-(:mod:`hardware.sim.render_kernel`) calls without the GIL on every core, eight coherent rays at a
-time.
+with the C API and hands out the scene handle and ``rtcIntersect16`` (where the device has native
+16-wide packets, i.e. AVX-512) or ``rtcIntersect8``, which the render kernel
+(:mod:`hardware.sim.render_kernel`) calls without the GIL on every core, one packet of neighbouring
+pixels at a time, flagged coherent (``RTCIntersectArguments.flags = RTC_RAY_QUERY_FLAG_COHERENT``:
+Embree then traverses the packet's rays together, about three times faster for camera rays than its
+default incoherent traversal).
 
-Layout of Embree 4's ``RTCRayHit8`` (structure of arrays, 32-byte aligned), in 32-bit words of
-eight lanes each: ``org_x, org_y, org_z, tnear, dir_x, dir_y, dir_z, time, tfar, mask, id, flags``
-(the ray), then ``Ng_x, Ng_y, Ng_z, u, v, primID, geomID, instID[1]`` and, where the library has
-instance arrays, ``instPrimID[1]`` (the hit): 21 words of 8 lanes at most. The kernel writes and
-reads it (its offsets live there, beside the compiled code that the on-disk cache keys on).
+Layout of Embree 4's ``RTCRayHit8`` / ``RTCRayHit16`` (structure of arrays, 32- / 64-byte
+aligned), in 32-bit words of 8 / 16 lanes each: ``org_x, org_y, org_z, tnear, dir_x, dir_y, dir_z,
+time, tfar, mask, id, flags`` (the ray), then ``Ng_x, Ng_y, Ng_z, u, v, primID, geomID, instID[1]``
+and, where the library has instance arrays, ``instPrimID[1]`` (the hit): 21 words of lanes at most.
+``RTCIntersectArguments``: ``flags`` and ``feature_mask`` (32-bit enums), then the ``context``,
+``filter`` and ``intersect`` pointers (and a float in builds with minimal curve widths). The kernel
+writes and reads both (their offsets live there, beside the compiled code that the on-disk cache
+keys on).
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ _BUFFER_TYPE_INDEX = 0
 _BUFFER_TYPE_VERTEX = 1
 _FORMAT_UINT3 = 0x5003
 _FORMAT_FLOAT3 = 0x9003
-
+_DEVICE_PROPERTY_NATIVE_RAY16_SUPPORTED = 34
 
 
 def _library_paths() -> list[str]:
@@ -54,13 +60,15 @@ def _library_paths() -> list[str]:
 class EmbreeLibrary:
     """The Embree 4 C functions this module needs, with their prototypes (pointers as ``c_void_p``).
 
-    ``intersect8`` is declared with integer arguments so that a compiled kernel can pass it
-    addresses (same calling convention as pointers on the 64-bit platforms Embree supports).
+    ``intersect8`` and ``intersect16`` are declared with integer arguments so that a compiled kernel
+    can pass them addresses (same calling convention as pointers on the 64-bit platforms Embree
+    supports).
     """
 
     rtcNewDevice: Any
     rtcReleaseDevice: Any
     rtcGetDeviceError: Any
+    rtcGetDeviceProperty: Any
     rtcNewScene: Any
     rtcCommitScene: Any
     rtcReleaseScene: Any
@@ -77,6 +85,7 @@ class EmbreeLibrary:
             ("rtcNewDevice", p, [ctypes.c_char_p]),
             ("rtcReleaseDevice", None, [p]),
             ("rtcGetDeviceError", i, [p]),
+            ("rtcGetDeviceProperty", ctypes.c_ssize_t, [p, i]),
             ("rtcNewScene", p, [p]),
             ("rtcCommitScene", None, [p]),
             ("rtcReleaseScene", None, [p]),
@@ -89,15 +98,18 @@ class EmbreeLibrary:
             fn = getattr(lib, name)
             fn.restype, fn.argtypes = res, args
             setattr(self, name, fn)
+        # valid*, scene, RTCRayHitN*, RTCIntersectArguments*
         self.intersect8 = lib.rtcIntersect8
-        self.intersect8.restype = None
-        self.intersect8.argtypes = [z, z, z, z]  # valid*, scene, RTCRayHit8*, args* (NULL)
+        self.intersect16 = lib.rtcIntersect16
+        for fn in (self.intersect8, self.intersect16):
+            fn.restype = None
+            fn.argtypes = [z, z, z, z]
         self.path = path
         self._lib = lib
 
 
 def load_library() -> EmbreeLibrary | None:
-    """The first Embree 4 library that opens and has ``rtcIntersect8``; None when there is none."""
+    """The first Embree 4 library that opens and has ``rtcIntersect8/16``; None when there is none."""
     for path in _library_paths():
         try:
             return EmbreeLibrary(path)
@@ -112,6 +124,10 @@ class EmbreeScene:
     Args:
         library: the opened Embree library.
         triangles: (T, 3, 3) float32 triangle corners, m.
+
+    Attributes:
+        packet: rays per packet, 16 or 8.
+        intersect: ``rtcIntersect16`` or ``rtcIntersect8``, to match.
     """
 
     def __init__(self, library: EmbreeLibrary, triangles: NDArray[np.float32]) -> None:
@@ -138,6 +154,10 @@ class EmbreeScene:
         error = lib.rtcGetDeviceError(self._device)
         if error:
             raise RuntimeError(f"Embree ({lib.path}) failed to build the scene: error {error}")
+        # rays per packet: 16 where the device traverses 16-wide packets natively (AVX-512), else 8
+        native16 = lib.rtcGetDeviceProperty(self._device, _DEVICE_PROPERTY_NATIVE_RAY16_SUPPORTED)
+        self.packet = 16 if native16 > 0 else 8
+        self.intersect = lib.intersect16 if self.packet == 16 else lib.intersect8
 
     @property
     def handle(self) -> int:

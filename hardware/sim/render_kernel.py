@@ -1,7 +1,7 @@
 """The simulated stereo rig's per-pixel work in one compiled kernel (numba), on every core.
 
-For each image row of each camera of a pair: Embree casts the row's rays eight at a time
-(``rtcIntersect8``, :mod:`hardware.sim.embree`), each hit is moved onto the exact primitive in float64
+For each image row of each camera of a pair: Embree casts the row's rays sixteen (or eight) at a time
+as coherent packets (``rtcIntersect16`` / ``rtcIntersect8``, :mod:`hardware.sim.embree`), each hit is moved onto the exact primitive in float64
 (the plane of a box face or cap, the quadratic of a cylinder side), then the procedural texture, the
 Lambert shading, the camera's Gaussian noise (drawn by numpy, one stream per camera, before the
 launch, or while it runs and then added by :func:`finish`) and the rounding to grey levels. The
@@ -26,12 +26,16 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-# Embree 4's RTCRayHit8 (see hardware/sim/embree.py): word offsets in units of PACKET lanes. They are
-# defined here, not imported: numba's cache keys on this file only, and the constants are compiled in.
-PACKET = 8  # rays per rtcIntersect8 call
+# Embree 4's RTCRayHit16/8 and RTCIntersectArguments (see hardware/sim/embree.py): word offsets, in
+# units of a packet's lanes for the rays. They are defined here, not imported: numba's cache keys on
+# this file only, and the constants are compiled in.
+MAX_PACKET = 16  # rays per rtcIntersect16 call (rtcIntersect8: 8)
 RAY_WORDS = 21
 ORG, TNEAR, DIR, TIME, TFAR, MASK, ID, FLAGS = 0, 3, 4, 7, 8, 9, 10, 11
 PRIM_ID, GEOM_ID, INST_ID = 17, 18, 19
+ARGS_WORDS = 16  # 32-bit words of RTCIntersectArguments, with room to spare
+ARGS_FLAGS, ARGS_FEATURES = 0, 1
+RAY_QUERY_FLAG_COHERENT = 1 << 16
 
 # one parallel launch at a time: numba's workqueue threading layer (the fallback where OpenMP and TBB
 # are missing) aborts the process on concurrent launches, and one launch already uses every core
@@ -244,11 +248,14 @@ def finish(grey: Any, noise: Any, noise_std: Any, images: Any) -> None:
 
 
 @_jit(parallel=True, nogil=True)
-def render_embree(intersect8: Any, scene: int, H: int, W: int, geometry: Any, model: Any, out: Any) -> None:
+def render_embree(
+    intersect: Any, lanes: int, scene: int, H: int, W: int, geometry: Any, model: Any, out: Any
+) -> None:
     """The images (and camera 0's hits) of C cameras, rows in parallel; Embree casts the rays.
 
     Args (N = H W pixels, T triangles):
-        intersect8: ``rtcIntersect8`` (ctypes); scene: its RTCScene.
+        intersect: ``rtcIntersect16`` or ``rtcIntersect8`` (ctypes); lanes: its packet width, 16 or 8;
+            scene: its RTCScene.
         H, W: image height and width, px.
         geometry: ``(rx, ry, rx32, ry32, origins, origins32, Rs, Rs32, n_cams, nums, tri_owner,
             tri_lambert, tri_cylinder, cylinders, light)``: (N,) camera rays (x, y, 1) in float64 and
@@ -267,7 +274,6 @@ def render_embree(intersect8: Any, scene: int, H: int, W: int, geometry: Any, mo
             empty ((0, 0, 0)); camera 0's (N,) depth, m (inf: no hit), obstacle index (-1) and
             float32 Lambert term.
     """
-    lanes = PACKET
     origins32, Rs32 = geometry[5], geometry[7]
     rx32, ry32 = geometry[2], geometry[3]
     for job in nb.prange(len(origins32) * H):
@@ -275,14 +281,27 @@ def render_embree(intersect8: Any, scene: int, H: int, W: int, geometry: Any, mo
         row = job - cam * H
         o32 = origins32[cam]
         R32 = Rs32[cam]
-        # 64-byte aligned RTCRayHit8 and valid mask inside plain arrays
-        raw = np.empty(RAY_WORDS * lanes + 16, np.float32)
+        # 64-byte aligned RTCRayHit16/8 and valid mask inside plain arrays
+        raw = np.empty(RAY_WORDS * MAX_PACKET + 16, np.float32)
         off = ((64 - raw.ctypes.data % 64) % 64) // 4
         ray = raw[off : off + RAY_WORDS * lanes]
         ray_i = ray.view(np.int32)
-        raw_valid = np.empty(lanes + 16, np.int32)
+        raw_valid = np.empty(MAX_PACKET + 16, np.int32)
         voff = ((64 - raw_valid.ctypes.data % 64) % 64) // 4
         valid = raw_valid[voff : voff + lanes]
+        # RTCIntersectArguments: coherent rays, every feature, no context or callbacks
+        args = np.zeros(ARGS_WORDS // 2, np.int64)
+        args_i = args.view(np.int32)
+        args_i[ARGS_FLAGS] = RAY_QUERY_FLAG_COHERENT
+        args_i[ARGS_FEATURES] = -1  # RTC_FEATURE_FLAG_ALL
+        for j in range(lanes):  # the words every ray of the row shares
+            for k in range(3):
+                ray[(ORG + k) * lanes + j] = o32[k]
+            ray[TNEAR * lanes + j] = 0.0
+            ray[TIME * lanes + j] = 0.0
+            ray_i[MASK * lanes + j] = -1
+            ray_i[ID * lanes + j] = 0
+            ray_i[FLAGS * lanes + j] = 0
         prim = np.empty(W, np.int64)
         for c0 in range(0, W, lanes):
             for j in range(lanes):
@@ -296,18 +315,12 @@ def render_embree(intersect8: Any, scene: int, H: int, W: int, geometry: Any, mo
                     d = rx32[i] * R32[k, 0]
                     d += ry32[i] * R32[k, 1]
                     d += R32[k, 2]
-                    ray[(ORG + k) * lanes + j] = o32[k]
                     ray[(DIR + k) * lanes + j] = d
-                ray[TNEAR * lanes + j] = 0.0
-                ray[TIME * lanes + j] = 0.0
                 ray[TFAR * lanes + j] = np.inf
-                ray_i[MASK * lanes + j] = -1
-                ray_i[ID * lanes + j] = 0
-                ray_i[FLAGS * lanes + j] = 0
                 ray_i[PRIM_ID * lanes + j] = -1
                 ray_i[GEOM_ID * lanes + j] = -1
                 ray_i[INST_ID * lanes + j] = -1
-            intersect8(valid.ctypes.data, scene, ray.ctypes.data, 0)
+            intersect(valid.ctypes.data, scene, ray.ctypes.data, args.ctypes.data)
             for j in range(min(lanes, W - c0)):
                 hit = ray_i[GEOM_ID * lanes + j] != -1
                 prim[c0 + j] = ray_i[PRIM_ID * lanes + j] if hit else -1

@@ -208,9 +208,20 @@ def _close(a: np.ndarray, b: np.ndarray) -> bool:
     return bool(diff.max() <= 1 and (diff > 0).mean() < 1e-3)
 
 
+def _assert_same_pairs(main: StereoCamera, other: StereoCamera) -> None:
+    """The two cameras render the same pairs along the wall poses (a rounding tie aside; the depth
+    within 1e-6 m where both see something)."""
+    for pos, yaw, pitch, roll in WALL_POSES:
+        a = main.render(pos, yaw, pitch, roll)
+        b = other.render(pos, yaw, pitch, roll)
+        assert _close(a.left, b.left) and _close(a.right, b.right)
+        same = np.isfinite(a.depth) == np.isfinite(b.depth)
+        assert same.mean() > 0.999 and np.allclose(a.depth[same], b.depth[same], atol=1e-6)
+
+
 def test_compiled_pair_is_the_image_model_applied_to_the_engine_hits() -> None:
     """The kernel's images are what the numpy image model (texture, shading, the same noise streams)
-    makes of the engine's hits; the width is not a multiple of the 8-ray packets."""
+    makes of the engine's hits; the width is not a multiple of the 16- or 8-ray packets."""
     from hardware.sim.scenarios import warehouse
 
     rig = StereoRig(width=164, height=90)
@@ -243,12 +254,21 @@ def test_fallback_paths_render_the_same_pair(direct: bool, compiled: bool, paral
     other = StereoCamera(warehouse(), rig, seed=4, parallel=parallel)
     other.caster = EmbreeCaster(warehouse(), rig, direct=direct, compiled=compiled)
     assert not other.caster.direct and other.caster.compiled == compiled
-    for pos, yaw, pitch, roll in WALL_POSES:
-        a = main.render(pos, yaw, pitch, roll)
-        b = other.render(pos, yaw, pitch, roll)
-        assert _close(a.left, b.left) and _close(a.right, b.right)
-        same = np.isfinite(a.depth) == np.isfinite(b.depth)
-        assert same.mean() > 0.999 and np.allclose(a.depth[same], b.depth[same], atol=1e-6)
+    _assert_same_pairs(main, other)
+
+
+def test_eight_ray_packets_render_the_same_pair() -> None:
+    """The coherent packets of 8 rays (where Embree has no native 16-wide ones) give the pair that
+    the packets of 16 give."""
+    from hardware.sim.scenarios import warehouse
+
+    rig = StereoRig(width=100, height=40)
+    main = StereoCamera(warehouse(), rig, seed=4)
+    other = StereoCamera(warehouse(), rig, seed=4)
+    scene = other.caster._scene
+    assert scene is not None
+    scene.packet, scene.intersect = 8, scene.lib.intersect8
+    _assert_same_pairs(main, other)
 
 
 def test_unknown_backend_is_rejected() -> None:
