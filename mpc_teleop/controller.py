@@ -43,6 +43,7 @@ from .obstacles import PathScan, PathScanner, ellipsoid_norm_sq
 from .operator import OperatorInput, YawMode, sanitize
 from .params import ControllerConfig
 from .progress import advance, direction, filter_speed, path_tangent, reference, time_multiplier
+from .records import fast_frozen
 from .state import AttitudeCommand, VehicleState
 from .step_inputs import InputScreen, hover_command
 from .supervisor import LAW_STATES, Observation, ObstacleMemory, Supervisor
@@ -52,6 +53,7 @@ from .yaw import YawController
 FloatArray = NDArray[np.float64]
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class Diagnostics:
     """What the step decided and why (logged, plotted and shown to the operator)."""
@@ -94,6 +96,7 @@ class Diagnostics:
     step_time: float  # s spent in this step
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class ControlOutput:
     command: AttitudeCommand

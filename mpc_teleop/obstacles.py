@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from .errors import ConfigError
 from .field import DistanceField
 from .params import AvoidanceParams
+from .records import fast_frozen
 from .scan_kernel import ahead_kernel
 from .trajectory import Trajectory
 
@@ -76,6 +77,7 @@ def lookahead_length(avoidance: AvoidanceParams, max_speed: float) -> float:
     return avoidance.activation_distance + d_stop + avoidance.lookahead_margin
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class PathScan:
     """The closest obstacle along the path ahead in the current direction.
@@ -116,6 +118,7 @@ class PathScan:
         return cls(False, direction, math.nan, math.inf, no_point, math.inf, clearance, free_index, **rest)
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class _ScanMemo:
     """The last scan and what it was made from (:meth:`PathScanner.scan`)."""

@@ -10,6 +10,8 @@ import math
 from dataclasses import dataclass
 from enum import StrEnum
 
+from .records import fast_frozen
+
 
 class YawMode(StrEnum):
     """Reference orientation mode, section II-C."""
@@ -18,6 +20,7 @@ class YawMode(StrEnum):
     RELATIVE = "relative"  # psi_r = psi_des + path heading, eq. (11)
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class OperatorInput:
     """One sample of the remote control.
@@ -33,6 +36,7 @@ class OperatorInput:
     yaw_mode: YawMode = YawMode.ABSOLUTE
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class SanitizedInput:
     """An operator input made safe, and whether anything had to be changed."""

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .records import fast_frozen
 from .trajectory import Trajectory
 
 FloatArray = NDArray[np.float64]
@@ -28,6 +29,7 @@ def time_multiplier(filtered_speed: float, reference_speed: float) -> float:
     return filtered_speed / reference_speed
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class Reference:
     """Reference at the current step, eqs. (4)-(6), world ENU."""

@@ -20,9 +20,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from .records import fast_frozen
+
 FloatArray = NDArray[np.float64]
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class VehicleState:
     """State estimate, section II-A.
@@ -48,6 +51,7 @@ class VehicleState:
     covariance_trace: float = 0.0
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class AttitudeCommand:
     """What the autopilot receives (section II-C): thrust, roll and pitch angles, yaw rate.

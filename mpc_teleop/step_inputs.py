@@ -38,6 +38,7 @@ from .errors import MpcTeleopError
 from .field import DistanceField
 from .operator import OperatorInput
 from .params import VehicleParams
+from .records import fast_frozen
 from .state import AttitudeCommand, VehicleState
 
 FloatArray = NDArray[np.float64]
@@ -104,6 +105,7 @@ def hover_command(vehicle: VehicleParams) -> AttitudeCommand:
     )
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class ScreenedInputs:
     """The step's inputs after :meth:`InputScreen.screen`.

@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from .laws.base import Reason, Status
 from .params import AvoidanceParams
+from .records import fast_frozen
 
 FloatArray = NDArray[np.float64]
 
@@ -58,6 +59,7 @@ _MEMORY_CELL = 0.2  # m: the obstacle memory's grid
 _MEMORY_CAP = 200_000  # cells remembered at most (beyond, a new surface counts as new: the cautious side)
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class Observation:
     """What the supervisor sees at one step.
@@ -101,6 +103,7 @@ class Observation:
     mav_speed: float = 0.0
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class Event:
     """A transition of the supervisor, or a refused one (``count`` times in a row)."""
@@ -119,6 +122,7 @@ class Event:
         return f"{self.source.value} {verb} {self.target.value}: {self.reason.value}, {self.detail}{times}"
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class Verdict:
     """The supervisor's decision for one step."""

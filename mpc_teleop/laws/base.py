@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from ..obstacles import PathScan
 from ..params import ControllerConfig
+from ..records import fast_frozen
 from ..trajectory import Trajectory
 
 FloatArray = NDArray[np.float64]
@@ -75,6 +76,7 @@ class FallbackKind(StrEnum):
     ERROR = "error"
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class LawInput:
     """Everything a speed law may use at step k.
@@ -110,6 +112,7 @@ class LawInput:
     reaction_delay: float = 0.0
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class SpeedDecision:
     """A law's output.

@@ -36,6 +36,7 @@ import numpy as np
 
 from ..obstacles import ellipsoid_weights
 from ..params import ControllerConfig, MpcParams
+from ..records import fast_frozen
 from ..stopping import stop_distance
 from ..trajectory import Trajectory
 from .analytic import AnalyticLaw, envelope_deceleration, stopping_distance
@@ -56,6 +57,7 @@ from .solvers import OsqpSettings, QpSolver, make_solver
 log = logging.getLogger(__name__)
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class MpcStep:
     """What the MPC computed at its last step (for tests, benchmarks and plots). ``vectors`` and

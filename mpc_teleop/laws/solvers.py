@@ -28,11 +28,13 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from ..errors import SolverError
+from ..records import fast_frozen
 from .qp import INFINITY, ProgressQp, QpVectors
 
 FloatArray = NDArray[np.float64]
 
 
+@fast_frozen
 @dataclass(frozen=True)
 class QpResult:
     """One solve.
