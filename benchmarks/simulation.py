@@ -8,10 +8,10 @@
    shading and noise of both images in one compiled kernel on every core; the numpy reference casts
    in numpy and applies the same image model in numpy (two threads, one image each). A second table
    splits the Embree pair's CPU time (all threads, ``time.process_time``) into its stages: the
-   noise draws (numpy), the kernel casting only (Embree and the exact hits), the whole kernel in one
-   launch (the texture, shading, noise and rounding are the difference) and the pair as ``render``
-   makes it (the kernel in a worker thread while the noise is drawn, then a short launch adding it),
-   and gives the first pair's time of a fresh camera (the compiled kernel loaded from its cache).
+   kernel casting only (Embree and the exact hits), the whole kernel (the texture, shading, noise
+   and rounding are the difference; the noise draws alone: the kernel without them is subtracted)
+   and the pair as ``render`` makes it, and gives the first pair's time of a fresh camera (the
+   compiled kernel loaded from its cache).
 2. **Truth-map mission.** ``mpc-teleop sim wall`` (58 s simulated) in this process: start-up (the
    scenario, the voxel map and its EDT, the controller) and the loop alone, as a real-time factor
    (simulated time over wall-clock time of the loop, and over its CPU time), with the controller's
@@ -96,33 +96,27 @@ def render_stages(width: int, height: int, views: list[Any]) -> list[dict[str, A
     if not (isinstance(caster, EmbreeCaster) and caster.compiled):
         missing = "(no compiled kernel: numba is missing)"
         return [{"resolution": res, "stage": missing, "cpu_ms": float("nan")}]
-    n = width * height
-    noise = np.empty((2, n), dtype=np.float32)
     images = np.empty((2, height, width), dtype=np.uint8)
-    cpu: dict[str, list[float]] = {k: [] for k in ("noise", "cast", "kernel", "pair")}
+    cpu: dict[str, list[float]] = {k: [] for k in ("cast", "quiet", "kernel", "pair")}
 
     def cpu_of(key: str, fn: Any, *args: Any) -> None:
         c0 = time.process_time()
         fn(*args)
         cpu[key].append(time.process_time() - c0)
 
+    keys = cam._keys(0)
     for p, yaw, pitch, roll in views:
         poses = list(cam.poses(p, yaw, pitch, roll))
-        c0 = time.process_time()
-        cam._draw_noise(noise)
-        cpu["noise"].append(time.process_time() - c0)
         cpu_of("cast", caster.render, poses, cam.rays, cam._light, None)
-        cpu_of("kernel", caster.render, poses, cam.rays, cam._light, cam._shading, noise, images)
+        cpu_of("quiet", caster.render, poses, cam.rays, cam._light, cam._shading, None, images)
+        cpu_of("kernel", caster.render, poses, cam.rays, cam._light, cam._shading, keys, images)
         cpu_of("pair", cam.render, p, yaw, pitch, roll)
     med = {k: 1e3 * float(np.median(v)) for k, v in cpu.items()}
     rows = [
-        ("noise draws, 2 x N normals (numpy, one thread)", med["noise"]),
         ("kernel: Embree rays + exact hits (cast only)", med["cast"]),
         ("kernel: texture + shading + noise + uint8 (whole kernel - cast)", med["kernel"] - med["cast"]),
-        (
-            "pair - kernel - noise (the noise draws overlap the kernel in render)",
-            med["pair"] - med["kernel"] - med["noise"],
-        ),
+        ("of which the noise draws (whole kernel - kernel without noise)", med["kernel"] - med["quiet"]),
+        ("pair - kernel (poses, keys, buffers, depth copy)", med["pair"] - med["kernel"]),
         ("whole pair (render)", med["pair"]),
         ("first pair of a fresh camera, wall clock (cached kernel)", 1e3 * first),
     ]

@@ -216,6 +216,84 @@ def _corners(o: Box | Cylinder) -> FloatArray:
     return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
 
+_MASK32 = 0xFFFFFFFF
+NOISE_BITS = 24  # uniform bits per draw (besides its sign bit)
+NOISE_SUB = 6  # table bins per octave of the tail probability: 2**NOISE_SUB
+
+
+def _mix32(x: int) -> int:
+    """A 32-bit integer hash (xor-shift-multiply avalanche; Python ints, the constants of the
+    kernel's and of :func:`_mix32_array`)."""
+    x ^= x >> 16
+    x = (x * 0x7FEB352D) & _MASK32
+    x ^= x >> 15
+    x = (x * 0x846CA68B) & _MASK32
+    return x ^ (x >> 16)
+
+
+def _mix32_array(x: NDArray[np.uint32]) -> NDArray[np.uint32]:
+    """:func:`_mix32` of a uint32 array, in place."""
+    x ^= x >> np.uint32(16)
+    x *= np.uint32(0x7FEB352D)
+    x ^= x >> np.uint32(15)
+    x *= np.uint32(0x846CA68B)
+    x ^= x >> np.uint32(16)
+    return x
+
+
+def noise_keys(words: NDArray[np.uint32], frame: int) -> NDArray[np.int64]:
+    """The (C, 2) keys of frame ``frame``'s noise, from each camera's two seed words (C, 2)."""
+    keys = np.empty((len(words), 2), dtype=np.int64)
+    f = _mix32(frame & _MASK32)
+    for c, (w0, w1) in enumerate(words.tolist()):
+        keys[c, 0] = _mix32(w0 ^ f)
+        keys[c, 1] = _mix32((w1 + f) & _MASK32)
+    return keys
+
+
+def normal_table() -> NDArray[np.float32]:
+    """The quantile table of the image noise: |z| at tail probability b = P(|Z| > |z|) on the bin
+    edges b = 2**e (1 + m / 2**NOISE_SUB) / 2**NOISE_BITS (e = 0 .. NOISE_BITS, m = 0 .. 2**NOISE_SUB - 1),
+    float32, plus a pad."""
+    from statistics import NormalDist
+
+    nd = NormalDist()
+    sub = 1 << NOISE_SUB
+    out = np.zeros(NOISE_BITS * sub + 2, dtype=np.float32)
+    for idx in range(NOISE_BITS * sub + 1):
+        b = 2.0 ** (idx // sub) * (1.0 + (idx % sub) / sub) / 2.0**NOISE_BITS
+        out[idx] = nd.inv_cdf(1.0 - b / 2.0) if b < 1.0 else 0.0
+    return out
+
+
+def normal_draws(keys: NDArray[np.int64], n: int, table: NDArray[np.float32]) -> NDArray[np.float32]:
+    """Standard normal draws of pixels 0 .. n - 1 for one camera's frame ``keys`` (2,): counter-based,
+    so any pixel's draw is a function of the keys and its index alone (the compiled kernel makes the
+    same ones where it needs them, operation for operation).
+
+    Each pixel's counter is hashed twice (:func:`_mix32`); the top bit is the sign, the low
+    NOISE_BITS bits a uniform tail probability b in (0, 1], and |z| its quantile, interpolated
+    linearly in b in :func:`normal_table` (bins 1/64 of an octave of b wide: the quantile within
+    2e-4 of the exact one; |z| up to 5.4)."""
+    h = np.arange(n, dtype=np.uint32)
+    h ^= np.uint32(keys[0])
+    _mix32_array(h)
+    h += np.uint32(keys[1])
+    _mix32_array(h)
+    k = (h & np.uint32((1 << NOISE_BITS) - 1)) + np.uint32(1)
+    bits = k.astype(np.float32).view(np.int32)
+    idx = ((bits >> 23) - 127) << NOISE_SUB
+    idx += (bits >> (23 - NOISE_SUB)) & ((1 << NOISE_SUB) - 1)
+    frac = (bits & ((1 << (23 - NOISE_SUB)) - 1)).astype(np.float32)
+    frac *= np.float32(2.0 ** -(23 - NOISE_SUB))
+    lo = table[idx]
+    z = table[idx + 1]
+    z -= lo
+    z *= frac
+    z += lo
+    return np.where(h >> np.uint32(31) != 0, -z, z)
+
+
 class _Texture:
     """Band-limited 3-D value noise fixed to the world (a periodic random lattice, trilinear with
     smoothstep weights, three octaves faded out where they would alias).
@@ -522,6 +600,7 @@ class Shading:
         half_scales: (octaves,) float32 ``s / 2``, m.
         inv_focal: 1 / f, 1/px.
         noise_std: float32 standard deviation of the image noise, grey levels.
+        normal: float32 quantile table of the noise draws (:func:`normal_table`).
     """
 
     albedo: NDArray[np.float32]
@@ -530,12 +609,13 @@ class Shading:
     half_scales: NDArray[np.float32]
     inv_focal: float
     noise_std: np.float32
+    normal: NDArray[np.float32]
 
     @classmethod
     def unused(cls) -> Shading:
         """Placeholders for a launch that casts only."""
         one = np.ones(1, dtype=np.float32)
-        return cls(one, np.zeros((1, 2, 2, 2), dtype=np.float32), one, one, 1.0, np.float32(0.0))
+        return cls(one, np.zeros((1, 2, 2, 2), dtype=np.float32), one, one, 1.0, np.float32(0.0), one)
 
     @classmethod
     def of(cls, texture: _Texture, albedo: NDArray[np.float32], rig: StereoRig) -> Shading:
@@ -546,6 +626,7 @@ class Shading:
             half_scales=np.array([s / 2.0 for s in texture.scales], dtype=np.float32),
             inv_focal=1.0 / rig.focal,
             noise_std=np.float32(rig.noise_std),
+            normal=normal_table(),
         )
 
 
@@ -617,10 +698,9 @@ class EmbreeCaster:
         rays: CameraRays,
         light: FloatArray,
         shading: Shading | None,
-        noise: NDArray[np.float32] | None = None,
+        keys: NDArray[np.int64] | None = None,
         images: NDArray[np.uint8] | None = None,
         threads: int | None = None,
-        grey: NDArray[np.float32] | None = None,
     ) -> Hits:
         """Cast (and, with ``shading``, render into ``images``) the cameras at 4x4 ``poses``.
 
@@ -629,11 +709,9 @@ class EmbreeCaster:
             rays: the camera-frame pixel rays.
             light: (3,) unit light direction.
             shading: the image model; None casts only.
-            noise: (C, N) float32 standard normal draws per camera and pixel (None: no noise).
+            keys: (C, 2) noise keys of each camera's frame (:func:`noise_keys`; None: no noise).
             images: (C, H, W) uint8 output, written when ``shading`` is given.
             threads: numba threads for this call (None: all).
-            grey: (C, H, W) float32: write the noise-free grey levels there instead of ``images``
-                (:meth:`finish` adds the noise and rounds).
 
         Returns:
             The first camera's hits.
@@ -653,7 +731,7 @@ class EmbreeCaster:
         tri_lambert = np.abs(mesh.normal @ light).astype(np.float32)
         height = n // rays.width
         sh = Shading.unused() if shading is None else shading
-        noise = np.empty((c, 0), dtype=np.float32) if noise is None else noise
+        keys = np.empty((c, 0), dtype=np.int64) if keys is None else keys
         images = np.empty((c, height, rays.width), dtype=np.uint8) if images is None else images
         depth = np.empty(n)
         owner = np.empty(n, dtype=np.intp)
@@ -678,9 +756,8 @@ class EmbreeCaster:
         shade = shading is not None
         mask = sh.tables.shape[1] - 2
         texture = (sh.albedo, sh.tables, sh.inv_scales, sh.half_scales, mask, sh.inv_focal)
-        model = (*texture, shade, noise, sh.noise_std)
-        grey = np.empty((0, 0, 0), dtype=np.float32) if grey is None else grey
-        out = (images, grey, depth, owner, lam)
+        model = (*texture, shade, keys, sh.normal, sh.noise_std)
+        out = (images, depth, owner, lam)
         common = (height, rays.width, geometry, model, out)
         if self._scene is not None:
             scene = self._scene
@@ -689,20 +766,6 @@ class EmbreeCaster:
             prims = np.stack([self._embreex_prims(T, rays) for T in poses])
             rk.launch(rk.render_given, prims, *common, threads=threads)
         return Hits(depth, owner, lam)
-
-    def finish(
-        self,
-        grey: NDArray[np.float32],
-        noise: NDArray[np.float32],
-        noise_std: np.float32,
-        images: NDArray[np.uint8],
-        threads: int | None = None,
-    ) -> None:
-        """Add ``noise_std`` times the (C, N) ``noise`` to the (C, H, W) noise-free ``grey`` levels
-        of :meth:`render` and round them into ``images``."""
-        from . import render_kernel as rk
-
-        rk.launch(rk.finish, grey, noise, noise_std, images, threads=threads)
 
     def _embreex_prims(self, T_wc: FloatArray, rays: CameraRays) -> NDArray[np.intp]:
         """Triangle ids hit by the rays, cast by embreex (-1: none)."""
@@ -793,8 +856,11 @@ class StereoCamera:
         self.world = world
         self.rig = rig or StereoRig()
         self.backend = backend
-        # one noise stream per camera, so the two images can be drawn in parallel, reproducibly
-        self._rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2)]
+        # the noise: counter-based draws keyed by two seed words per camera and the frame's number
+        self._noise_words = np.array(
+            [s.generate_state(2) for s in np.random.SeedSequence(seed).spawn(2)], dtype=np.uint32
+        )
+        self._frame = 0
         self.parallel = parallel
         self._pool: ThreadPoolExecutor | None = None
         self.texture = _Texture(self.rig.texture_scale, seed)
@@ -829,9 +895,15 @@ class StereoCamera:
             out.append(T)
         return out[0], out[1]
 
+    def _keys(self, frame: int) -> NDArray[np.int64] | None:
+        """Both cameras' noise keys of frame number ``frame`` (None: the rig has no noise)."""
+        return noise_keys(self._noise_words, frame) if self.rig.noise_std > 0 else None
+
     def _image(
-        self, T_wc: FloatArray, rng: np.random.Generator
+        self, T_wc: FloatArray, camera: int, frame: int
     ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+        """One camera's image and depth in numpy (the reference image model): camera 0 left, 1
+        right; ``frame`` numbers the noise draws."""
         r = self.rig
         hits = self.caster.cast(T_wc, self.rays, self._light)
         depth = hits.t
@@ -857,48 +929,24 @@ class StereoCamera:
         else:
             grey = np.zeros(len(depth), dtype=np.float32)
             grey[idx] = shade
-        if r.noise_std > 0:
-            grey += np.float32(r.noise_std) * rng.standard_normal(len(grey), dtype=np.float32)
+        keys = self._keys(frame)
+        if keys is not None:
+            grey += self._shading.noise_std * normal_draws(keys[camera], len(grey), self._shading.normal)
         np.clip(grey, 0.0, 255.0, out=grey)
         img = np.rint(grey, out=grey).astype(np.uint8).reshape(r.height, r.width)
         return img, depth.astype(np.float32).reshape(r.height, r.width)
 
-    def _draw_noise(self, noise: NDArray[np.float32], chunk: int = 32768) -> None:
-        """Each camera's next standard normal draws into its row of ``noise`` (C, N), in chunks:
-        numpy holds the GIL while it draws, and between chunks other threads (a control loop) get
-        it back within a fraction of a millisecond. Consecutive draws continue the same stream, so
-        the values are those of one draw of N."""
-        for k in range(len(noise)):
-            for start in range(0, noise.shape[1], chunk):
-                self._rngs[k].standard_normal(out=noise[k, start : start + chunk], dtype=np.float32)
-
     def _pair(
-        self, caster: EmbreeCaster, T_left: FloatArray, T_right: FloatArray
+        self, caster: EmbreeCaster, T_left: FloatArray, T_right: FloatArray, frame: int
     ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.float32]]:
-        """Both images and the left depth from the compiled kernel (the same image model as
-        :meth:`_image`, operation for operation, and the same noise streams). In parallel, the
-        kernel runs in the worker thread (without the GIL) while this one draws the noise (numpy,
-        with the GIL, in chunks); a short second launch adds it."""
+        """Both images and the left depth from the compiled kernel, in one launch (the same image
+        model as :meth:`_image`, operation for operation, and the same noise draws)."""
         r = self.rig
-        n = r.width * r.height
-        poses = [T_left, T_right]
         images = np.empty((2, r.height, r.width), dtype=np.uint8)
         threads = None if self.parallel else 1
-        noise = np.empty((2, n), dtype=np.float32) if r.noise_std > 0 else None
-        if noise is not None and self.parallel:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(1, thread_name_prefix="stereo-render")
-            grey = np.empty((2, r.height, r.width), dtype=np.float32)
-            job = self._pool.submit(
-                caster.render, poses, self.rays, self._light, self._shading, None, images, None, grey
-            )
-            self._draw_noise(noise)
-            hits = job.result()
-            caster.finish(grey, noise, self._shading.noise_std, images)
-        else:
-            if noise is not None:
-                self._draw_noise(noise)
-            hits = caster.render(poses, self.rays, self._light, self._shading, noise, images, threads=threads)
+        poses = [T_left, T_right]
+        keys = self._keys(frame)
+        hits = caster.render(poses, self.rays, self._light, self._shading, keys, images, threads=threads)
         return images[0], images[1], hits.t.astype(np.float32).reshape(r.height, r.width)
 
     def render(
@@ -906,17 +954,19 @@ class StereoCamera:
     ) -> StereoFrame:
         """The stereo pair seen from a body pose (world ENU position, m; ZYX Euler angles, rad)."""
         T_left, T_right = self.poses(position, yaw, pitch, roll)
+        frame = self._frame
+        self._frame += 1
         if isinstance(self.caster, EmbreeCaster) and self.caster.compiled:
-            left, right, depth = self._pair(self.caster, T_left, T_right)
+            left, right, depth = self._pair(self.caster, T_left, T_right, frame)
         elif self.parallel:
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(1, thread_name_prefix="stereo-render")
-            job = self._pool.submit(self._image, T_right, self._rngs[1])
-            left, depth = self._image(T_left, self._rngs[0])
+            job = self._pool.submit(self._image, T_right, 1, frame)
+            left, depth = self._image(T_left, 0, frame)
             right, _ = job.result()
         else:
-            left, depth = self._image(T_left, self._rngs[0])
-            right, _ = self._image(T_right, self._rngs[1])
+            left, depth = self._image(T_left, 0, frame)
+            right, _ = self._image(T_right, 1, frame)
         return StereoFrame(left, right, depth, self.rig.K, self.rig.baseline, T_left, float(time))
 
     def calibration(self) -> StereoCalibration:

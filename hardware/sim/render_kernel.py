@@ -3,8 +3,8 @@
 For each image row of each camera of a pair: Embree casts the row's rays sixteen (or eight) at a time
 as coherent packets (``rtcIntersect16`` / ``rtcIntersect8``, :mod:`hardware.sim.embree`), each hit is moved onto the exact primitive in float64
 (the plane of a box face or cap, the quadratic of a cylinder side), then the procedural texture, the
-Lambert shading, the camera's Gaussian noise (drawn by numpy, one stream per camera, before the
-launch, or while it runs and then added by :func:`finish`) and the rounding to grey levels. The
+Lambert shading, the camera's Gaussian noise (counter-based draws: a hash of each pixel's index and
+the camera's frame keys, :func:`hardware.sim.camera.normal_draws`) and the rounding to grey levels. The
 arithmetic is that of the numpy path of :mod:`hardware.sim.camera` operation for operation (float32
 where it is float32 there, no fused multiply-adds: ``fastmath=False``), so the two give the same
 images from the same hits.
@@ -36,6 +36,9 @@ PRIM_ID, GEOM_ID, INST_ID = 17, 18, 19
 ARGS_WORDS = 16  # 32-bit words of RTCIntersectArguments, with room to spare
 ARGS_FLAGS, ARGS_FEATURES = 0, 1
 RAY_QUERY_FLAG_COHERENT = 1 << 16
+# the image noise's draws (hardware.sim.camera.normal_draws): uniform bits, table bins per octave (log2)
+NOISE_BITS = 24
+NOISE_SUB = 6
 
 # one parallel launch at a time: numba's workqueue threading layer (the fallback where OpenMP and TBB
 # are missing) aborts the process on concurrent launches, and one launch already uses every core
@@ -153,13 +156,47 @@ def _texture_row(
 
 
 @_jit(nogil=True)
+def _mix32(x: Any) -> Any:
+    """The 32-bit integer hash of :func:`hardware.sim.camera._mix32`, in int64 (values < 2**32)."""
+    x ^= x >> 16
+    x = (x * 0x7FEB352D) & 0xFFFFFFFF
+    x ^= x >> 15
+    x = (x * 0x846CA68B) & 0xFFFFFFFF
+    return x ^ (x >> 16)
+
+
+@_jit(nogil=True)
+def _noise_row(key0: int, key1: int, start: int, table: Any, z: Any) -> None:
+    """The standard normal draws of pixels ``start .. start + len(z) - 1`` of one camera's frame
+    (keys ``key0``, ``key1``) into float32 ``z``: :func:`hardware.sim.camera.normal_draws`, operation
+    for operation."""
+    n = len(z)
+    sub = NOISE_SUB
+    signs = np.empty(n, np.int64)
+    kf = np.empty(n, np.float32)
+    bits = kf.view(np.int32)
+    for j in range(n):
+        h = _mix32(((start + j) & 0xFFFFFFFF) ^ key0)
+        h = _mix32((h + key1) & 0xFFFFFFFF)
+        signs[j] = h >> 31
+        kf[j] = np.float32((h & ((1 << NOISE_BITS) - 1)) + 1)
+    for j in range(n):
+        b = np.int64(bits[j])
+        idx = (((b >> 23) - 127) << sub) + ((b >> (23 - sub)) & ((1 << sub) - 1))
+        frac = np.float32(b & ((1 << (23 - sub)) - 1)) * np.float32(2.0 ** -(23 - sub))
+        lo = table[idx]
+        v = (table[idx + 1] - lo) * frac + lo
+        z[j] = -v if signs[j] != 0 else v
+
+
+@_jit(nogil=True)
 def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: Any) -> None:
     """Refine, texture, shade, add noise and round one row of camera ``cam`` given its triangle ids
     (the tuples are those of :func:`render_embree`)."""
     rx, ry, rx32, ry32, origins, origins32, Rs, Rs32, n_cams, nums, tri_owner, tri_lambert = geometry[:12]
     tri_cylinder, cylinders, light = geometry[12:]
-    albedo, tables, inv_scales, half_scales, mask, inv_focal, shade, noise, noise_std = model
-    images, grey_out, depth, owner_out, lambert_out = out
+    albedo, tables, inv_scales, half_scales, mask, inv_focal, shade, keys, table, noise_std = model
+    images, depth, owner_out, lambert_out = out
     origin = origins[cam]
     R = Rs[cam]
     o32 = origins32[cam]
@@ -215,8 +252,9 @@ def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: 
         fp[col] = np.float32(max(ts[col] * inv_focal, 1e-9)) if hit else np.float32(1.0)
     tex = np.empty(W, np.float32)
     _texture_row(px, py, pz, fp, tables, inv_scales, half_scales, mask, tex)
-    noisy = noise.shape[1] > 0
-    deferred = grey_out.shape[0] > 0
+    z = np.zeros(W, np.float32)
+    if keys.shape[1] > 0:
+        _noise_row(keys[cam, 0], keys[cam, 1], base, table, z)
     for col in range(W):
         grey = np.float32(0.0)
         owner = owners[col]
@@ -224,27 +262,9 @@ def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: 
             grey = albedo[owner] * (np.float32(0.35) + np.float32(0.65) * lams[col])
             grey *= np.float32(0.15) + np.float32(0.8) * tex[col]
             grey *= np.float32(255.0)
-        if deferred:  # the noise is drawn meanwhile: finish() adds it
-            grey_out[cam, row, col] = grey
-            continue
-        if noisy:
-            grey += noise_std * noise[cam, base + col]
+        grey += noise_std * z[col]
         grey = min(max(grey, np.float32(0.0)), np.float32(255.0))
         images[cam, row, col] = np.uint8(np.rint(grey))
-
-
-@_jit(parallel=True, nogil=True)
-def finish(grey: Any, noise: Any, noise_std: Any, images: Any) -> None:
-    """Noise and rounding of noise-free (C, H, W) float32 grey levels into the uint8 ``images``, as
-    :func:`_row` does them: ``noise`` (C, H W) float32 standard normal draws, ``noise_std`` float32."""
-    C, H, W = grey.shape
-    for job in nb.prange(C * H):
-        cam = job // H
-        row = job - cam * H
-        for col in range(W):
-            g = grey[cam, row, col] + noise_std * noise[cam, row * W + col]
-            g = min(max(g, np.float32(0.0)), np.float32(255.0))
-            images[cam, row, col] = np.uint8(np.rint(g))
 
 
 @_jit(parallel=True, nogil=True)
@@ -264,15 +284,15 @@ def render_embree(
             minus ``normal . origin``, m; (T,) obstacle index, float32 ``|n . light|`` and cylinder
             row of each triangle (-1: planar); (K, 3) cylinder axes x, y and radii, m; (3,) unit
             light direction.
-        model: ``(albedo, tables, inv_scales, half_scales, mask, inv_focal, shade, noise,
+        model: ``(albedo, tables, inv_scales, half_scales, mask, inv_focal, shade, keys, table,
             noise_std)``: (O,) float32 albedo per obstacle; (octaves, S+1, S+1, S+1) float32 periodic
             lattices; float32 ``1 / s`` and ``s / 2`` per octave; S - 1; 1 / f, 1/px; False to
-            compute the hits only; (C, N) float32 standard normal draws (or (C, 0): no noise); the
-            float32 noise standard deviation, grey levels.
-        out: ``(images, grey, depth, owner, lambert)``: (C, H, W) uint8 images; (C, H, W) float32
-            noise-free grey levels written instead of the images (for :func:`finish`) unless it is
-            empty ((0, 0, 0)); camera 0's (N,) depth, m (inf: no hit), obstacle index (-1) and
-            float32 Lambert term.
+            compute the hits only; (C, 2) int64 noise keys of each camera's frame (or (C, 0): no
+            noise, :func:`hardware.sim.camera.noise_keys`); the float32 quantile table of the noise
+            (:func:`hardware.sim.camera.normal_table`); the float32 noise standard deviation, grey
+            levels.
+        out: ``(images, depth, owner, lambert)``: (C, H, W) uint8 images; camera 0's (N,) depth, m
+            (inf: no hit), obstacle index (-1) and float32 Lambert term.
     """
     origins32, Rs32 = geometry[5], geometry[7]
     rx32, ry32 = geometry[2], geometry[3]

@@ -220,18 +220,18 @@ def _assert_same_pairs(main: StereoCamera, other: StereoCamera) -> None:
 
 
 def test_compiled_pair_is_the_image_model_applied_to_the_engine_hits() -> None:
-    """The kernel's images are what the numpy image model (texture, shading, the same noise streams)
+    """The kernel's images are what the numpy image model (texture, shading, the same noise draws)
     makes of the engine's hits; the width is not a multiple of the 16- or 8-ray packets."""
     from hardware.sim.scenarios import warehouse
 
     rig = StereoRig(width=164, height=90)
     cam = StereoCamera(warehouse(), rig, seed=5)
     model = StereoCamera(warehouse(), rig, seed=5)
-    for pos, yaw, pitch, roll in WALL_POSES:
+    for frame, (pos, yaw, pitch, roll) in enumerate(WALL_POSES):
         f = cam.render(pos, yaw, pitch, roll)
         T_left, T_right = model.poses(pos, yaw, pitch, roll)
-        left, depth = model._image(T_left, model._rngs[0])
-        right, _ = model._image(T_right, model._rngs[1])
+        left, depth = model._image(T_left, 0, frame)
+        right, _ = model._image(T_right, 1, frame)
         assert _close(f.left, left) and _close(f.right, right)
         assert np.array_equal(f.depth, depth)
         assert f.left.std() > 10 and f.right.std() > 10
