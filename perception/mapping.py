@@ -43,6 +43,7 @@ from mpc_teleop.field import DistanceField
 
 from .errors import MapError
 from .occupancy import OccupancyMap
+from .surface_kernel import refine_kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -57,11 +58,15 @@ class MappingParams:
         window_half_extent: half size of the EDT window around the MAV, (x, y, z), m.
         unknown: "free" or "occupied": how never-observed voxels count (see the module).
         threads: threads of the EDT.
+        surface_estimate: the distances reach each obstacle voxel's sub-voxel surface estimate (the
+            mean of the points that fell in it) instead of its near face (see
+            :meth:`MapDistanceField.query`).
     """
 
     window_half_extent: tuple[float, float, float] = (6.0, 6.0, 2.0)
     unknown: str = "free"
     threads: int = 2
+    surface_estimate: bool = True
 
     def __post_init__(self) -> None:
         w = tuple(float(x) for x in self.window_half_extent)
@@ -85,6 +90,12 @@ class MapDistanceField(DistanceField):
         origin: world position of the window's minimum corner, m.
         resolution: voxel edge, m.
         stamp: time of the newest image in the map, s.
+        observed: (nx, ny, nz) which voxels were ever observed (None: all).
+        surface: the obstacle voxels' sub-voxel surface estimates, (flat indices into the window,
+            (M,) in C order; their points, (M, 3) world, m, NaN where a voxel has none); None: every
+            obstacle at its voxel's near face (see :meth:`query`).
+        compiled: refine with the compiled loop of :mod:`perception.surface_kernel` (the same
+            answers, bit for bit); None: where numba is installed; False: numpy.
     """
 
     def __init__(
@@ -94,6 +105,8 @@ class MapDistanceField(DistanceField):
         resolution: float,
         stamp: float,
         observed: NDArray[np.bool_] | None = None,
+        surface: tuple[NDArray[np.integer], FloatArray] | None = None,
+        compiled: bool | None = None,
     ) -> None:
         d = np.asarray(distance, dtype=np.float32)
         if d.ndim != 3 or min(d.shape) < 1:
@@ -112,6 +125,22 @@ class MapDistanceField(DistanceField):
         self._shape = np.asarray(d.shape, dtype=np.intp)
         self._flat = np.ascontiguousarray(d).reshape(-1)
         self._strides = np.array([d.shape[1] * d.shape[2], d.shape[2], 1], dtype=np.intp)
+        # the surface estimates by voxel: slot of each window voxel in _surface (-1: none)
+        self._slots: NDArray[np.int32] | None = None
+        self._surface = np.zeros((0, 3))
+        self._shape64 = self._shape.astype(np.int64)
+        self._strides64 = self._strides.astype(np.int64)
+        if surface is not None and len(surface[0]) and self._has_obstacle:
+            flat = np.asarray(surface[0], dtype=np.intp)
+            pts = np.asarray(surface[1], dtype=float).reshape(len(flat), 3)
+            if flat.min() < 0 or flat.max() >= d.size:
+                raise MapError("surface estimates for voxels outside the window")
+            self._slots = np.full(d.size, -1, dtype=np.int32)
+            self._slots[flat] = np.arange(len(flat), dtype=np.int32)
+            self._surface = np.ascontiguousarray(pts)
+        self._kernel = refine_kernel() if compiled is not False and self._slots is not None else None
+        if compiled and self._slots is not None and self._kernel is None:
+            raise MapError("MapDistanceField(compiled=True) needs numba, which is not installed")
 
     @property
     def stamp(self) -> float:
@@ -184,6 +213,8 @@ class MapDistanceField(DistanceField):
         norm = np.linalg.norm(descent, axis=1)
         unit = descent / np.maximum(norm, 1e-12)[:, None]
         surface = np.where(np.isfinite(D), np.maximum(D - 0.5 * res, 0.0), np.inf)
+        if self._slots is not None:
+            surface = self._refine(p, surface, unit * D[:, None])
         near = np.where((norm > 1e-9)[:, None], p + unit * surface[:, None], p)
         near = np.where(np.isfinite(surface)[:, None], near, np.nan)
         if everywhere:
@@ -192,6 +223,66 @@ class MapDistanceField(DistanceField):
         nearest[inside] = near
         return dist, nearest
 
+    def _refine(self, p: FloatArray, face: FloatArray, reach: FloatArray) -> FloatArray:
+        """The distances ``face`` (to the nearest obstacle voxel's near face) of the points ``p``,
+        refined with the obstacle voxels' surface estimates.
+
+        Among the obstacle voxels of the 3 x 3 x 3 block around the nearest one the field points
+        to (``p + reach``, the descent direction times the distance between voxel centres), the
+        distance g to each one's surface estimate m, at most the distance to its centre plus half a
+        voxel (its far face along the line of sight); a voxel without an estimate counts at its near
+        face, as before. The point's distance moves by the block's smallest g minus the block's
+        smallest near-face distance: never by more than one voxel outwards; a block without
+        estimates, a point in an obstacle voxel (``face`` 0) or with no obstacle voxel in the block
+        keep ``face``.
+        """
+        res = self.resolution
+        shape = self._shape
+        assert self._slots is not None
+        if self._kernel is not None:
+            refined: FloatArray = self._kernel(
+                np.ascontiguousarray(p, dtype=float),
+                np.ascontiguousarray(face, dtype=float),
+                np.ascontiguousarray(reach, dtype=float),
+                self.origin,
+                1.0 / res,
+                res,
+                self._shape64,
+                self._strides64,
+                self._slots,
+                self._surface,
+            )
+            return refined
+        ok = np.isfinite(face) & (face > 0.0) & np.isfinite(reach).all(axis=1)
+        if not ok.any():
+            return face
+        q = p[ok]
+        k = np.floor((q + reach[ok] - self.origin) * (1.0 / res)).astype(np.intp)
+        cand = k[:, None, :] + _BLOCK[None, :, :]  # (n, 27, 3)
+        inside = ((cand >= 0) & (cand < shape)).all(axis=2)
+        flat = np.clip(cand, 0, shape - 1) @ self._strides
+        slot = np.where(inside, self._slots[flat], -1)
+        found = slot >= 0
+        centre = self.origin + (cand + 0.5) * res
+        to_centre = np.sqrt(((q[:, None, :] - centre) ** 2).sum(axis=2))
+        m = self._surface[np.maximum(slot, 0)]
+        to_surface = np.sqrt(((q[:, None, :] - m) ** 2).sum(axis=2))
+        to_face = to_centre - 0.5 * res
+        g = np.where(np.isnan(to_surface), to_face, np.minimum(to_surface, to_centre + 0.5 * res))
+        g = np.where(found, g, np.inf).min(axis=1)
+        # the correction is taken against the same block's near faces, so that the field keeps its
+        # interpolation between voxel centres and a block without estimates changes nothing
+        has = np.isfinite(g)
+        shift = np.zeros_like(g)
+        shift[has] = g[has] - np.where(found, to_face, np.inf).min(axis=1)[has]
+        f = face[ok]
+        out = face.copy()
+        out[ok] = np.where(has, np.maximum(f + np.minimum(shift, res), 0.0), f)
+        return out
+
+
+#: the 27 voxels of a 3 x 3 x 3 block around its centre voxel, as offsets
+_BLOCK = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=np.intp)
 
 #: the 8 corners of a voxel cell, (dx, dy, dz) in {0, 1}, in x-major order
 _CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.intp)
@@ -263,5 +354,8 @@ class MapDistanceTransform:
         else:
             dist = np.full(occ.shape, np.inf, dtype=np.float32)
         self._last = (win, occ, dist)
-        field = MapDistanceField(dist, origin, res, stamp, observed=self.map.observed[win].copy())
+        surface = None
+        if self.params.surface_estimate and occ.any():
+            surface = self.map.surface_in(win, occ)
+        field = MapDistanceField(dist, origin, res, stamp, observed=self.map.observed[win].copy(), surface=surface)
         return field, RefreshStats(occ.shape, time.perf_counter() - t0)

@@ -13,6 +13,15 @@ is an OctoMap). Inserting a point cloud taken from a sensor origin works as Octo
 * a voxel never touched is *unknown*; it is *occupied* when L > log-odds(occupancy_threshold),
   *free* otherwise.
 
+Besides the log-odds, each voxel keeps where in it its end points fell (:attr:`OccupancyMap.surface`):
+the sums of their offsets from the voxel's centre, weighted by the inverse variance of a stereo
+point's depth (w = (1 m / r)^4 at a range r: the depth error grows as r^2), and the sum of the
+weights. Their ratio is a sub-voxel estimate of the surface inside the voxel
+(:meth:`OccupancyMap.surface_points`), which the distance field uses instead of the voxel's near
+face: a face lying on a voxel boundary spreads its noisy points over the two voxels either side of
+it, and the near face of the front one is a whole voxel in front of the surface, while the mean of
+the points that fell in it lies just in front of the surface.
+
 Rays are traversed by sampling them every ``ray_step * resolution`` (1.0 by default: a ray that
 only clips the corner of a voxel can miss it, where OctoMap's exact traversal would count it).
 The grid is dense and bounded: points and ray parts outside it are ignored.
@@ -129,6 +138,9 @@ class OccupancyMap:
         self._strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], dtype=np.int64)
         self._mark = np.zeros(size, dtype=np.int32)  # half the memory traffic of int64 in _unique
         self._is_hit = np.zeros(size, dtype=bool)
+        # per voxel: the weighted sums of its end points' offsets from its centre (x, y, z, in
+        # voxels) and the sum of their weights (see the module)
+        self.surface = np.zeros((size, 4), dtype=np.float32)
         self._kernel = carve_kernel() if compiled is not False else None
         if compiled and self._kernel is None:
             raise MapError("OccupancyMap(compiled=True) needs numba, which is not installed")
@@ -137,7 +149,7 @@ class OccupancyMap:
         self._stamp = 0
         # write every page now: zeroed pages the kernel hands out lazily would otherwise be faulted
         # in by the first clouds that reach them, making those insertions several times slower
-        for a in (self.logodds, self.observed, self._mark, self._is_hit):
+        for a in (self.logodds, self.observed, self._mark, self._is_hit, self.surface):
             a.fill(0)
         self.updates = 0
 
@@ -213,9 +225,14 @@ class OccupancyMap:
         end = o + unit * length[:, None]
 
         # hits: the end voxel of each ray that ends within range
-        hit_flat, hit_in = self._flat(pts[is_hit])
-        hit_flat = hit_flat[hit_in]
-        hits = hit_flat[self._unique(hit_flat)]
+        hit_pts = pts[is_hit]
+        hit_flat, hit_in = self._flat(hit_pts)
+        if not hit_in.all():
+            hit_flat, hit_pts = hit_flat[hit_in], hit_pts[hit_in]
+        first = self._unique(hit_flat)
+        hits = hit_flat[first]
+        if hits.size:
+            self._add_surface(hit_pts, hit_flat, first, o)
 
         # misses: the free voxels crossed short of each ray's end voxel (see _free_voxels)
         end_flat, end_in = self._flat(end)
@@ -235,6 +252,28 @@ class OccupancyMap:
             obs[hits] = True
         self.updates += 1
         return InsertStats(len(pts), int(hits.size), int(free.size))
+
+    def _add_surface(
+        self,
+        pts: FloatArray,
+        flat: NDArray[np.int64],
+        first: NDArray[np.signedinteger[Any]],
+        o: FloatArray,
+    ) -> None:
+        """Add the end points ``pts`` (in voxels ``flat``, whose distinct ones are at positions
+        ``first``, as :meth:`_unique` just left them in ``_mark``) to their voxels' surface sums."""
+        v = (pts - self.origin) * (1.0 / self.resolution)
+        offset = v - np.floor(v) - 0.5  # in [-0.5, 0.5) voxel
+        d = pts - o
+        r2 = np.maximum(d[:, 0] ** 2 + d[:, 1] ** 2 + d[:, 2] ** 2, 1e-4)
+        w = 1.0 / (r2 * r2)  # (1 m / r)^4: the inverse variance of a stereo depth, up to a constant
+        owner = self._mark[flat]  # each point's voxel's representative position (O(n), no sort)
+        n = len(flat)
+        sums = np.empty((len(first), 4))
+        for k in range(3):
+            sums[:, k] = np.bincount(owner, weights=w * offset[:, k], minlength=n)[first]
+        sums[:, 3] = np.bincount(owner, weights=w, minlength=n)[first]
+        self.surface[flat[first]] += sums.astype(np.float32)
 
     def _free_voxels(
         self,
@@ -345,6 +384,33 @@ class OccupancyMap:
         val = self.logodds.reshape(-1)[f]
         out[inside] = np.where(occ, np.where(val > self.l_occ, OCCUPIED, FREE), UNKNOWN)
         return out
+
+    def surface_points(self, flat: NDArray[np.integer]) -> FloatArray:
+        """The surface estimate in each voxel of the flat indices ``flat``: the weighted mean of the
+        end points that fell in it (world, m; inside the voxel), NaN where none did (a voxel set
+        occupied otherwise)."""
+        flat = np.asarray(flat, dtype=np.intp)
+        ijk = np.stack(np.unravel_index(flat, self.shape), axis=1)
+        return self._surface_at(flat, ijk, self.origin)
+
+    def surface_in(
+        self, window: tuple[slice, slice, slice], mask: NDArray[np.bool_]
+    ) -> tuple[NDArray[np.intp], FloatArray]:
+        """The voxels of ``window`` where ``mask`` (its shape) is True, as flat indices into the
+        window (C order), and their surface estimates (:meth:`surface_points`)."""
+        local = np.flatnonzero(mask)
+        ijk = np.stack(np.unravel_index(local, mask.shape), axis=1)
+        start = np.array([w.start for w in window], dtype=np.intp)
+        flat = (ijk + start) @ self._strides
+        return local, self._surface_at(flat, ijk, self.origin + start * self.resolution)
+
+    def _surface_at(self, flat: NDArray[np.integer], ijk: NDArray[np.intp], origin: FloatArray) -> FloatArray:
+        s = self.surface[flat]
+        weight = s[:, 3:4].astype(float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            offset = np.clip(s[:, :3] / weight, -0.5, 0.5)
+        offset[~(weight[:, 0] > 0.0)] = np.nan
+        return origin + (ijk + 0.5 + offset) * self.resolution
 
     def centres(self, mask: NDArray[np.bool_]) -> FloatArray:
         """World centres of the voxels where ``mask`` is True, m."""

@@ -63,5 +63,8 @@ def test_the_recommended_rig_flies_the_first_approach_with_unknown_space_failing
     x = res.series["x"]
     assert x.max() > 16.0 - av.activation_distance  # it flew the approach into d_act of the crates
     assert x.max() < 16.0 - av.desired_distance + 0.1  # and stopped before d_des
+    # ... within 0.1 m of it: the map places the crates' face where its points are
+    assert abs(res.series["clearance_true"][-1] - av.desired_distance) <= 0.1
+    assert abs(res.series["speed"][-1]) < 0.1
     assert s["speed_limits_s"].get("path_not_seen", 0.0) < 1.0
     assert s["perception"]["dropped"] == 0 and s["position_error_max_m"] < 0.2

@@ -138,3 +138,102 @@ def test_edt_reused_while_window_and_obstacles_are_unchanged() -> None:
     assert d[0] == pytest.approx(0.0, abs=1e-6)
     moved, _ = dt.refresh((0.5, 2, 1), stamp=4.0)  # another window (clipped to the map: x < 3.5 m)
     assert moved.grid is not fresh.grid and dt.reused == 1
+
+
+def _face_on_a_voxel_boundary(noise: float, seed: int = 0) -> OccupancyMap:
+    """A wall whose face x = 3.0 m lies on a voxel boundary, seen head-on from x = 1.0-1.8 m by a
+    sensor whose points scatter along the line of sight with std ``noise``."""
+    rng = np.random.default_rng(seed)
+    m = OccupancyMap((0, 0, 0), (4.0, 4.0, 2.0))
+    for x0 in np.linspace(1.0, 1.8, 9):
+        o = np.array([x0, 2.0, 1.0])
+        y, z = np.meshgrid(np.linspace(1.0, 3.0, 60), np.linspace(0.3, 1.7, 40))
+        face = np.c_[np.full(y.size, 3.0), y.ravel(), z.ravel()]
+        ray = face - o
+        r = np.linalg.norm(ray, axis=1, keepdims=True)
+        pts = o + ray * (1.0 + rng.normal(0.0, noise, (len(ray), 1)) / r)
+        m.insert_point_cloud(pts, o)
+    return m
+
+
+def test_a_face_on_a_voxel_boundary_is_placed_at_its_points_not_a_voxel_in_front() -> None:
+    m = _face_on_a_voxel_boundary(noise=0.01)
+    q = np.array([[1.8, 2.0, 1.0], [2.4, 2.0, 1.0], [2.4, 1.7, 0.8], [2.7, 2.3, 1.2]])
+    exact = 3.0 - q[:, 0]
+    near_face, _ = MapDistanceTransform(m, MappingParams(surface_estimate=False)).refresh((2, 2, 1), 0.0)
+    refined, _ = MapDistanceTransform(m, MappingParams()).refresh((2, 2, 1), 0.0)
+    # the noise puts points in the voxel in front of the face: its near face is 0.1 m short
+    assert np.allclose(near_face.distance(q) - exact, -0.1, atol=1e-6)
+    d, near = refined.query(q)
+    # the front voxel holds the nearer half of the scatter: its mean lies 0.8 std (0.008 m) in front
+    assert np.all((d - exact > -0.015) & (d - exact < 0.0))
+    assert np.allclose(near[:, 0], 3.0, atol=0.015) and np.allclose(near[:, 1:], q[:, 1:], atol=1e-6)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_surface_estimate_moves_a_distance_outwards_by_at_most_one_voxel(compiled: bool) -> None:
+    from perception.surface_kernel import refine_kernel
+
+    if compiled and refine_kernel() is None:
+        pytest.skip("numba is not installed")
+    rng = np.random.default_rng(5)
+    m = OccupancyMap((0, 0, 0), (4.0, 4.0, 2.0))
+    occupied = rng.random(m.shape) < 0.01
+    m.observed[:] = True
+    m.logodds[occupied] = 2.0
+    flat = np.flatnonzero(occupied)
+    # any point inside each voxel, or none (a voxel without estimate)
+    m.surface[flat, :3] = rng.uniform(-0.5, 0.5, (len(flat), 3)).astype(np.float32)
+    m.surface[flat, 3] = np.where(rng.random(len(flat)) < 0.8, 1.0, 0.0)
+    m.surface[flat, :3] *= m.surface[flat, 3:]
+    params = MappingParams(window_half_extent=(3, 3, 2))
+    face, _ = MapDistanceTransform(
+        m, MappingParams(window_half_extent=(3, 3, 2), surface_estimate=False)
+    ).refresh((2, 2, 1), 0.0)
+    fld, _ = MapDistanceTransform(m, params).refresh((2, 2, 1), 0.0)
+    if not compiled:
+        fld = MapDistanceField(
+            fld.grid, fld.origin, fld.resolution, 0.0, surface=_surface_of(fld), compiled=False
+        )
+    assert (fld._kernel is not None) == compiled
+    pts = rng.uniform([0, 0, 0], [4, 4, 2], (3000, 3))
+    d, d_face = fld.distance(pts), face.distance(pts)
+    assert np.all(d <= d_face + 0.1 + 1e-9) and np.all(d >= 0.0)
+    assert np.mean(d != d_face) > 0.3  # the estimates do move most distances
+    # against the points themselves: the nearest estimate within the block is never farther
+    est = m.surface_points(np.flatnonzero(occupied))
+    has = ~np.isnan(est[:, 0])
+    closest = np.min(np.linalg.norm(pts[:, None, :] - est[None, has], axis=2), axis=1)
+    far = d_face > 0.0
+    assert np.all(d[far] <= np.maximum(closest[far], d_face[far]) + 0.1 + 1e-9)
+
+
+def _surface_of(fld: MapDistanceField) -> tuple[np.ndarray, np.ndarray]:
+    assert fld._slots is not None
+    local = np.flatnonzero(fld._slots >= 0)
+    return local, fld._surface[fld._slots[local]]
+
+
+def test_the_compiled_refinement_gives_the_numpy_answers_bit_for_bit() -> None:
+    from perception.surface_kernel import refine_kernel
+
+    if refine_kernel() is None:
+        pytest.skip("numba is not installed")
+    m = _face_on_a_voxel_boundary(noise=0.05, seed=3)
+    m.observed[35, 5, 5] = True  # an obstacle voxel without estimate
+    m.logodds[35, 5, 5] = 2.0
+    fld, _ = MapDistanceTransform(m, MappingParams(window_half_extent=(3, 3, 2))).refresh((2, 2, 1), 0.0)
+    plain = MapDistanceField(
+        fld.grid, fld.origin, fld.resolution, 0.0, surface=_surface_of(fld), compiled=False
+    )
+    assert fld._kernel is not None and plain._kernel is None
+    rng = np.random.default_rng(11)
+    pts = np.vstack(
+        [
+            rng.uniform([-1, -1, -1], [5, 5, 3], (5000, 3)),  # also outside the window
+            fld.origin + (np.argwhere(m.occupied())[:50] + 0.5) * 0.1,  # in obstacle voxels
+            [[np.nan, 1.0, 1.0], [np.inf, 1.0, 1.0], [2.0, 2.0, 1.0]],
+        ]
+    )
+    for a, b in zip(fld.query(pts), plain.query(pts), strict=True):
+        assert np.array_equal(a, b, equal_nan=True)

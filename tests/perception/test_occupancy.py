@@ -143,6 +143,7 @@ def test_the_compiled_carving_gives_the_numpy_maps(seed: int, n: int, outside: b
         assert stats[0] == stats[1]
     assert np.array_equal(maps[0].logodds, maps[1].logodds)
     assert np.array_equal(maps[0].observed, maps[1].observed)
+    assert np.array_equal(maps[0].surface, maps[1].surface)
 
 
 def test_without_numba_the_numpy_carving_is_used(monkeypatch) -> None:
@@ -170,3 +171,21 @@ def test_the_compiled_carving_starts_its_stamps_again_cleanly() -> None:
         assert compiled.insert_point_cloud(pts, origin) == plain.insert_point_cloud(pts, origin)
     assert compiled._stamp == -2
     assert np.array_equal(compiled.logodds, plain.logodds)
+
+
+def test_each_voxel_keeps_the_inverse_variance_weighted_mean_of_its_points() -> None:
+    m = small_map()
+    # two points in voxel (10, 0, 0), seen from 1 m and from 2 m (weights 1 and 1/16), one in (15, 0, 0)
+    a, b = np.array([1.05, 0.02, 0.08]), np.array([1.08, 0.06, 0.01])
+    o1 = a - np.array([1.0, 0.0, 0.0])
+    o2 = b - np.array([0.0, 0.6, 1.0]) / np.linalg.norm([0.0, 0.6, 1.0]) * 2.0
+    m.insert_point_cloud([a], o1)
+    m.insert_point_cloud([b, [1.52, 0.04, 0.05]], o2)
+    expected = (1.0 * a + b / 16.0) / (1.0 + 1.0 / 16.0)
+    flat = np.ravel_multi_index(([10, 15, 3], [0, 0, 0], [0, 0, 0]), m.shape)
+    pts = m.surface_points(flat)
+    assert np.allclose(pts[0], expected, atol=1e-6)
+    assert np.allclose(pts[1], [1.52, 0.04, 0.05], atol=1e-6)
+    assert np.all(np.isnan(pts[2]))  # a voxel no point fell in has none
+    # the estimate stays inside its voxel
+    assert np.array_equal(np.floor(pts[:2] / m.resolution + 1e-9).astype(int), [[10, 0, 0], [15, 0, 0]])

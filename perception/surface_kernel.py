@@ -1,0 +1,125 @@
+"""The map distance field's sub-voxel refinement, compiled (numba): one loop over the points and the
+27 voxels of each one's block.
+
+:meth:`perception.mapping.MapDistanceField._refine` in numpy works on (points x 27) arrays, some
+thirty array calls of a few microseconds each on the controller's ~120 points. Here each candidate
+voxel costs one loop iteration. The arithmetic is that of the numpy path operation for operation
+(no fused multiply-adds: ``fastmath=False``; each squared norm summed x then y then z, as numpy
+reduces a row of three; the minimum and maximum taken as numpy's ``minimum`` and ``maximum`` take
+them), so the two paths give the same bits; numpy stays the fallback where numba is missing (the
+two are compared in the tests).
+
+The kernel has explicit signatures: it is compiled (or loaded from numba's on-disk cache) when the
+first field with surface estimates is built, never in a query.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from mpc_teleop.compiled import compiled_once
+
+
+def _build(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
+    """The kernel and its signatures, from the ``numba`` module."""
+
+    def refine(
+        p: Any,
+        face: Any,
+        reach: Any,
+        origin: Any,
+        inv_res: float,
+        res: float,
+        shape: Any,
+        strides: Any,
+        slots: Any,
+        surface: Any,
+    ) -> Any:
+        """``face`` (N,) refined with the surface estimates ``surface`` (M, 3) of the voxels whose
+        slots (flat window index -> row of ``surface``, -1: none) are ``slots``; ``p`` and
+        ``reach`` (N, 3) as in the numpy path."""
+        n = p.shape[0]
+        out = face.copy()
+        half = 0.5 * res
+        for i in range(n):
+            f = face[i]
+            if not (f > 0.0 and f < math.inf):  # also NaN
+                continue
+            if not (math.isfinite(reach[i, 0]) and math.isfinite(reach[i, 1]) and math.isfinite(reach[i, 2])):
+                continue
+            k0 = int(math.floor((p[i, 0] + reach[i, 0] - origin[0]) * inv_res))
+            k1 = int(math.floor((p[i, 1] + reach[i, 1] - origin[1]) * inv_res))
+            k2 = int(math.floor((p[i, 2] + reach[i, 2] - origin[2]) * inv_res))
+            g = math.inf
+            nearest_face = math.inf
+            for a in range(-1, 2):
+                c0 = k0 + a
+                if c0 < 0 or c0 >= shape[0]:
+                    continue
+                for b in range(-1, 2):
+                    c1 = k1 + b
+                    if c1 < 0 or c1 >= shape[1]:
+                        continue
+                    for c in range(-1, 2):
+                        c2 = k2 + c
+                        if c2 < 0 or c2 >= shape[2]:
+                            continue
+                        slot = slots[c0 * strides[0] + c1 * strides[1] + c2 * strides[2]]
+                        if slot < 0:
+                            continue
+                        x = p[i, 0] - (origin[0] + (c0 + 0.5) * res)
+                        y = p[i, 1] - (origin[1] + (c1 + 0.5) * res)
+                        z = p[i, 2] - (origin[2] + (c2 + 0.5) * res)
+                        to_centre = math.sqrt(x * x + y * y + z * z)
+                        to_face = to_centre - half
+                        x = p[i, 0] - surface[slot, 0]
+                        y = p[i, 1] - surface[slot, 1]
+                        z = p[i, 2] - surface[slot, 2]
+                        to_surface = math.sqrt(x * x + y * y + z * z)
+                        if to_surface != to_surface:  # no estimate: the near face
+                            gv = to_face
+                        else:
+                            far = to_centre + half
+                            gv = to_surface if to_surface <= far else far
+                        if gv < g:
+                            g = gv
+                        if to_face < nearest_face:
+                            nearest_face = to_face
+            if g < math.inf:
+                shift = g - nearest_face
+                e = f + (shift if shift <= res else res)
+                out[i] = e if e >= 0.0 else 0.0
+        return out
+
+    points = nb.types.Array(nb.float64, 2, "C")
+    vector = nb.types.Array(nb.float64, 1, "C")
+    ints = nb.types.Array(nb.int64, 1, "C")
+    signatures = [
+        vector(
+            points,
+            vector,
+            points,
+            vector,
+            nb.float64,
+            nb.float64,
+            ints,
+            ints,
+            nb.types.Array(nb.int32, 1, "C"),
+            points,
+        )
+    ]
+    return refine, signatures
+
+
+refine_kernel = compiled_once(_build)
+"""The compiled kernel (compiled, or loaded from numba's cache, on the first call), or None without
+numba."""
+
+
+def as_kernel_args(*arrays: Any) -> list[Any]:
+    """The arrays as the kernel's signatures take them: C-contiguous."""
+    return [np.ascontiguousarray(a) for a in arrays]
