@@ -102,20 +102,21 @@ def _texture_row(
 ) -> None:
     """The world texture at a row's float32 points (px, py, pz), m, for float32 pixel footprints
     ``fp``, m, into ``tex``: the octaves' trilinear smoothstep value noise, each faded out below two
-    pixels per cell. One octave at a time in loops without branches, which the compiler vectorises;
-    an octave faded out (weight 0) adds exactly 0, as the numpy path's skipping it does."""
+    pixels per cell. First, per octave, a loop without branches that the compiler vectorises: the
+    cell's flat lattice index, the smoothstep weights and the octave's fade weight; then, per point,
+    the corner lookups and the interpolation (scalar: the CPU's gathers are no faster), skipping the
+    octaves faded out (weight 0, which add exactly 0, as the numpy path's skipping them does)."""
     n = len(px)
     one = np.float32(1.0)
     zero = np.float32(0.0)
-    total = np.zeros(n, np.float32)
-    weight_sum = np.zeros(n, np.float32)
-    fx = np.empty(n, np.float32)
-    fy = np.empty(n, np.float32)
-    fz = np.empty(n, np.float32)
-    ix = np.empty(n, np.int64)
-    iy = np.empty(n, np.int64)
-    iz = np.empty(n, np.int64)
-    for o in range(tables.shape[0]):
+    n_oct = tables.shape[0]
+    s1 = tables.shape[1]
+    fx = np.empty((n_oct, n), np.float32)
+    fy = np.empty((n_oct, n), np.float32)
+    fz = np.empty((n_oct, n), np.float32)
+    ww = np.empty((n_oct, n), np.float32)
+    cell = np.empty((n_oct, n), np.uint32)
+    for o in range(n_oct):
         s = inv_scales[o]
         h = half_scales[o]
         for j in range(n):
@@ -125,34 +126,44 @@ def _texture_row(
             bx = np.float32(np.floor(qx))
             by = np.float32(np.floor(qy))
             bz = np.float32(np.floor(qz))
-            ix[j] = np.int64(bx) & mask
-            iy[j] = np.int64(by) & mask
-            iz[j] = np.int64(bz) & mask
+            ix = np.int32(bx) & mask
+            iy = np.int32(by) & mask
+            iz = np.int32(bz) & mask
+            cell[o, j] = np.uint32((ix * s1 + iy) * s1 + iz)
             f = qx - bx
-            fx[j] = (f * np.float32(-2.0) + np.float32(3.0)) * (f * f)  # smoothstep: C1 texture
+            fx[o, j] = (f * np.float32(-2.0) + np.float32(3.0)) * (f * f)  # smoothstep: C1 texture
             f = qy - by
-            fy[j] = (f * np.float32(-2.0) + np.float32(3.0)) * (f * f)
+            fy[o, j] = (f * np.float32(-2.0) + np.float32(3.0)) * (f * f)
             f = qz - bz
-            fz[j] = (f * np.float32(-2.0) + np.float32(3.0)) * (f * f)
-        t = tables[o]
-        for j in range(n):
-            w = min(max(h / fp[j] - one, zero), one)
-            a, b, c = ix[j], iy[j], iz[j]
-            lo = t[a, b, c]
-            c0 = lo + fz[j] * (t[a, b, c + 1] - lo)
-            lo = t[a, b + 1, c]
-            c1 = lo + fz[j] * (t[a, b + 1, c + 1] - lo)
-            lo = t[a + 1, b, c]
-            c2 = lo + fz[j] * (t[a + 1, b, c + 1] - lo)
-            lo = t[a + 1, b + 1, c]
-            c3 = lo + fz[j] * (t[a + 1, b + 1, c + 1] - lo)
-            v0 = c0 + fy[j] * (c1 - c0)
-            v1 = c2 + fy[j] * (c3 - c2)
-            total[j] += (v0 + fx[j] * (v1 - v0)) * w
-            weight_sum[j] += w
+            fz[o, j] = (f * np.float32(-2.0) + np.float32(3.0)) * (f * f)
+            ww[o, j] = min(max(h / fp[j] - one, zero), one)
+    flat = tables.reshape(n_oct, -1)
+    sy = np.uint32(s1)  # flat offsets of the next lattice point along y, x and z
+    sx = np.uint32(s1 * s1)
+    sz = np.uint32(1)
     for j in range(n):
-        ws = weight_sum[j]
-        tex[j] = total[j] / max(ws, np.float32(1e-9)) if ws > 0 else np.float32(0.5)
+        total = zero
+        weight_sum = zero
+        for o in range(n_oct):
+            w = ww[o, j]
+            if w > zero:
+                t = flat[o]
+                k = cell[o, j]
+                z = fz[o, j]
+                lo = t[k]
+                c0 = lo + z * (t[k + sz] - lo)
+                lo = t[k + sy]
+                c1 = lo + z * (t[k + sy + sz] - lo)
+                lo = t[k + sx]
+                c2 = lo + z * (t[k + sx + sz] - lo)
+                lo = t[k + sx + sy]
+                c3 = lo + z * (t[k + sx + sy + sz] - lo)
+                y = fy[o, j]
+                v0 = c0 + y * (c1 - c0)
+                v1 = c2 + y * (c3 - c2)
+                total += (v0 + fx[o, j] * (v1 - v0)) * w
+                weight_sum += w
+        tex[j] = total / max(weight_sum, np.float32(1e-9)) if weight_sum > zero else np.float32(0.5)
 
 
 @_jit(nogil=True)
