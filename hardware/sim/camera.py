@@ -252,17 +252,19 @@ def noise_keys(words: NDArray[np.uint32], frame: int) -> NDArray[np.int64]:
 
 
 def normal_table() -> NDArray[np.float32]:
-    """The quantile table of the image noise: |z| at tail probability b = P(|Z| > |z|) on the bin
-    edges b = 2**e (1 + m / 2**NOISE_SUB) / 2**NOISE_BITS (e = 0 .. NOISE_BITS, m = 0 .. 2**NOISE_SUB - 1),
-    float32, plus a pad."""
+    """The quantile table of the image noise, (2, M) float32: row 0 |z| at tail probability
+    b = P(|Z| > |z|) on the bin edges b = 2**e (1 + m / 2**NOISE_SUB) / 2**NOISE_BITS
+    (e = 0 .. NOISE_BITS, m = 0 .. 2**NOISE_SUB - 1, then a pad), row 1 its differences to the next
+    edge (for the interpolation)."""
     from statistics import NormalDist
 
     nd = NormalDist()
     sub = 1 << NOISE_SUB
-    out = np.zeros(NOISE_BITS * sub + 2, dtype=np.float32)
+    out = np.zeros((2, NOISE_BITS * sub + 2), dtype=np.float32)
     for idx in range(NOISE_BITS * sub + 1):
         b = 2.0 ** (idx // sub) * (1.0 + (idx % sub) / sub) / 2.0**NOISE_BITS
-        out[idx] = nd.inv_cdf(1.0 - b / 2.0) if b < 1.0 else 0.0
+        out[0, idx] = nd.inv_cdf(1.0 - b / 2.0) if b < 1.0 else 0.0
+    out[1, :-1] = out[0, 1:] - out[0, :-1]
     return out
 
 
@@ -273,25 +275,27 @@ def normal_draws(keys: NDArray[np.int64], n: int, table: NDArray[np.float32]) ->
 
     Each pixel's counter is hashed twice (:func:`_mix32`); the top bit is the sign, the low
     NOISE_BITS bits a uniform tail probability b in (0, 1], and |z| its quantile, interpolated
-    linearly in b in :func:`normal_table` (bins 1/64 of an octave of b wide: the quantile within
-    2e-4 of the exact one; |z| up to 5.4)."""
+    linearly in b in :func:`normal_table` (bins 1/64 of an octave of b wide, indexed by the exponent
+    and the top mantissa bits of b as a float32: the quantile within 2e-4 of the exact one; |z| up
+    to 5.4)."""
     h = np.arange(n, dtype=np.uint32)
     h ^= np.uint32(keys[0])
     _mix32_array(h)
     h += np.uint32(keys[1])
     _mix32_array(h)
-    k = (h & np.uint32((1 << NOISE_BITS) - 1)) + np.uint32(1)
+    k = h & np.uint32((1 << NOISE_BITS) - 1)
+    k += np.uint32(1)
     bits = k.astype(np.float32).view(np.int32)
-    idx = ((bits >> 23) - 127) << NOISE_SUB
-    idx += (bits >> (23 - NOISE_SUB)) & ((1 << NOISE_SUB) - 1)
+    # the bin: exponent and top NOISE_SUB mantissa bits, from 0 at b = 2**-NOISE_BITS
+    idx = bits >> (23 - NOISE_SUB)
+    idx -= 127 << NOISE_SUB
     frac = (bits & ((1 << (23 - NOISE_SUB)) - 1)).astype(np.float32)
     frac *= np.float32(2.0 ** -(23 - NOISE_SUB))
-    lo = table[idx]
-    z = table[idx + 1]
-    z -= lo
-    z *= frac
-    z += lo
-    return np.where(h >> np.uint32(31) != 0, -z, z)
+    frac *= table[1].take(idx)
+    z = table[0].take(idx)
+    z += frac
+    z.view(np.uint32)[:] ^= h & np.uint32(1 << 31)  # the sign
+    return z
 
 
 class _Texture:
@@ -600,7 +604,7 @@ class Shading:
         half_scales: (octaves,) float32 ``s / 2``, m.
         inv_focal: 1 / f, 1/px.
         noise_std: float32 standard deviation of the image noise, grey levels.
-        normal: float32 quantile table of the noise draws (:func:`normal_table`).
+        normal: (2, M) float32 quantile table of the noise draws (:func:`normal_table`).
     """
 
     albedo: NDArray[np.float32]
@@ -615,7 +619,8 @@ class Shading:
     def unused(cls) -> Shading:
         """Placeholders for a launch that casts only."""
         one = np.ones(1, dtype=np.float32)
-        return cls(one, np.zeros((1, 2, 2, 2), dtype=np.float32), one, one, 1.0, np.float32(0.0), one)
+        tables = np.zeros((1, 2, 2, 2), dtype=np.float32)
+        return cls(one, tables, one, one, 1.0, np.float32(0.0), np.zeros((2, 2), dtype=np.float32))
 
     @classmethod
     def of(cls, texture: _Texture, albedo: NDArray[np.float32], rig: StereoRig) -> Shading:

@@ -193,10 +193,9 @@ def _noise_row(key0: int, key1: int, start: int, table: Any, z: Any) -> None:
         kf[j] = np.float32((h & ((1 << NOISE_BITS) - 1)) + 1)
     for j in range(n):
         b = np.int64(bits[j])
-        idx = (((b >> 23) - 127) << sub) + ((b >> (23 - sub)) & ((1 << sub) - 1))
+        idx = (b >> (23 - sub)) - (127 << sub)
         frac = np.float32(b & ((1 << (23 - sub)) - 1)) * np.float32(2.0 ** -(23 - sub))
-        lo = table[idx]
-        v = (table[idx + 1] - lo) * frac + lo
+        v = table[0, idx] + frac * table[1, idx]
         z[j] = -v if signs[j] != 0 else v
 
 
