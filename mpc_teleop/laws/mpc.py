@@ -43,13 +43,13 @@ from .analytic import AnalyticLaw, envelope_deceleration, stopping_distance
 from .base import FallbackKind, LawInput, Reason, SpeedDecision, SpeedLaw, Status
 from .qp import (
     ProgressQp,
+    QpCycle,
     QpLimits,
     QpVectors,
     QpWeights,
     build_qp,
     constant_vectors,
     cycle_vectors,
-    first_input_bounds,
     horizon_steps,
 )
 from .solvers import OsqpSettings, QpSolver, make_solver
@@ -134,6 +134,15 @@ class MpcLaw(SpeedLaw):
             self.qp, 0.0, 0.0, np.zeros(self.qp.n), math.inf, constant_vectors(self.qp)
         )
         self.solver.setup(self.qp, self._vectors)
+        self._cycle = QpCycle(self.qp)
+        layout = self.qp.layout
+        rows = layout._boundary_rows
+        self._boundary_matrix = self.qp.A_dense[rows]  # the rows of b - p_k (and the terminal's)
+        self._boundary_rows = rows
+        self._slack_columns = (layout.col_slack_position, layout.col_slack_speed)
+        self._top = float(trajectory.n)
+        self._last_index = trajectory.n - 1
+        self._refine_index = np.empty(p.refine_points)
         self._times = np.asarray(self.qp.times, dtype=float)
         self._a_env = envelope_deceleration(
             spd.max_speed, av.braking_acceleration, av.activation_distance, av.desired_distance
@@ -191,11 +200,14 @@ class MpcLaw(SpeedLaw):
         i_free = float(scan.free_index)
         i_b = i_hit
         if math.isfinite(i_free) and abs(i_hit - i_free) > 1e-9 and math.isfinite(float(scan.obstacle.sum())):
-            top = float(self.trajectory.n)
+            top = self._top
             i_free_c, i_hit_c = min(max(i_free, 0.0), top), min(max(i_hit, 0.0), top)
-            idx = self._refine_grid * (i_hit_c - i_free_c)
+            idx = self._refine_index
+            np.multiply(self._refine_grid, i_hit_c - i_free_c, out=idx)
             idx += i_free_c
-            pts = self._positions(idx)
+            # idx runs monotonically from one end to the other: its ends say if it lies within [0, n]
+            first, last = float(idx[0]), float(idx[-1])
+            pts = self._positions(idx, 0.0 <= min(first, last) and max(first, last) <= top)
             np.subtract(scan.obstacle, pts, out=pts)
             pts *= pts
             m = pts @ self._ellipsoid_weights  # eq. (14): ellipsoid_norm_sq, written in place
@@ -209,12 +221,13 @@ class MpcLaw(SpeedLaw):
                 i_b = i_free
         return abs(i_b - inp.index) * self._scale
 
-    def _positions(self, idx: np.ndarray) -> np.ndarray:
-        """Path points at fractional trajectory indices ``idx`` (clamped to the trajectory), (len, 3)."""
+    def _positions(self, idx: np.ndarray, within: bool = False) -> np.ndarray:
+        """Path points at fractional trajectory indices ``idx`` (clamped to the trajectory), (len, 3);
+        ``within``: every index lies in [0, n] already (the clamp would return them unchanged)."""
         tr = self.trajectory
-        i = np.clip(idx, 0.0, float(tr.n))
+        i = idx if within else np.clip(idx, 0.0, self._top)
         k = i.astype(int)
-        np.minimum(k, tr.n - 1, out=k)
+        np.minimum(k, self._last_index, out=k)
         w = i - k
         return tr.position.take(k, axis=0) + w[:, None] * self._path_steps.take(k, axis=0)
 
@@ -243,7 +256,8 @@ class MpcLaw(SpeedLaw):
             # the envelope of the analytic law, along the progress flown at v_0 (eq. 15's d_act)
             reach = np.maximum(b - v0 * self._times, 0.0)
             np.minimum(reference, np.sqrt(2.0 * self._a_env * reach), out=reference)
-        vectors = cycle_vectors(self.qp, v0, a_prev, reference, b, self._vectors)
+        self._box = box = self._cycle.first_input_bounds(a_prev)
+        vectors = self._cycle.write(self._vectors, v0, a_prev, reference, b, box)
         return vectors, b, v0, a_prev, reference
 
     def step(self, inp: LawInput) -> SpeedDecision:
@@ -263,15 +277,14 @@ class MpcLaw(SpeedLaw):
         self.last = MpcStep(
             vectors, b, v0, a_prev, reference, res.x, res.iterations, res.solve_time, res.status
         )
-        qp = self.qp
         p = self.params
         if not res.found:
             return self._fall_back(inp, FallbackKind.NOT_SOLVED, res.status, t0)
         x = res.x
         if not math.isfinite(float(x.sum())):
             return self._fall_back(inp, FallbackKind.NON_FINITE, "", t0)
-        layout = qp.layout
-        e_p, e_v = float(x[layout.col_slack_position]), float(x[layout.col_slack_speed])
+        col_p, col_v = self._slack_columns
+        e_p, e_v = float(x[col_p]), float(x[col_v])
         if e_p > p.position_tolerance:
             return self._fall_back(
                 inp, FallbackKind.INFEASIBLE, f"cannot stop before the boundary ({e_p:.3f} m short)", t0
@@ -283,7 +296,7 @@ class MpcLaw(SpeedLaw):
             return self._fall_back(inp, FallbackKind.DEADLINE, f"step took {elapsed * 1e3:.2f} ms", t0)
         s = inp.direction
         ts = self.config.timestep
-        lo, hi = first_input_bounds(a_prev, self.limits.max_acceleration, self.limits.max_jerk, ts)
+        lo, hi = self._box  # of this step's a_prev (problem() above)
         u0 = min(max(float(x[0]), lo), hi)
         vmax = self.limits.max_speed
         v1 = min(max(v0 + u0 * ts, -vmax), vmax)
@@ -291,7 +304,7 @@ class MpcLaw(SpeedLaw):
         active = False
         if math.isfinite(b):
             # b - p_k (and the terminal's b - p_N - c v_N) with the slack given back
-            margin = layout.boundary_margin(vectors.upper, qp.A_dense, x)
+            margin = vectors.upper[self._boundary_rows] - self._boundary_matrix @ x
             # at or past the boundary (a MAV pushed in) the plan is the obstacle's even if it backs off
             active = float(margin.min()) < 5e-3 or b < 5e-3
         if active and abs(v1) < self.config.speed.stabilize_below:

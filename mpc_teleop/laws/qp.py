@@ -248,28 +248,6 @@ class QpLayout:
         upper[self._boundary_rows] = INFINITY
         return lower, upper
 
-    def update_bounds(
-        self,
-        lower: FloatArray,
-        upper: FloatArray,
-        speed: float,
-        first_input: tuple[float, float],
-        boundary: float,
-    ) -> None:
-        """Write this cycle's entries in place: the first-input box, the speed rows (shifted by v_0)
-        and the boundary rows (b - v_0 t; none when b is infinite)."""
-        vmax = self.limits.max_speed
-        lower[0], upper[0] = first_input
-        rows = self.rows["speed"]
-        lower[rows] = -vmax - speed
-        upper[rows] = vmax - speed
-        rows = self._boundary_rows
-        if boundary < INFINITY:
-            np.multiply(self._position_offset, -speed, out=upper[rows])
-            upper[rows] += boundary
-        else:
-            upper[rows] = INFINITY
-
     def boundary_margin(self, upper: FloatArray, a: FloatArray, z: FloatArray) -> FloatArray:
         """How far each position row and the terminal row are from their bound, m (b - p_k + e_p)."""
         rows = self._boundary_rows
@@ -409,17 +387,77 @@ def cycle_vectors(
         out: vectors from :func:`constant_vectors` (or a previous cycle) to update in place; only
             the entries that depend on this cycle's values are written.
     """
-    n = qp.n
-    lim = qp.limits
     vec = out if out is not None else constant_vectors(qp)
-    dt0 = float(qp.steps[0])
-    # tracking: sum w_k (v_0 + (S_v u)_k - r_k)^2 -> q_u = G (v_0 - r); jerk from u_{-1} = a_prev
-    np.matmul(qp.tracking_gain, speed - np.asarray(reference, dtype=float), out=vec.q[:n])
-    vec.q[0] -= 2.0 * qp.weights.jerk * previous_acceleration / dt0
-    b = boundary if math.isfinite(boundary) and boundary < INFINITY else INFINITY
-    box = first_input_bounds(previous_acceleration, lim.max_acceleration, lim.max_jerk, dt0)
-    qp.layout.update_bounds(vec.lower, vec.upper, speed, box, b)
-    return vec
+    return QpCycle(qp).write(vec, speed, previous_acceleration, reference, boundary)
+
+
+class QpCycle:
+    """Writes :func:`cycle_vectors` in place, with the views of the vectors and the constants it
+    needs prepared once (a law keeps one and calls :meth:`write` every step).
+
+    Args:
+        qp: the constant part.
+    """
+
+    def __init__(self, qp: ProgressQp) -> None:
+        layout = qp.layout
+        lim = qp.limits
+        self.qp = qp
+        self._n = n = qp.n
+        self._gain = qp.tracking_gain
+        self._jerk = 2.0 * qp.weights.jerk
+        self._dt0 = float(qp.steps[0])
+        self._limits = (lim.max_acceleration, lim.max_jerk)
+        self._vmax = lim.max_speed
+        self._offset = layout._position_offset
+        self._speed_rows = layout.rows["speed"]
+        self._boundary_rows = layout._boundary_rows
+        self._diff = np.empty(n)
+        self._for: QpVectors | None = None  # the vectors the views below are of
+        self._views: tuple[FloatArray, ...] = ()
+
+    def _views_of(self, vec: QpVectors) -> tuple[FloatArray, ...]:
+        if vec is not self._for:
+            rows, bound = self._speed_rows, self._boundary_rows
+            self._views = (vec.q[: self._n], vec.lower[rows], vec.upper[rows], vec.upper[bound])
+            self._for = vec
+        return self._views
+
+    def first_input_bounds(self, previous_acceleration: float) -> tuple[float, float]:
+        """:func:`first_input_bounds` of this QP's limits and first interval."""
+        a_max, j_max = self._limits
+        return first_input_bounds(previous_acceleration, a_max, j_max, self._dt0)
+
+    def write(
+        self,
+        vec: QpVectors,
+        speed: float,
+        previous_acceleration: float,
+        reference: FloatArray,
+        boundary: float,
+        box: tuple[float, float] | None = None,
+    ) -> QpVectors:
+        """This cycle's entries of ``vec`` (see :func:`cycle_vectors`), in place; ``box`` is
+        :meth:`first_input_bounds` of ``previous_acceleration`` when the caller has it already."""
+        q_u, lower_speed, upper_speed, upper_boundary = self._views_of(vec)
+        # tracking: sum w_k (v_0 + (S_v u)_k - r_k)^2 -> q_u = G (v_0 - r); jerk from u_{-1} = a_prev
+        diff = self._diff
+        np.subtract(speed, reference, out=diff)
+        np.matmul(self._gain, diff, out=q_u)
+        vec.q[0] -= self._jerk * previous_acceleration / self._dt0
+        lower, upper = vec.lower, vec.upper
+        lower[0], upper[0] = box if box is not None else self.first_input_bounds(previous_acceleration)
+        # the speed rows, shifted by v_0
+        vmax = self._vmax
+        lower_speed.fill(-vmax - speed)
+        upper_speed.fill(vmax - speed)
+        # the boundary rows: b - v_0 t (none when b is infinite)
+        if math.isfinite(boundary) and boundary < INFINITY:
+            np.multiply(self._offset, -speed, out=upper_boundary)
+            upper_boundary += boundary
+        else:
+            upper_boundary.fill(INFINITY)
+        return vec
 
 
 def objective(qp: ProgressQp, vectors: QpVectors, z: FloatArray) -> float:
