@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..obstacles import ellipsoid_weights
 from ..params import ControllerConfig, MpcParams
 from ..records import fast_frozen
@@ -41,6 +42,7 @@ from ..stopping import stop_distance
 from ..trajectory import Trajectory
 from .analytic import AnalyticLaw, envelope_deceleration, stopping_distance
 from .base import FallbackKind, LawInput, Reason, SpeedDecision, SpeedLaw, Status
+from .mpc_kernel import refine_kernel
 from .qp import (
     ProgressQp,
     QpCycle,
@@ -93,12 +95,19 @@ class MpcLaw(SpeedLaw):
         config: controller parameters; the MPC's options are ``config.mpc`` (:class:`MpcParams`).
         trajectory: the reference trajectory.
         solver: a solver object to use instead of ``MpcParams.solver`` (set up here).
+        compiled: the boundary refinement and the QP's bounds by the compiled loops of
+            :mod:`mpc_teleop.laws.mpc_kernel` (the same values, bit for bit); None: where numba is
+            installed; False: numpy.
     """
 
     name = "mpc"
 
     def __init__(
-        self, config: ControllerConfig, trajectory: Trajectory, solver: QpSolver | None = None
+        self,
+        config: ControllerConfig,
+        trajectory: Trajectory,
+        solver: QpSolver | None = None,
+        compiled: bool | None = None,
     ) -> None:
         super().__init__(config, trajectory)
         config.check_mpc_horizon()
@@ -134,7 +143,7 @@ class MpcLaw(SpeedLaw):
             self.qp, 0.0, 0.0, np.zeros(self.qp.n), math.inf, constant_vectors(self.qp)
         )
         self.solver.setup(self.qp, self._vectors)
-        self._cycle = QpCycle(self.qp)
+        self._cycle = QpCycle(self.qp, compiled)
         layout = self.qp.layout
         rows = layout._boundary_rows
         self._boundary_matrix = self.qp.A_dense[rows]  # the rows of b - p_k (and the terminal's)
@@ -143,6 +152,15 @@ class MpcLaw(SpeedLaw):
         self._top = float(trajectory.n)
         self._last_index = trajectory.n - 1
         self._refine_index = np.empty(p.refine_points)
+        # the refinement's compiled loop (None without numba: numpy) and what it reads and writes
+        self._refine_kernel = refine_kernel() if compiled is not False else None
+        if compiled and self._refine_kernel is None:
+            raise ConfigError("MpcLaw(compiled=True) needs numba, which is not installed")
+        self._refine_squared = np.empty((p.refine_points, 3))
+        self._path_table = (
+            np.ascontiguousarray(trajectory.position, dtype=float),
+            np.ascontiguousarray(self._path_steps, dtype=float),
+        )
         self._times = np.asarray(self.qp.times, dtype=float)
         self._a_env = envelope_deceleration(
             spd.max_speed, av.braking_acceleration, av.activation_distance, av.desired_distance
@@ -203,21 +221,41 @@ class MpcLaw(SpeedLaw):
             top = self._top
             i_free_c, i_hit_c = min(max(i_free, 0.0), top), min(max(i_hit, 0.0), top)
             idx = self._refine_index
-            np.multiply(self._refine_grid, i_hit_c - i_free_c, out=idx)
-            idx += i_free_c
-            # idx runs monotonically from one end to the other: its ends say if it lies within [0, n]
-            first, last = float(idx[0]), float(idx[-1])
-            pts = self._positions(idx, 0.0 <= min(first, last) and max(first, last) <= top)
-            np.subtract(scan.obstacle, pts, out=pts)
-            pts *= pts
-            m = pts @ self._ellipsoid_weights  # eq. (14): ellipsoid_norm_sq, written in place
-            inside = m <= 1.0
-            k = int(inside.argmax())  # the first point inside (0 when none is: checked below)
+            obstacle = scan.obstacle
+            kernel = self._refine_kernel
+            if kernel is not None and math.isfinite(i_hit) and _point3(obstacle):
+                pts = self._refine_squared
+                kernel(
+                    self._refine_grid,
+                    i_free_c,
+                    i_hit_c,
+                    top,
+                    self._last_index,
+                    *self._path_table,
+                    obstacle,
+                    idx,
+                    pts,
+                )
+            else:
+                np.multiply(self._refine_grid, i_hit_c - i_free_c, out=idx)
+                idx += i_free_c
+                # idx runs monotonically from one end to the other: its ends say if it lies within [0, n]
+                first, last = float(idx[0]), float(idx[-1])
+                pts = self._positions(idx, 0.0 <= min(first, last) and max(first, last) <= top)
+                np.subtract(obstacle, pts, out=pts)
+                pts *= pts
+            m = (pts @ self._ellipsoid_weights).tolist()  # eq. (14): ellipsoid_norm_sq
+            k = 0  # the first point inside (0 when none is: checked below)
+            for j, mj in enumerate(m):
+                if mj <= 1.0:
+                    k = j
+                    break
             if k > 0:
                 r0, r1 = math.sqrt(m[k - 1]), math.sqrt(m[k])
                 w = (r0 - 1.0) / (r0 - r1) if r0 > r1 else 1.0
-                i_b = float(idx[k - 1] + w * (idx[k] - idx[k - 1]))
-            elif inside[0]:
+                i0, i1 = idx[k - 1 : k + 1].tolist()
+                i_b = float(i0 + w * (i1 - i0))
+            elif m[0] <= 1.0:
                 i_b = i_free
         return abs(i_b - inp.index) * self._scale
 
@@ -356,3 +394,8 @@ class MpcLaw(SpeedLaw):
             solve_time=time.perf_counter() - t0,
             fallback_kind=kind,
         )
+
+
+def _point3(a: object) -> bool:
+    """A C-ordered float64 3-vector (what the compiled refinement takes as the obstacle point)."""
+    return type(a) is np.ndarray and a.shape == (3,) and a.dtype == np.float64 and a.flags.c_contiguous

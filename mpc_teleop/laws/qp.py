@@ -52,6 +52,7 @@ from numpy.typing import NDArray
 
 from ..errors import ConfigError
 from ..params import MpcParams, check_range
+from .mpc_kernel import bounds_kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -397,9 +398,11 @@ class QpCycle:
 
     Args:
         qp: the constant part.
+        compiled: write the bounds with the compiled loop of :mod:`mpc_teleop.laws.mpc_kernel`
+            (the same values, bit for bit); None: where numba is installed; False: numpy.
     """
 
-    def __init__(self, qp: ProgressQp) -> None:
+    def __init__(self, qp: ProgressQp, compiled: bool | None = None) -> None:
         layout = qp.layout
         lim = qp.limits
         self.qp = qp
@@ -415,6 +418,10 @@ class QpCycle:
         self._diff = np.empty(n)
         self._for: QpVectors | None = None  # the vectors the views below are of
         self._views: tuple[FloatArray, ...] = ()
+        self._kernel = bounds_kernel() if compiled is not False else None
+        if compiled and self._kernel is None:
+            raise ConfigError("QpCycle(compiled=True) needs numba, which is not installed")
+        self._offset_c = np.ascontiguousarray(self._offset, dtype=float)
 
     def _views_of(self, vec: QpVectors) -> tuple[FloatArray, ...]:
         if vec is not self._for:
@@ -440,24 +447,58 @@ class QpCycle:
         """This cycle's entries of ``vec`` (see :func:`cycle_vectors`), in place; ``box`` is
         :meth:`first_input_bounds` of ``previous_acceleration`` when the caller has it already."""
         q_u, lower_speed, upper_speed, upper_boundary = self._views_of(vec)
-        # tracking: sum w_k (v_0 + (S_v u)_k - r_k)^2 -> q_u = G (v_0 - r); jerk from u_{-1} = a_prev
+        lo, hi = box if box is not None else self.first_input_bounds(previous_acceleration)
+        finite = math.isfinite(boundary) and boundary < INFINITY
         diff = self._diff
+        lower, upper = vec.lower, vec.upper
+        kernel = self._kernel
+        if kernel is not None and _plain_vector(reference) and _plain_vector(lower) and _plain_vector(upper):
+            kernel(
+                reference,
+                speed,
+                self._vmax,
+                lo,
+                hi,
+                self._offset_c,
+                boundary,
+                finite,
+                lower,
+                upper,
+                self._speed_rows.start,
+                self._boundary_rows.start,
+                INFINITY,
+                diff,
+            )
+            np.matmul(self._gain, diff, out=q_u)
+            vec.q[0] -= self._jerk * previous_acceleration / self._dt0
+            return vec
+        # tracking: sum w_k (v_0 + (S_v u)_k - r_k)^2 -> q_u = G (v_0 - r); jerk from u_{-1} = a_prev
         np.subtract(speed, reference, out=diff)
         np.matmul(self._gain, diff, out=q_u)
         vec.q[0] -= self._jerk * previous_acceleration / self._dt0
-        lower, upper = vec.lower, vec.upper
-        lower[0], upper[0] = box if box is not None else self.first_input_bounds(previous_acceleration)
+        lower[0], upper[0] = lo, hi
         # the speed rows, shifted by v_0
         vmax = self._vmax
         lower_speed.fill(-vmax - speed)
         upper_speed.fill(vmax - speed)
         # the boundary rows: b - v_0 t (none when b is infinite)
-        if math.isfinite(boundary) and boundary < INFINITY:
+        if finite:
             np.multiply(self._offset, -speed, out=upper_boundary)
             upper_boundary += boundary
         else:
             upper_boundary.fill(INFINITY)
         return vec
+
+
+def _plain_vector(a: object) -> bool:
+    """A writeable C-ordered float64 vector (what the compiled loops take)."""
+    return (
+        type(a) is np.ndarray
+        and a.ndim == 1
+        and a.dtype == np.float64
+        and a.flags.c_contiguous
+        and a.flags.writeable
+    )
 
 
 def objective(qp: ProgressQp, vectors: QpVectors, z: FloatArray) -> float:

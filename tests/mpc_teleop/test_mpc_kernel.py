@@ -1,0 +1,114 @@
+"""The MPC law's compiled refinement and bounds give the numpy path's values, bit for bit."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mpc_teleop.laws.base import LawInput
+from mpc_teleop.laws.mpc import MpcLaw
+from mpc_teleop.laws.mpc_kernel import bounds_kernel, refine_kernel
+from mpc_teleop.laws.qp import INFINITY, QpCycle, constant_vectors
+from mpc_teleop.obstacles import PathScan
+from mpc_teleop.params import ControllerConfig
+from mpc_teleop.path import polyline
+from mpc_teleop.trajectory import from_path
+
+pytestmark = pytest.mark.skipif(refine_kernel() is None or bounds_kernel() is None, reason="no numba")
+
+
+def _laws(tr, **mpc):
+    cfg = ControllerConfig(law="mpc", mpc=mpc)
+    fast, plain = MpcLaw(cfg, tr, compiled=True), MpcLaw(cfg, tr, compiled=False)
+    assert fast._refine_kernel is not None and plain._refine_kernel is None
+    return fast, plain
+
+
+def _input(tr, index, s, hit, free, obstacle, previous=0.6, filtered=0.7):
+    scan = PathScan(
+        found=True,
+        direction=s,
+        index=hit,
+        path_distance=1.0,
+        obstacle=obstacle,
+        mav_distance=2.0,
+        clearance=2.0,
+        free_index=free,
+    )
+    return LawInput(
+        time=0.0,
+        filtered_speed=filtered,
+        direction=s,
+        mav_speed=abs(previous),
+        mav_path_speed=previous,
+        index=index,
+        scan=scan,
+        previous_speed=previous,
+        mav_position=tr.sample(index)[0],
+        tracking_lag=-0.05,
+        reaction_delay=0.03,
+    )
+
+
+def _same(a, b):
+    return type(a) is type(b) and (a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b)))
+
+
+def test_refinement_and_problem_are_numpys(straight_trajectory):
+    """Anywhere on a straight and a bent path, the hit and the free point inside, at or off the
+    path's ends (the clamp), both directions, the obstacle point on, beside or far from the path,
+    read-only as a reused scan's: the same boundary and the same QP vectors."""
+    bent = from_path(polyline([[0, 0, 1.5], [6, 0, 1.5], [6, 5, 2.5], [1, 5, 2.5]], corner_radius=1.0))
+    rng = np.random.default_rng(7)
+    for tr in (straight_trajectory, bent):
+        fast, plain = _laws(tr)
+        n = float(tr.n)
+        pairs = [(n - 1.0, n + 3.0), (2.0, -1.5), (0.0, 5.0), (n, n - 4.0), (-0.0, 3.0), (n - 2.0, n)]
+        pairs += [tuple(rng.uniform(-5.0, n + 5.0, 2)) for _ in range(150)]
+        for free, hit in pairs:
+            s = 1 if hit >= free else -1
+            anchor = tr.sample(min(max(hit, 0.0), n))[0]
+            for offset in ([0.0, 0.0, 0.0], rng.normal(0.0, 0.6, 3), [30.0, -20.0, 5.0]):
+                obstacle = np.asarray(anchor, dtype=float) + np.asarray(offset, dtype=float)
+                for readonly in (False, True):
+                    obstacle = obstacle.copy()
+                    obstacle.flags.writeable = not readonly
+                    index = min(max(free - s * 3.0, 0.0), n)
+                    inp = _input(tr, index, s, float(hit), float(free), obstacle)
+                    a, b = fast._obstacle_progress(inp), plain._obstacle_progress(inp)
+                    assert _same(a, b), (free, hit, offset)
+                    va, ba, *_ = fast.problem(inp)
+                    vb, bb, *_ = plain.problem(inp)
+                    assert _same(ba, bb)
+                    for x, y in ((va.q, vb.q), (va.lower, vb.lower), (va.upper, vb.upper)):
+                        assert np.array_equal(x, y)
+
+
+def test_bounds_are_numpys_finite_infinite_or_nan_boundary(straight_trajectory):
+    law = MpcLaw(ControllerConfig(law="mpc"), straight_trajectory)
+    qp = law.qp
+    fast, plain = QpCycle(qp, compiled=True), QpCycle(qp, compiled=False)
+    va, vb = constant_vectors(qp), constant_vectors(qp)
+    rng = np.random.default_rng(3)
+    boundaries = [0.0, 1e-9, 3.5, math.inf, -math.inf, math.nan, INFINITY, 2 * INFINITY, 1e29]
+    for k in range(300):
+        b = boundaries[k % len(boundaries)] if k < 90 else float(rng.uniform(-1.0, 20.0))
+        v0, a_prev = float(rng.uniform(-2.5, 2.5)), float(rng.uniform(-4.0, 4.0))
+        r = rng.uniform(-2.0, 2.0, qp.n)
+        for w in (fast.write(va, v0, a_prev, r, b), plain.write(vb, v0, a_prev, r, b)):
+            assert w is (va if w is va else vb)
+        for x, y in ((va.q, vb.q), (va.lower, vb.lower), (va.upper, vb.upper)):
+            assert np.array_equal(x, y)
+
+
+def test_compiled_needs_numba_only_when_asked(straight_trajectory, monkeypatch):
+    import mpc_teleop.laws.mpc as mpc_module
+    import mpc_teleop.laws.qp as qp_module
+    from mpc_teleop.errors import ConfigError
+
+    monkeypatch.setattr(mpc_module, "refine_kernel", lambda: None)
+    monkeypatch.setattr(qp_module, "bounds_kernel", lambda: None)
+    cfg = ControllerConfig(law="mpc")
+    assert MpcLaw(cfg, straight_trajectory)._refine_kernel is None  # numpy, silently
+    with pytest.raises(ConfigError, match="numba"):
+        MpcLaw(cfg, straight_trajectory, compiled=True)
