@@ -7,11 +7,12 @@
    of the medians and of the p95s. The Embree renderer runs the rays, the exact hits, the texture,
    shading and noise of both images in one compiled kernel on every core; the numpy reference casts
    in numpy and applies the same image model in numpy (two threads, one image each). A second table
-   splits the Embree pair's CPU time (all threads, ``time.process_time``) into its stages: the
-   kernel casting only (Embree and the exact hits), the whole kernel (the texture, shading, noise
-   and rounding are the difference; the noise draws alone: the kernel without them is subtracted)
-   and the pair as ``render`` makes it, and gives the first pair's time of a fresh camera (the
-   compiled kernel loaded from its cache).
+   splits the Embree pair's CPU time (``time.process_time``) into its stages, on one thread (so
+   that no thread waiting for the other counts): the kernel casting only (Embree and the exact
+   hits), the kernel without noise (the texture and shading are the difference), the whole kernel
+   (the noise draws and rounding are the difference); then the whole kernel on every thread (all
+   threads' CPU, waits included) and the pair as ``render`` makes it, and gives the first pair's
+   time of a fresh camera (the compiled kernel loaded from its cache).
 2. **Truth-map mission.** ``mpc-teleop sim wall`` (58 s simulated) in this process: start-up (the
    scenario, the voxel map and its EDT, the controller) and the loop alone, as a real-time factor
    (simulated time over wall-clock time of the loop, and over its CPU time), with the controller's
@@ -97,27 +98,31 @@ def render_stages(width: int, height: int, views: list[Any]) -> list[dict[str, A
         missing = "(no compiled kernel: numba is missing)"
         return [{"resolution": res, "stage": missing, "cpu_ms": float("nan")}]
     images = np.empty((2, height, width), dtype=np.uint8)
-    cpu: dict[str, list[float]] = {k: [] for k in ("cast", "quiet", "kernel", "pair")}
+    cpu: dict[str, list[float]] = {k: [] for k in ("cast", "quiet", "kernel", "kernel_all", "pair")}
 
-    def cpu_of(key: str, fn: Any, *args: Any) -> None:
+    def cpu_of(key: str, fn: Any, *args: Any, **kw: Any) -> None:
         c0 = time.process_time()
-        fn(*args)
+        fn(*args, **kw)
         cpu[key].append(time.process_time() - c0)
 
     keys = cam._keys(0)
     for p, yaw, pitch, roll in views:
         poses = list(cam.poses(p, yaw, pitch, roll))
-        cpu_of("cast", caster.render, poses, cam.rays, cam._light, None)
-        cpu_of("quiet", caster.render, poses, cam.rays, cam._light, cam._shading, None, images)
-        cpu_of("kernel", caster.render, poses, cam.rays, cam._light, cam._shading, keys, images)
+        one = {"threads": 1}  # one thread: no thread waits in the figures, steadier under load
+        cpu_of("cast", caster.render, poses, cam.rays, cam._light, None, **one)
+        cpu_of("quiet", caster.render, poses, cam.rays, cam._light, cam._shading, None, images, **one)
+        cpu_of("kernel", caster.render, poses, cam.rays, cam._light, cam._shading, keys, images, **one)
+        cpu_of("kernel_all", caster.render, poses, cam.rays, cam._light, cam._shading, keys, images)
         cpu_of("pair", cam.render, p, yaw, pitch, roll)
     med = {k: 1e3 * float(np.median(v)) for k, v in cpu.items()}
     rows = [
-        ("kernel: Embree rays + exact hits (cast only)", med["cast"]),
-        ("kernel: texture + shading + noise + uint8 (whole kernel - cast)", med["kernel"] - med["cast"]),
-        ("of which the noise draws (whole kernel - kernel without noise)", med["kernel"] - med["quiet"]),
-        ("pair - kernel (poses, keys, buffers, depth copy)", med["pair"] - med["kernel"]),
-        ("whole pair (render)", med["pair"]),
+        ("kernel on one thread: Embree rays + exact hits (cast only)", med["cast"]),
+        ("kernel on one thread: texture + shading (kernel without noise - cast)", med["quiet"] - med["cast"]),
+        ("kernel on one thread: noise draws + uint8 (kernel - kernel without noise)", med["kernel"] - med["quiet"]),
+        ("kernel on one thread", med["kernel"]),
+        ("kernel on every thread (all threads' CPU, waits included)", med["kernel_all"]),
+        ("pair - kernel (poses, keys, depth copy; threads spinning after a launch)", med["pair"] - med["kernel_all"]),
+        ("whole pair (render, every thread)", med["pair"]),
         ("first pair of a fresh camera, wall clock (cached kernel)", 1e3 * first),
     ]
     if not caster.direct:

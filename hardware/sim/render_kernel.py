@@ -216,6 +216,7 @@ def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: 
     ts = np.empty(W)
     owners = np.empty(W, np.int64)
     lams = np.empty(W, np.float32)
+    lit = np.empty(W, np.float32)  # albedo times the ambient-plus-Lambert term; 0 where nothing is hit
     for col in range(W):
         i = row * W + col
         # the exact hit on the primitive behind triangle p, in float64 (written out here: an inlined
@@ -238,6 +239,8 @@ def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: 
         ts[col] = t
         owners[col] = owner
         lams[col] = lam
+        if shade:
+            lit[col] = albedo[owner] * (np.float32(0.35) + np.float32(0.65) * lam) if owner >= 0 else np.float32(0.0)
         if cam == 0:
             depth[i] = t
             owner_out[i] = owner
@@ -265,13 +268,9 @@ def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: 
     z = np.zeros(W, np.float32)
     if keys.shape[1] > 0:
         _noise_row(keys[cam, 0], keys[cam, 1], base, table, z)
-    for col in range(W):
-        grey = np.float32(0.0)
-        owner = owners[col]
-        if owner >= 0:
-            grey = albedo[owner] * (np.float32(0.35) + np.float32(0.65) * lams[col])
-            grey *= np.float32(0.15) + np.float32(0.8) * tex[col]
-            grey *= np.float32(255.0)
+    for col in range(W):  # without branches: where nothing is hit, lit is 0 and the texture finite
+        grey = lit[col] * (np.float32(0.15) + np.float32(0.8) * tex[col])
+        grey *= np.float32(255.0)
         grey += noise_std * z[col]
         grey = min(max(grey, np.float32(0.0)), np.float32(255.0))
         images[cam, row, col] = np.uint8(np.rint(grey))
