@@ -15,8 +15,9 @@ def test_quick_simulation_benchmark_writes_both_renderers_and_the_truth_mission(
         assert rows[(res, "embree")]["n"] == 6 and rows[(res, "numpy")]["n"] == 2
         assert rows[(res, "embree")]["p50_ms"] > 0 and rows[(res, "numpy / embree (p50, p95)")]["p50_ms"] > 0
     stages = {(r["resolution"], r["stage"]): r["cpu_ms"] for r in data["render_stages"]}
-    cast = stages[("640x480", "kernel: Embree rays + exact hits (cast only)")]
-    assert stages[("640x480", "whole pair (render)")] > cast > 0
+    cast = stages[("640x480", "kernel on one thread: Embree rays + exact hits (cast only)")]
+    assert stages[("640x480", "kernel on one thread")] > cast > 0
+    assert stages[("640x480", "whole pair (render, every thread)")] > 0
     (truth,) = data["missions"]
     assert truth["simulated_s"] == 3.0 and truth["collisions"] == 0 and truth["real_time_factor"] > 0
     assert "--no-full-stack" in data["command"]
