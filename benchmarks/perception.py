@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import replace
 from typing import Any
 
 from benchmarks.common import base_parser, markdown_table, restrict_cpus, write_json, write_markdown
@@ -42,6 +43,23 @@ def _pct(a: Any) -> dict[str, float]:
         "p50_ms": float(np.percentile(a, 50)),
         "p95_ms": float(np.percentile(a, 95)),
         "p99_ms": float(np.percentile(a, 99)),
+    }
+
+
+def _errors(e: Any) -> dict[str, float]:
+    """Summary of distance errors (field minus exact, m; positive: optimistic)."""
+    import numpy as np
+
+    if len(e) == 0:
+        keys = ("median_abs_m", "p95_abs_m", "mean_signed_m", "p99_signed_m", "max_signed_m")
+        return {**dict.fromkeys(keys, float("nan")), "n": 0}
+    return {
+        "median_abs_m": float(np.median(np.abs(e))),
+        "p95_abs_m": float(np.percentile(np.abs(e), 95)),
+        "mean_signed_m": float(np.mean(e)),
+        "p99_signed_m": float(np.percentile(e, 99)),
+        "max_signed_m": float(np.max(e)),
+        "n": int(len(e)),
     }
 
 
@@ -188,23 +206,18 @@ def main(argv: list[str] | None = None) -> int:
         e_ours = d_ours - exact
         e_ref = d_ref - exact
         ok = np.isfinite(e_ref)
+        # the same map's distances to the voxels' near faces, without the surface estimates
+        face_params = replace(map_params, surface_estimate=False)
+        face_fld, _ = MapDistanceTransform(ours, face_params).refresh(centre, fld.stamp)
+        e_face = face_fld.distance(q) - exact
         per_leg[leg] = {
             "frames": len(frames),
             "edt_reused": dt.reused,
             "voxels_ours": ours_sc,
             "voxels_octomap": ref_sc,
-            "distance_error_ours": {
-                "median_abs_m": float(np.median(np.abs(e_ours))),
-                "p95_abs_m": float(np.percentile(np.abs(e_ours), 95)),
-                "mean_signed_m": float(np.mean(e_ours)),
-                "n": int(len(q)),
-            },
-            "distance_error_octomap": {
-                "median_abs_m": float(np.median(np.abs(e_ref[ok]))) if ok.any() else float("nan"),
-                "p95_abs_m": float(np.percentile(np.abs(e_ref[ok]), 95)) if ok.any() else float("nan"),
-                "mean_signed_m": float(np.mean(e_ref[ok])) if ok.any() else float("nan"),
-                "n": int(ok.sum()),
-            },
+            "distance_error_ours": _errors(e_ours),
+            "distance_error_near_face": _errors(e_face),
+            "distance_error_octomap": _errors(e_ref[ok]),
         }
 
     def mean_rate(rs: list[dict[str, float]], k: str) -> float:
@@ -248,17 +261,21 @@ def main(argv: list[str] | None = None) -> int:
     ]
     acc_rows = []
     for leg, r in per_leg.items():
-        for who in ("ours", "octomap"):
+        for who in ("ours", "near_face", "octomap"):
+            vox = r["voxels_octomap" if who == "octomap" else "voxels_ours"]
+            err = r[f"distance_error_{who}"]
             acc_rows.append(
                 {
                     "leg": leg,
-                    "map": who,
-                    "occupied": r[f"voxels_{who}"]["occupied"],
-                    "precision": r[f"voxels_{who}"]["precision"],
-                    "recall": r[f"voxels_{who}"]["recall"],
-                    "dist |err| p50 m": r[f"distance_error_{who}"]["median_abs_m"],
-                    "dist |err| p95 m": r[f"distance_error_{who}"]["p95_abs_m"],
-                    "dist err mean m": r[f"distance_error_{who}"]["mean_signed_m"],
+                    "map": {"near_face": "ours, near faces"}.get(who, who),
+                    "occupied": vox["occupied"],
+                    "precision": vox["precision"],
+                    "recall": vox["recall"],
+                    "dist |err| p50 m": err["median_abs_m"],
+                    "dist |err| p95 m": err["p95_abs_m"],
+                    "dist err mean m": err["mean_signed_m"],
+                    "dist err p99 m": err["p99_signed_m"],
+                    "dist err max m": err["max_signed_m"],
                 }
             )
     reuse = ", ".join(f"{k} {v['edt_reused']} of {v['frames']}" for k, v in per_leg.items())

@@ -61,12 +61,16 @@ class MappingParams:
         surface_estimate: the distances reach each obstacle voxel's sub-voxel surface estimate (the
             mean of the points that fell in it) instead of its near face (see
             :meth:`MapDistanceField.query`).
+        surface_spread: how many standard deviations of a voxel's points about their mean the
+            estimate is moved towards the query point (along the line of sight), so that a voxel
+            holding only the far side of a surface's scatter does not place it behind itself.
     """
 
     window_half_extent: tuple[float, float, float] = (6.0, 6.0, 2.0)
     unknown: str = "free"
     threads: int = 2
     surface_estimate: bool = True
+    surface_spread: float = 1.0
 
     def __post_init__(self) -> None:
         w = tuple(float(x) for x in self.window_half_extent)
@@ -79,6 +83,8 @@ class MappingParams:
             raise MapError(f"MappingParams.unknown = {self.unknown!r}: choose one of {UNKNOWN_POLICIES}")
         if not 1 <= self.threads <= 64:
             raise MapError(f"MappingParams.threads = {self.threads}: allowed range is [1, 64]")
+        if not (math.isfinite(self.surface_spread) and 0.0 <= self.surface_spread <= 5.0):
+            raise MapError(f"MappingParams.surface_spread = {self.surface_spread}: allowed range is [0, 5]")
 
 
 class MapDistanceField(DistanceField):
@@ -92,8 +98,10 @@ class MapDistanceField(DistanceField):
         stamp: time of the newest image in the map, s.
         observed: (nx, ny, nz) which voxels were ever observed (None: all).
         surface: the obstacle voxels' sub-voxel surface estimates, (flat indices into the window,
-            (M,) in C order; their points, (M, 3) world, m, NaN where a voxel has none); None: every
-            obstacle at its voxel's near face (see :meth:`query`).
+            (M,) in C order; their points, (M, 3) world, m, NaN where a voxel has none; how far
+            each is moved towards a query point along each axis, (M, 3), m: the points' scatter
+            times ``MappingParams.surface_spread``); None: every obstacle at its voxel's near face
+            (see :meth:`query`).
         compiled: refine with the compiled loop of :mod:`perception.surface_kernel` (the same
             answers, bit for bit); None: where numba is installed; False: numpy.
     """
@@ -105,7 +113,7 @@ class MapDistanceField(DistanceField):
         resolution: float,
         stamp: float,
         observed: NDArray[np.bool_] | None = None,
-        surface: tuple[NDArray[np.integer], FloatArray] | None = None,
+        surface: tuple[NDArray[np.integer], FloatArray, FloatArray] | None = None,
         compiled: bool | None = None,
     ) -> None:
         d = np.asarray(distance, dtype=np.float32)
@@ -128,16 +136,19 @@ class MapDistanceField(DistanceField):
         # the surface estimates by voxel: slot of each window voxel in _surface (-1: none)
         self._slots: NDArray[np.int32] | None = None
         self._surface = np.zeros((0, 3))
+        self._spread = np.zeros((0, 3))
         self._shape64 = self._shape.astype(np.int64)
         self._strides64 = self._strides.astype(np.int64)
         if surface is not None and len(surface[0]) and self._has_obstacle:
             flat = np.asarray(surface[0], dtype=np.intp)
             pts = np.asarray(surface[1], dtype=float).reshape(len(flat), 3)
+            spread = np.asarray(surface[2], dtype=float).reshape(len(flat), 3)
             if flat.min() < 0 or flat.max() >= d.size:
                 raise MapError("surface estimates for voxels outside the window")
             self._slots = np.full(d.size, -1, dtype=np.int32)
             self._slots[flat] = np.arange(len(flat), dtype=np.int32)
             self._surface = np.ascontiguousarray(pts)
+            self._spread = np.ascontiguousarray(spread)
         self._kernel = refine_kernel() if compiled is not False and self._slots is not None else None
         if compiled and self._slots is not None and self._kernel is None:
             raise MapError("MapDistanceField(compiled=True) needs numba, which is not installed")
@@ -229,9 +240,10 @@ class MapDistanceField(DistanceField):
 
         Among the obstacle voxels of the 3 x 3 x 3 block around the nearest one the field points
         to (``p + reach``, the descent direction times the distance between voxel centres), the
-        distance g to each one's surface estimate m, at most the distance to its centre plus half a
-        voxel (its far face along the line of sight); a voxel without an estimate counts at its near
-        face, as before. The point's distance moves by the block's smallest g minus the block's
+        distance g to each one's surface estimate (its points' mean m, moved towards the point by
+        their scatter along the line of sight, ``spread`` per axis: g = |p - m| - |diag(spread)
+        (p - m)| / |p - m|), at most the distance to its centre plus half a voxel (its far face
+        along the line of sight); a voxel without an estimate counts at its near face, as before. The point's distance moves by the block's smallest g minus the block's
         smallest near-face distance: never by more than one voxel outwards; a block without
         estimates, a point in an obstacle voxel (``face`` 0) or with no obstacle voxel in the block
         keep ``face``.
@@ -251,6 +263,7 @@ class MapDistanceField(DistanceField):
                 self._strides64,
                 self._slots,
                 self._surface,
+                self._spread,
             )
             return refined
         ok = np.isfinite(face) & (face > 0.0) & np.isfinite(reach).all(axis=1)
@@ -266,7 +279,11 @@ class MapDistanceField(DistanceField):
         centre = self.origin + (cand + 0.5) * res
         to_centre = np.sqrt(((q[:, None, :] - centre) ** 2).sum(axis=2))
         m = self._surface[np.maximum(slot, 0)]
-        to_surface = np.sqrt(((q[:, None, :] - m) ** 2).sum(axis=2))
+        off = q[:, None, :] - m
+        to_surface = np.sqrt((off**2).sum(axis=2))
+        # the scatter along the line of sight: |diag(spread) off| / |off|
+        along = np.sqrt(((off * self._spread[np.maximum(slot, 0)]) ** 2).sum(axis=2))
+        to_surface = to_surface - along / np.maximum(to_surface, 1e-12)
         to_face = to_centre - 0.5 * res
         g = np.where(np.isnan(to_surface), to_face, np.minimum(to_surface, to_centre + 0.5 * res))
         g = np.where(found, g, np.inf).min(axis=1)
@@ -356,6 +373,7 @@ class MapDistanceTransform:
         self._last = (win, occ, dist)
         surface = None
         if self.params.surface_estimate and occ.any():
-            surface = self.map.surface_in(win, occ)
+            local, points, std = self.map.surface_in(win, occ)
+            surface = (local, points, std * self.params.surface_spread)
         field = MapDistanceField(dist, origin, res, stamp, observed=self.map.observed[win].copy(), surface=surface)
         return field, RefreshStats(occ.shape, time.perf_counter() - t0)

@@ -14,13 +14,14 @@ is an OctoMap). Inserting a point cloud taken from a sensor origin works as Octo
   *free* otherwise.
 
 Besides the log-odds, each voxel keeps where in it its end points fell (:attr:`OccupancyMap.surface`):
-the sums of their offsets from the voxel's centre, weighted by the inverse variance of a stereo
-point's depth (w = (1 m / r)^4 at a range r: the depth error grows as r^2), and the sum of the
-weights. Their ratio is a sub-voxel estimate of the surface inside the voxel
-(:meth:`OccupancyMap.surface_points`), which the distance field uses instead of the voxel's near
-face: a face lying on a voxel boundary spreads its noisy points over the two voxels either side of
-it, and the near face of the front one is a whole voxel in front of the surface, while the mean of
-the points that fell in it lies just in front of the surface.
+the sums of their offsets from the voxel's centre and of their squares, weighted by the inverse
+variance of a stereo point's depth (w = (1 m / r)^4 at a range r: the depth error grows as r^2),
+and the sum of the weights. They give a sub-voxel estimate of the surface inside the voxel, the
+points' weighted mean and their scatter about it per axis (:meth:`OccupancyMap.surface_points`),
+which the distance field uses instead of the voxel's near face: a face lying on a voxel boundary
+spreads its noisy points over the two voxels either side of it, and the near face of the front one
+is a whole voxel in front of the surface, while the mean of the points that fell in it lies just
+in front of the surface.
 
 Rays are traversed by sampling them every ``ray_step * resolution`` (1.0 by default: a ray that
 only clips the corner of a voxel can miss it, where OctoMap's exact traversal would count it).
@@ -139,8 +140,9 @@ class OccupancyMap:
         self._mark = np.zeros(size, dtype=np.int32)  # half the memory traffic of int64 in _unique
         self._is_hit = np.zeros(size, dtype=bool)
         # per voxel: the weighted sums of its end points' offsets from its centre (x, y, z, in
-        # voxels) and the sum of their weights (see the module)
-        self.surface = np.zeros((size, 4), dtype=np.float32)
+        # voxels), the sum of their weights, and the weighted sums of the offsets' squares (see the
+        # module)
+        self.surface = np.zeros((size, 7), dtype=np.float32)
         self._kernel = carve_kernel() if compiled is not False else None
         if compiled and self._kernel is None:
             raise MapError("OccupancyMap(compiled=True) needs numba, which is not installed")
@@ -269,9 +271,11 @@ class OccupancyMap:
         w = 1.0 / (r2 * r2)  # (1 m / r)^4: the inverse variance of a stereo depth, up to a constant
         owner = self._mark[flat]  # each point's voxel's representative position (O(n), no sort)
         n = len(flat)
-        sums = np.empty((len(first), 4))
+        sums = np.empty((len(first), 7))
         for k in range(3):
-            sums[:, k] = np.bincount(owner, weights=w * offset[:, k], minlength=n)[first]
+            wo = w * offset[:, k]
+            sums[:, k] = np.bincount(owner, weights=wo, minlength=n)[first]
+            sums[:, 4 + k] = np.bincount(owner, weights=wo * offset[:, k], minlength=n)[first]
         sums[:, 3] = np.bincount(owner, weights=w, minlength=n)[first]
         self.surface[flat[first]] += sums.astype(np.float32)
 
@@ -385,32 +389,39 @@ class OccupancyMap:
         out[inside] = np.where(occ, np.where(val > self.l_occ, OCCUPIED, FREE), UNKNOWN)
         return out
 
-    def surface_points(self, flat: NDArray[np.integer]) -> FloatArray:
+    def surface_points(self, flat: NDArray[np.integer]) -> tuple[FloatArray, FloatArray]:
         """The surface estimate in each voxel of the flat indices ``flat``: the weighted mean of the
-        end points that fell in it (world, m; inside the voxel), NaN where none did (a voxel set
-        occupied otherwise)."""
+        end points that fell in it (world, m; inside the voxel) and their weighted standard
+        deviation about it along x, y and z (m), NaN where no point did (a voxel set occupied
+        otherwise)."""
         flat = np.asarray(flat, dtype=np.intp)
         ijk = np.stack(np.unravel_index(flat, self.shape), axis=1)
         return self._surface_at(flat, ijk, self.origin)
 
     def surface_in(
         self, window: tuple[slice, slice, slice], mask: NDArray[np.bool_]
-    ) -> tuple[NDArray[np.intp], FloatArray]:
+    ) -> tuple[NDArray[np.intp], FloatArray, FloatArray]:
         """The voxels of ``window`` where ``mask`` (its shape) is True, as flat indices into the
         window (C order), and their surface estimates (:meth:`surface_points`)."""
         local = np.flatnonzero(mask)
         ijk = np.stack(np.unravel_index(local, mask.shape), axis=1)
         start = np.array([w.start for w in window], dtype=np.intp)
         flat = (ijk + start) @ self._strides
-        return local, self._surface_at(flat, ijk, self.origin + start * self.resolution)
+        return (local, *self._surface_at(flat, ijk, self.origin + start * self.resolution))
 
-    def _surface_at(self, flat: NDArray[np.integer], ijk: NDArray[np.intp], origin: FloatArray) -> FloatArray:
-        s = self.surface[flat]
-        weight = s[:, 3:4].astype(float)
+    def _surface_at(
+        self, flat: NDArray[np.integer], ijk: NDArray[np.intp], origin: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        s = self.surface[flat].astype(float)
+        weight = s[:, 3:4]
         with np.errstate(invalid="ignore", divide="ignore"):
-            offset = np.clip(s[:, :3] / weight, -0.5, 0.5)
-        offset[~(weight[:, 0] > 0.0)] = np.nan
-        return origin + (ijk + 0.5 + offset) * self.resolution
+            mean = s[:, :3] / weight
+            std = np.sqrt(np.maximum(s[:, 4:] / weight - mean * mean, 0.0)) * self.resolution
+            offset = np.clip(mean, -0.5, 0.5)
+        none = ~(weight[:, 0] > 0.0)
+        offset[none] = np.nan
+        std[none] = np.nan
+        return origin + (ijk + 0.5 + offset) * self.resolution, std
 
     def centres(self, mask: NDArray[np.bool_]) -> FloatArray:
         """World centres of the voxels where ``mask`` is True, m."""

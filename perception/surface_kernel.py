@@ -38,10 +38,11 @@ def _build(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
         strides: Any,
         slots: Any,
         surface: Any,
+        spread: Any,
     ) -> Any:
         """``face`` (N,) refined with the surface estimates ``surface`` (M, 3) of the voxels whose
-        slots (flat window index -> row of ``surface``, -1: none) are ``slots``; ``p`` and
-        ``reach`` (N, 3) as in the numpy path."""
+        slots (flat window index -> row of ``surface``, -1: none) are ``slots``, moved towards
+        the point by ``spread`` (M, 3); ``p`` and ``reach`` (N, 3) as in the numpy path."""
         n = p.shape[0]
         out = face.copy()
         half = 0.5 * res
@@ -80,6 +81,11 @@ def _build(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
                         y = p[i, 1] - surface[slot, 1]
                         z = p[i, 2] - surface[slot, 2]
                         to_surface = math.sqrt(x * x + y * y + z * z)
+                        sx = x * spread[slot, 0]
+                        sy = y * spread[slot, 1]
+                        sz = z * spread[slot, 2]
+                        along = math.sqrt(sx * sx + sy * sy + sz * sz)
+                        to_surface = to_surface - along / (to_surface if to_surface >= 1e-12 else 1e-12)
                         if to_surface != to_surface:  # no estimate: the near face
                             gv = to_face
                         else:
@@ -109,6 +115,7 @@ def _build(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
             ints,
             ints,
             nb.types.Array(nb.int32, 1, "C"),
+            points,
             points,
         )
     ]

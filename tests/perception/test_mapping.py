@@ -165,9 +165,10 @@ def test_a_face_on_a_voxel_boundary_is_placed_at_its_points_not_a_voxel_in_front
     # the noise puts points in the voxel in front of the face: its near face is 0.1 m short
     assert np.allclose(near_face.distance(q) - exact, -0.1, atol=1e-6)
     d, near = refined.query(q)
-    # the front voxel holds the nearer half of the scatter: its mean lies 0.8 std (0.008 m) in front
-    assert np.all((d - exact > -0.015) & (d - exact < 0.0))
-    assert np.allclose(near[:, 0], 3.0, atol=0.015) and np.allclose(near[:, 1:], q[:, 1:], atol=1e-6)
+    # the front voxel holds the nearer half of the scatter: its mean lies 0.8 std (0.008 m) in front,
+    # moved by that half's own scatter (0.6 std) towards the point
+    assert np.all((d - exact > -0.025) & (d - exact < 0.0))
+    assert np.allclose(near[:, 0], 3.0, atol=0.025) and np.allclose(near[:, 1:], q[:, 1:], atol=1e-6)
 
 
 @pytest.mark.parametrize("compiled", [True, False])
@@ -183,9 +184,12 @@ def test_the_surface_estimate_moves_a_distance_outwards_by_at_most_one_voxel(com
     m.logodds[occupied] = 2.0
     flat = np.flatnonzero(occupied)
     # any point inside each voxel, or none (a voxel without estimate)
-    m.surface[flat, :3] = rng.uniform(-0.5, 0.5, (len(flat), 3)).astype(np.float32)
-    m.surface[flat, 3] = np.where(rng.random(len(flat)) < 0.8, 1.0, 0.0)
-    m.surface[flat, :3] *= m.surface[flat, 3:]
+    # (one point's weight, its offset, a scatter of up to 0.2 voxel about it)
+    mean = rng.uniform(-0.5, 0.5, (len(flat), 3))
+    weight = np.where(rng.random(len(flat)) < 0.8, 1.0, 0.0)[:, None]
+    m.surface[flat, :3] = weight * mean
+    m.surface[flat, 3:4] = weight
+    m.surface[flat, 4:] = weight * (mean**2 + rng.uniform(0.0, 0.2, (len(flat), 3)) ** 2)
     params = MappingParams(window_half_extent=(3, 3, 2))
     face, _ = MapDistanceTransform(
         m, MappingParams(window_half_extent=(3, 3, 2), surface_estimate=False)
@@ -201,17 +205,17 @@ def test_the_surface_estimate_moves_a_distance_outwards_by_at_most_one_voxel(com
     assert np.all(d <= d_face + 0.1 + 1e-9) and np.all(d >= 0.0)
     assert np.mean(d != d_face) > 0.3  # the estimates do move most distances
     # against the points themselves: the nearest estimate within the block is never farther
-    est = m.surface_points(np.flatnonzero(occupied))
+    est, _ = m.surface_points(np.flatnonzero(occupied))
     has = ~np.isnan(est[:, 0])
     closest = np.min(np.linalg.norm(pts[:, None, :] - est[None, has], axis=2), axis=1)
     far = d_face > 0.0
     assert np.all(d[far] <= np.maximum(closest[far], d_face[far]) + 0.1 + 1e-9)
 
 
-def _surface_of(fld: MapDistanceField) -> tuple[np.ndarray, np.ndarray]:
+def _surface_of(fld: MapDistanceField) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     assert fld._slots is not None
     local = np.flatnonzero(fld._slots >= 0)
-    return local, fld._surface[fld._slots[local]]
+    return local, fld._surface[fld._slots[local]], fld._spread[fld._slots[local]]
 
 
 def test_the_compiled_refinement_gives_the_numpy_answers_bit_for_bit() -> None:

@@ -182,10 +182,11 @@ def test_each_voxel_keeps_the_inverse_variance_weighted_mean_of_its_points() -> 
     m.insert_point_cloud([a], o1)
     m.insert_point_cloud([b, [1.52, 0.04, 0.05]], o2)
     expected = (1.0 * a + b / 16.0) / (1.0 + 1.0 / 16.0)
+    spread = np.sqrt((1.0 * (a - expected) ** 2 + (b - expected) ** 2 / 16.0) / (1.0 + 1.0 / 16.0))
     flat = np.ravel_multi_index(([10, 15, 3], [0, 0, 0], [0, 0, 0]), m.shape)
-    pts = m.surface_points(flat)
-    assert np.allclose(pts[0], expected, atol=1e-6)
-    assert np.allclose(pts[1], [1.52, 0.04, 0.05], atol=1e-6)
-    assert np.all(np.isnan(pts[2]))  # a voxel no point fell in has none
+    pts, std = m.surface_points(flat)
+    assert np.allclose(pts[0], expected, atol=1e-6) and np.allclose(std[0], spread, atol=1e-5)
+    assert np.allclose(pts[1], [1.52, 0.04, 0.05], atol=1e-6) and np.allclose(std[1], 0.0, atol=1e-4)
+    assert np.all(np.isnan(pts[2])) and np.all(np.isnan(std[2]))  # a voxel no point fell in has none
     # the estimate stays inside its voxel
     assert np.array_equal(np.floor(pts[:2] / m.resolution + 1e-9).astype(int), [[10, 0, 0], [15, 0, 0]])
