@@ -30,6 +30,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from .cells_kernel import CELL_LIMIT, cells_kernel
+from .errors import ConfigError
 from .laws.base import Reason, Status
 from .params import AvoidanceParams
 from .records import fast_frozen
@@ -307,8 +309,14 @@ class ObstacleMemory:
     mapped) has age 0.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, compiled: bool | None = None) -> None:
+        """``compiled``: the cells of a batch from the compiled loop of
+        :mod:`mpc_teleop.cells_kernel` (the same cells); None: where numba is installed; False:
+        numpy."""
         self.first_seen: dict[tuple[int, int, int], float] = {}
+        self._kernel = cells_kernel() if compiled is not False else None
+        if compiled and self._kernel is None:
+            raise ConfigError("ObstacleMemory(compiled=True) needs numba, which is not installed")
         self._last_points: FloatArray | None = None  # the last read-only batch observed
         self._last_age: tuple[tuple[int, int, int], int, float] | None = None  # cell, cells known, oldest
 
@@ -336,8 +344,17 @@ class ObstacleMemory:
             pts = pts[np.all(np.isfinite(pts), axis=1)]
         if not len(pts) or len(self.first_seen) >= _MEMORY_CAP:
             return
-        # the distinct cells (a set of tuples: np.unique over rows sorts, ten times dearer here)
-        cells = set(map(tuple, np.floor(pts / _MEMORY_CELL).astype(np.int64).tolist()))
+        # the distinct cells (a set of tuples: np.unique over rows sorts, ten times dearer here);
+        # the compiled loop gives them without a tuple per point
+        rows = None
+        kernel = self._kernel
+        if kernel is not None and pts.dtype == np.float64 and pts.flags.c_contiguous:
+            distinct, ok = kernel(pts, _MEMORY_CELL, CELL_LIMIT)
+            if ok:
+                rows = distinct.tolist()
+        if rows is None:
+            rows = np.floor(pts / _MEMORY_CELL).astype(np.int64).tolist()
+        cells = set(map(tuple, rows))
         new = sorted(c for c in cells if c not in self.first_seen)
         times = [min(self._oldest_around(c), now) for c in new]  # from the cells known before
         self.first_seen.update(zip(new, times, strict=True))

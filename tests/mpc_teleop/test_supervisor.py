@@ -136,3 +136,28 @@ def test_obstacle_memory_reuses_nothing_that_changed():
     assert mem.age(np.array([15.0, 0.0, 1.0]), 8.0) == pytest.approx(1.0)
     mem.reset()
     assert mem.age(q, 9.0) == 0.0
+
+
+@pytest.mark.skipif(
+    __import__("mpc_teleop.cells_kernel", fromlist=["x"]).cells_kernel() is None, reason="no numba"
+)
+@pytest.mark.filterwarnings("ignore:invalid value encountered in cast")
+def test_obstacle_memory_files_the_same_cells_compiled_or_not():
+    """Batches with repeated cells, cell edges, negative and huge coordinates (beyond an int64 cell:
+    numpy's path), non-finite rows and read-only arrays: the same cells, first times and order."""
+    fast, plain = ObstacleMemory(compiled=True), ObstacleMemory(compiled=False)
+    assert fast._kernel is not None and plain._kernel is None
+    rng = np.random.default_rng(11)
+    for k in range(300):
+        batch = rng.normal(0.0, 2.0, (int(rng.integers(0, 90)), 3))
+        if len(batch) > 3:
+            batch[1] = batch[0]  # the same point twice
+            batch[2] = np.round(batch[2] / 0.2) * 0.2  # on a cell edge
+        if k % 7 == 0 and len(batch):
+            batch[-1] = [np.nan, 0.0, 1.0] if k % 2 else [1e300, -1e300, 0.0]
+        if k % 5 == 0:
+            batch.flags.writeable = False
+        for mem in (fast, plain):
+            mem.observe(batch, 0.01 * k)
+        assert list(fast.first_seen.items()) == list(plain.first_seen.items())
+    assert len(fast.first_seen) > 1000
