@@ -27,6 +27,8 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
+import numpy as np
+
 from mpc_teleop.operator import YawMode
 from perception.pipeline import PerceptionParams
 
@@ -97,14 +99,21 @@ class CameraRig:
         ]
 
 
+def _start_heading(trajectory: Any, run: float = 0.05) -> float:
+    """The path's horizontal heading at its start, rad: towards the first trajectory point at least
+    ``run`` m away (a trajectory timed from rest has zero velocity at its first point)."""
+    pos = np.asarray(trajectory.position, dtype=float)
+    away = np.flatnonzero(np.linalg.norm(pos[:, :2] - pos[0, :2], axis=1) >= run)
+    d = pos[away[0]] - pos[0] if away.size else trajectory.sample(0.0)[1]
+    return math.atan2(float(d[1]), float(d[0]))
+
+
 def travel_yaw(scenario: Any, max_yaw_rate: float = 0.5) -> float:
     """The mount yaw (rad, body frame, positive left) at which the path ahead lies when the mission
     starts moving: the path's heading at its start minus the yaw the MAV holds then. The yaw held is
     the scenario's start yaw plus the operator's yaw rates before it first moves (absolute mode),
     or the path heading plus those (relative mode, psi_des(0) = 0; eq. 10)."""
-    tr = scenario.trajectory
-    p0, v0, _ = tr.sample(0.0)
-    heading = math.atan2(float(v0[1]), float(v0[0]))
+    heading = _start_heading(scenario.trajectory)
     segments = list(getattr(scenario.operator, "segments", ()))
     offset, mode = 0.0, YawMode.ABSOLUTE
     for k, seg in enumerate(segments):
