@@ -7,8 +7,12 @@ function of its seed, and is flown by every speed law. ``--missions N`` is the n
 
 One case in ``k = round(1 / --full-stack-share)`` (default 20; seeds k - 1, 2k - 1, ...) flies on
 the full stack instead: the map built online from the rendered stereo pairs and the on-board
-estimator, the case's world on a floor (``campaign_worlds.fly(..., full_stack=True)``); the table
-has a ``full stack`` row.
+estimator, the case's obstacles in a hall (``campaign_worlds.fly(..., full_stack=True)``), with an
+obstacle pair looking along each leg of the path (``campaign_worlds.campaign_rig``); the table has
+a ``full stack`` row, with how far the flights got (``progress_p50``) and the share of their time
+the speed was limited because the path ahead was not seen (``path_not_seen_share``). A start inside
+d_safe that the map never shows is counted as ``unobserved_starts``, apart from the verdict's
+passes and breaches (``campaign_worlds.assess``).
 
 Runs on a Dask LocalCluster by default (``--workers`` processes of one thread each), on an existing
 cluster with ``--scheduler tcp://HOST:PORT``, or in this process with ``--scheduler sync``. Each
@@ -20,7 +24,8 @@ fallbacks, the stand-off error at rest (vs d_des) and the seed of every failing 
 ``OUT/campaign.json``, ``OUT/campaign.md`` and histograms.
 
 Replay one case with the plots of ``mpc-teleop sim``:
-``python -m benchmarks.campaign --replay SEED --law analytic --out runs/replay``.
+``python -m benchmarks.campaign --replay SEED --law analytic --out runs/replay`` (add
+``--full-stack`` for the full stack).
 """
 
 from __future__ import annotations
@@ -184,6 +189,7 @@ def aggregate(
             "fallback": sorted(r["seed"] for r in mine if r.get("fallbacks", 0) > 0),
             "error": sorted(r["seed"] for r in mine if "error" in r),
             "nominal_failures": sorted(r["seed"] for r in mine if r.get("failed") and r.get("nominal")),
+            "unobserved_start": sorted(r["seed"] for r in mine if r.get("unobserved_start")),
         }
         for cond in ("nominal", "disturbed", "full stack", "all"):
             if cond == "full stack":
@@ -219,10 +225,18 @@ def aggregate(
                         (
                             float(r.get("deeper_than_start_m", 0.0))
                             for r in sel
-                            if r.get("start_clearance_m", 0.0) < 0.6
+                            if r.get("start_clearance_m", 0.0) < 0.6 and not r.get("unobserved_start")
                         ),
                         default=math.nan,
                     ),
+                    "unobserved_starts": sum(bool(r.get("unobserved_start")) for r in sel),
+                    "deepest_unobserved_start_m": max(
+                        (float(r.get("deeper_than_start_m", 0.0)) for r in sel if r.get("unobserved_start")),
+                        default=math.nan,
+                    ),
+                    "progress_p50": float(np.median([r.get("final_progress", 0.0) for r in sel])),
+                    "path_not_seen_share": sum(r.get("path_not_seen_s", 0.0) for r in sel)
+                    / max(sum(r.get("duration_s", 0.0) for r in sel), 1e-9),
                     "min_dist_started_outside_m": float(
                         np.nanmin([r["min_obstacle_distance_m"] for r in starts_outside])
                     )
@@ -266,8 +280,9 @@ def plot(records: list[dict[str, Any]], labels: list[str], out: Path, d_safe: fl
     return [path]
 
 
-def replay(seed: int, law: str, out: Path) -> int:
-    """Fly one case again and write what ``mpc-teleop sim`` writes (summary, series, plots)."""
+def replay(seed: int, law: str, out: Path, full_stack: bool = False) -> int:
+    """Fly one case again and write what ``mpc-teleop sim`` writes (summary, series, plots);
+    ``full_stack``: on the full stack (as the campaign flies its full-stack cases)."""
     from hardware.sim import report
 
     from .campaign_worlds import fly, make_case
@@ -276,7 +291,7 @@ def replay(seed: int, law: str, out: Path) -> int:
     if law not in variants:
         raise SystemExit(f"unknown speed law '{law}' (available: {', '.join(variants)})")
     spec = make_case(seed)
-    record, result = fly(spec, variants[law], law)
+    record, result = fly(spec, variants[law], law, full_stack=full_stack)
     out.mkdir(parents=True, exist_ok=True)
     report.write_summary(out / "summary.json", {**result.summary, "campaign": record})
     report.write_series(out / "series.csv", result.series)
@@ -303,6 +318,10 @@ TABLE_COLUMNS = (
     "standoff_err_max_m",
     "min_dist_started_outside_m",
     "deepest_inside_start_m",
+    "unobserved_starts",
+    "deepest_unobserved_start_m",
+    "progress_p50",
+    "path_not_seen_share",
 )
 
 
@@ -322,6 +341,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--replay", type=int, default=None, metavar="SEED", help="fly one case again and plot it")
     p.add_argument("--law", default="analytic", help="with --replay: the speed law (default analytic)")
     p.add_argument(
+        "--full-stack",
+        action="store_true",
+        help="with --replay: fly the case on the full stack (perceived map, on-board estimator, the case's rig)",
+    )
+    p.add_argument(
         "--mpc-time-budget",
         type=float,
         default=None,
@@ -339,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     if args.replay is not None:
-        return replay(args.replay, args.law, args.out)
+        return replay(args.replay, args.law, args.out, args.full_stack)
 
     variants = law_variants(laws=args.laws)
     if args.mpc_time_budget is not None:

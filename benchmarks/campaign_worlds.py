@@ -460,18 +460,78 @@ def prepare(spec: CaseSpec) -> Prepared:
     return Prepared(scenario, world, region, masks)
 
 
+def hall(bounds: tuple[Any, Any], thickness: float = 0.3) -> tuple[Any, ...]:
+    """A floor, four walls and a ceiling on the faces of the world's ``bounds`` (at least
+    ``MARGIN`` + 1 m from the trajectory's bounding box, beyond ``MARGIN`` above it), for the
+    full-stack flights. Stereo needs a backdrop: in open space a ray at the MAV's height matches
+    nothing, so the space the path ahead crosses is never observed and the fail-closed unknown-space
+    bound holds the MAV where it is (the case's obstacles on a floor alone: 16 flights of 16 stayed
+    within 0.6 % of their path's start). An inspection flight is indoors or against a structure;
+    the hall is that backdrop."""
+    from hardware.sim.world import Box
+
+    (x0, y0, z0), (x1, y1, z1) = (tuple(float(v) for v in b) for b in bounds)
+    t = thickness
+    return (
+        Box((x0 - t, y0 - t, z0 - t), (x1 + t, y1 + t, 0.0), "floor"),
+        Box((x0 - t, y0 - t, z1), (x1 + t, y1 + t, z1 + t), "ceiling"),
+        Box((x0 - t, y0 - t, 0.0), (x0, y1 + t, z1), "wall_west"),
+        Box((x1, y0 - t, 0.0), (x1 + t, y1 + t, z1), "wall_east"),
+        Box((x0, y0 - t, 0.0), (x1, y0, z1), "wall_south"),
+        Box((x0, y1, 0.0), (x1, y1 + t, z1), "wall_north"),
+    )
+
+
+def leg_yaws(spec: CaseSpec, scenario: Any, max_yaw_rate: float = 0.5) -> list[float]:
+    """The mount yaw (rad, body frame, positive left) at which each leg of the case's path lies,
+    for the yaw the MAV holds when the flight starts moving (:func:`hardware.sim.rig.travel_yaw`
+    gives the first leg's; the campaign flies the absolute yaw mode, so the body keeps that yaw
+    through the turns, up to the hesitant operator's small yaw rates)."""
+    from hardware.sim.rig import travel_yaw
+
+    v = np.asarray(spec.vertices, dtype=float)
+    headings = [
+        math.atan2(float(b[1] - a[1]), float(b[0] - a[0])) for a, b in zip(v[:-1], v[1:], strict=True)
+    ]
+    held = headings[0] - travel_yaw(scenario, max_yaw_rate)  # the yaw held, rad
+    return [math.remainder(h - held, 2 * math.pi) for h in headings]
+
+
+def campaign_rig(spec: CaseSpec, scenario: Any) -> Any:
+    """The stereo pairs a full-stack flight of the case carries: the inspection pair (body +x, the
+    odometry's) and a level obstacle pair at the mount yaw of each leg of the path
+    (:func:`leg_yaws`) that no pair already looks along (within a quarter of its field of view),
+    so that the path ahead is observed on every leg. This is the recommended rig
+    (:func:`hardware.sim.rig.recommended`) extended to the campaign's paths with turns: 1 to 4
+    pairs (at most 3 legs)."""
+    from dataclasses import replace
+
+    from hardware.sim.camera import StereoRig
+    from hardware.sim.rig import CameraRig
+
+    ins = StereoRig()
+    pairs = [ins]
+    quarter = math.radians(ins.fov_deg) / 4
+    for yaw in leg_yaws(spec, scenario):
+        if all(abs(math.remainder(yaw - p.yaw, 2 * math.pi)) > quarter for p in pairs):
+            pairs.append(replace(ins, yaw=yaw, pitch=0.0))
+    return CameraRig(tuple(pairs))
+
+
 def fly(
     spec: CaseSpec,
     config: Any,
     label: str | None = None,
     prepared: Prepared | None = None,
     full_stack: bool = False,
+    rig: Any = None,
 ) -> tuple[dict[str, Any], Any]:
     """Fly one case with one law; returns (the campaign record, the :class:`SimResult`).
 
     ``full_stack`` flies it on the full stack instead: the map built online from the rendered
-    stereo pairs and the on-board estimator, over the case's world on a floor (something for the
-    cameras to see under the obstacles); the case's map reveal and delay do not apply.
+    stereo pairs of :func:`campaign_rig` (with the recommended rig's mapping settings,
+    :func:`hardware.sim.rig.recommended_perception`) and the on-board estimator, the case's
+    obstacles inside a :func:`hall`; the case's map reveal and delay do not apply. ``rig`` overrides the pairs (a :class:`~hardware.sim.rig.CameraRig`).
     """
     from hardware.sim.plant import PlantParams
     from hardware.sim.runner import SimOptions, Simulation
@@ -512,13 +572,15 @@ def fly(
     if full_stack:
         import dataclasses
 
-        from hardware.sim.world import Box, World
+        from hardware.sim.rig import recommended_perception
+        from hardware.sim.world import World
 
-        (x0, y0, _), (x1, y1, _) = prep.world.bounds
-        floor = Box((x0, y0, -0.5), (x1, y1, 0.0), "floor")
-        world = World((*prep.world.obstacles, floor), prep.world.bounds, prep.world.name)
+        world = World((*prep.world.obstacles, *hall(prep.world.bounds)), prep.world.bounds, prep.world.name)
         scenario = dataclasses.replace(scenario, world=world)
-        options = dataclasses.replace(options, map="perceived", state="estimated")
+        rig = rig if rig is not None else campaign_rig(spec, scenario)
+        options = dataclasses.replace(
+            options, map="perceived", state="estimated", rig=rig, perception=recommended_perception()
+        )
         sim = Simulation(scenario, config, options, sinks=sinks, operator=operator)
     else:
         sim = Simulation(scenario, config, options, field_provider=fields, sinks=sinks, operator=operator)
@@ -526,6 +588,8 @@ def fly(
     record = assess(spec, config, result.series, result.summary)
     record.update(law=label or config.law, wall_s=time.perf_counter() - t0, map_rebuilds=fields.rebuilds)
     record["stack"] = "full" if full_stack else "map"
+    if full_stack:
+        record["rig"] = result.summary.get("rig")
     return record, result
 
 
@@ -561,27 +625,43 @@ def assess(
     :data:`DEEPER_TOLERANCE`) than where it was when its map first showed it inside d_safe (step 0
     when the obstacle is in the map from the start; a map that reveals it late, or a perceived map,
     shows it later: what the MAV drifted before is ``deeper_before_mapped_m``, reported, not a
-    breach; a map that never shows it counts from step 0). A collision is the summary's (the MAV's
-    centre within the collision radius of a surface).
+    breach). A collision is the summary's (the MAV's centre within the collision radius of a
+    surface).
+
+    A start inside d_safe that the map never shows inside d_safe (a perceived map: the obstacle is
+    out of every pair's view, or nearer than the stereo search reaches, f b / num_disparities =
+    0.61 m with the default 96 px, i.e. about d_safe itself) is ``unobserved_start``: the avoidance
+    cannot act on what its sensors do not see, so the flight is outside what the product
+    guarantees and is neither a pass nor a breach. It is counted in its own column
+    (``unobserved_starts``) with its drift (``deeper_than_start_m``; the table's
+    ``deepest_unobserved_start_m``), never folded into the passes; a collision is a failure
+    whatever the map showed.
     """
     av = config.avoidance
     clear = series["clearance_true"]
     start = float(clear[0])
     known = 0
     deeper_before = 0.0
+    unobserved = False
     if start >= av.safety_distance:
         breach_steps = int(np.sum(clear < av.safety_distance))
     else:
         shown = np.flatnonzero(series["clearance_map"] < av.safety_distance + MAPPED_INSIDE_MARGIN)
-        known = int(shown[0]) if shown.size else 0
+        unobserved = shown.size == 0
+        known = int(shown[0]) if shown.size else len(clear) - 1
         deeper_before = max(start - float(np.min(clear[: known + 1])), 0.0)
         breach_steps = int(np.sum(clear[known:] < float(clear[known]) - DEEPER_TOLERANCE))
+        if unobserved:
+            breach_steps = 0
     standoff = [d - av.desired_distance for d in rest_distances(series, config.timestep)]
     record = {
         "seed": spec.seed,
         **spec.describe(),
         "start_clearance_m": start,
-        "mapped_inside_at_s": known * config.timestep if start < av.safety_distance else None,
+        "mapped_inside_at_s": known * config.timestep
+        if start < av.safety_distance and not unobserved
+        else None,
+        "unobserved_start": unobserved,
         "deeper_before_mapped_m": deeper_before,
         "deeper_than_start_m": max(start - float(np.min(clear)), 0.0) if start < av.safety_distance else 0.0,
         "min_obstacle_distance_m": summary["min_obstacle_distance_m"],
@@ -594,6 +674,7 @@ def assess(
         "summary_stop_distances_m": summary["stop_distances_m"],
         "final_progress": summary["final_progress"],
         "avoidance_active_s": summary["avoidance_active_s"],
+        "path_not_seen_s": float(summary.get("speed_limits_s", {}).get("path_not_seen", 0.0)),
         "step_time_p50_ms": summary["step_time_p50_ms"],
         "step_time_p99_ms": summary["step_time_p99_ms"],
     }

@@ -102,6 +102,59 @@ def test_breach_verdict_by_hand() -> None:
     late_deeper = [0.45, 0.448, 0.447, 0.443, 0.5]
     rec = cw.assess(spec, cfg, _series(late_deeper, mapped), _summary(late_deeper))
     assert rec["breach"] and rec["breach_steps"] == 1
+    assert not rec["unobserved_start"]
+    # a map that never shows it inside d_safe (out of view, or nearer than the stereo reaches):
+    # outside what the avoidance can act on, counted apart, its drift reported, not a pass
+    unseen = [0.45, 0.44, 0.43, 0.5]
+    rec = cw.assess(spec, cfg, _series(unseen, [3.0] * 4), _summary(unseen))
+    assert rec["unobserved_start"] and not rec["breach"] and not rec["failed"]
+    assert rec["deeper_than_start_m"] == pytest.approx(0.02) and rec["mapped_inside_at_s"] is None
+    crash = {**_summary(unseen), "collisions": 1}
+    assert cw.assess(spec, cfg, _series(unseen, [3.0] * 4), crash)["failed"]
+    rows, failing = campaign.aggregate([{**rec, "law": "analytic", "stack": "full"}], ["analytic"])
+    full = next(r for r in rows if r["conditions"] == "full stack")
+    assert full["unobserved_starts"] == 1 and full["breaches"] == 0
+    assert full["deepest_unobserved_start_m"] == pytest.approx(0.02)
+    assert failing["analytic"]["unobserved_start"] == [0]
+
+
+def test_the_full_stack_rig_looks_along_every_leg() -> None:
+    for seed in range(40):
+        spec = cw.make_case(seed)
+        scenario = cw.build(spec)[0]
+        rig = cw.campaign_rig(spec, scenario)
+        assert rig.pairs[0].yaw == 0.0 and rig.odometry == 0 and 1 <= len(rig.pairs) <= 4
+        quarter = np.radians(rig.pairs[0].fov_deg) / 4
+        for yaw in cw.leg_yaws(spec, scenario):
+            assert (
+                min(abs(np.remainder(yaw - p.yaw + np.pi, 2 * np.pi) - np.pi) for p in rig.pairs) <= quarter
+            )
+    # seed 0's path heads 83 degrees right of the nose (absolute yaw 0): a pair looks there
+    spec = cw.make_case(0)
+    yaws = [np.degrees(p.yaw) for p in cw.campaign_rig(spec, cw.build(spec)[0]).pairs]
+    assert yaws == [0.0, pytest.approx(-82.9, abs=0.1)]
+
+
+def test_the_full_stack_hall_encloses_the_flight_volume() -> None:
+    spec = cw.make_case(3)
+    scenario, world, _ = cw.build(spec)
+    from hardware.sim.world import World
+
+    hall = World(cw.hall(world.bounds), world.bounds)
+    d = hall.signed_distance(scenario.trajectory.position)
+    assert np.all(d >= 1.0)  # the path stays clear of the walls: they do not enter the verdict
+    lo, hi = (np.asarray(b) for b in world.bounds)
+    mid, half = (lo + hi) / 2, (hi - lo) / 2
+    # just past each face of the flight volume is solid: whichever way a camera looks, it ends on
+    # a surface (a backdrop for the stereo), and there is no gap at the faces' joints
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            p = mid.copy()
+            p[axis] += sign * (half[axis] + 0.1)
+            assert hall.signed_distance(p[None, :])[0] <= 0.0, (axis, sign)
+    corner = hi + 0.1
+    assert hall.signed_distance(corner[None, :])[0] <= 0.0
+    assert len(hall.obstacles) == 6
 
 
 def test_rest_distances_count_a_stall_while_braking() -> None:
@@ -167,5 +220,19 @@ def test_replay_writes_what_sim_writes(tmp_path) -> None:
     assert summary["seed"] == 3 and summary["campaign"]["seed"] == 3
     assert (tmp_path / "series.csv").exists()
     assert (tmp_path / "speed_distance.png").exists()
+    flown = []
+
+    def fake_fly(spec, config, label, full_stack=False):
+        flown.append(full_stack)
+        raise SystemExit("flown")
+
+    import benchmarks.campaign_worlds
+
+    monkey = pytest.MonkeyPatch()
+    with monkey.context() as m:
+        m.setattr(benchmarks.campaign_worlds, "fly", fake_fly)
+        with pytest.raises(SystemExit, match="flown"):
+            campaign.main(["--replay", "3", "--full-stack", "--out", str(tmp_path)])
+    assert flown == [True]
     with pytest.raises(SystemExit, match="unknown speed law"):
         campaign.main(["--replay", "3", "--law", "bang-bang", "--out", str(tmp_path)])

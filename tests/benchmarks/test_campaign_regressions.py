@@ -67,3 +67,20 @@ def test_the_same_case_without_wind_is_safe():
         spec, ControllerConfig(law="analytic"), "analytic", campaign_worlds.prepare(spec)
     )
     assert not record["breach"] and record["collisions"] == 0
+
+
+def test_full_stack_flight_leaves_an_unseen_post_along_the_path():
+    """Seed 0 on the full stack starts 0.52 m from a post that no pair can see (83 degrees left of
+    the nose, behind the obstacle pair, and nearer than the stereo search reaches, 0.61 m). With one
+    pair over a bare floor, the path ahead was never observed: the MAV hovered in 1.85 m/s of wind
+    and 0.5 m/s gusts and drifted 4.9 cm towards the post. With a pair looking along the path and a
+    backdrop to match against, it flies the path, away from the post."""
+    from benchmarks.campaign_worlds import fly, make_case
+
+    spec = dataclasses.replace(make_case(0), duration=6.0)
+    record, _ = fly(spec, ControllerConfig(law="analytic"), "analytic", full_stack=True)
+    assert record["start_clearance_m"] < 0.6 and record["unobserved_start"]  # counted apart
+    assert len(record["rig"]) == 2
+    assert record["final_progress"] > 0.5  # it flew
+    assert record["path_not_seen_s"] < 1.0
+    assert record["collisions"] == 0 and record["deeper_than_start_m"] <= DEEPER_TOLERANCE
