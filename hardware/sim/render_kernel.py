@@ -40,6 +40,8 @@ RAY_QUERY_FLAG_COHERENT = 1 << 16
 NOISE_BITS = 24
 NOISE_SUB = 6
 
+BLOCK = 8  # image rows per parallel job (work arrays allocated once per job)
+
 # one parallel launch at a time: numba's workqueue threading layer (the fallback where OpenMP and TBB
 # are missing) aborts the process on concurrent launches, and one launch already uses every core
 LAUNCH_LOCK = threading.Lock()
@@ -98,24 +100,22 @@ def _cylinder(
 
 @_jit(nogil=True)
 def _texture_row(
-    px: Any, py: Any, pz: Any, fp: Any, tables: Any, inv_scales: Any, half_scales: Any, mask: int, tex: Any
+    px: Any, py: Any, pz: Any, fp: Any, tables: Any, inv_scales: Any, half_scales: Any, mask: int, tex: Any,
+    scratch: Any,
 ) -> None:
     """The world texture at a row's float32 points (px, py, pz), m, for float32 pixel footprints
     ``fp``, m, into ``tex``: the octaves' trilinear smoothstep value noise, each faded out below two
     pixels per cell. First, per octave, a loop without branches that the compiler vectorises: the
     cell's flat lattice index, the smoothstep weights and the octave's fade weight; then, per point,
     the corner lookups and the interpolation (scalar: the CPU's gathers are no faster), skipping the
-    octaves faded out (weight 0, which add exactly 0, as the numpy path's skipping them does)."""
+    octaves faded out (weight 0, which add exactly 0, as the numpy path's skipping them does).
+    ``scratch``: five (octaves, >= n) work arrays, float32 but the last uint32."""
     n = len(px)
     one = np.float32(1.0)
     zero = np.float32(0.0)
     n_oct = tables.shape[0]
     s1 = tables.shape[1]
-    fx = np.empty((n_oct, n), np.float32)
-    fy = np.empty((n_oct, n), np.float32)
-    fz = np.empty((n_oct, n), np.float32)
-    ww = np.empty((n_oct, n), np.float32)
-    cell = np.empty((n_oct, n), np.uint32)
+    fx, fy, fz, ww, cell = scratch
     for o in range(n_oct):
         s = inv_scales[o]
         h = half_scales[o]
@@ -177,14 +177,12 @@ def _mix32(x: Any) -> Any:
 
 
 @_jit(nogil=True)
-def _noise_row(key0: int, key1: int, start: int, table: Any, z: Any) -> None:
+def _noise_row(key0: int, key1: int, start: int, table: Any, z: Any, signs: Any, kf: Any) -> None:
     """The standard normal draws of pixels ``start .. start + len(z) - 1`` of one camera's frame
     (keys ``key0``, ``key1``) into float32 ``z``: :func:`hardware.sim.camera.normal_draws`, operation
-    for operation."""
+    for operation. ``signs`` (int64) and ``kf`` (float32): work arrays of len(z)."""
     n = len(z)
     sub = NOISE_SUB
-    signs = np.empty(n, np.int64)
-    kf = np.empty(n, np.float32)
     bits = kf.view(np.int32)
     for j in range(n):
         h = _mix32(((start + j) & 0xFFFFFFFF) ^ key0)
@@ -200,7 +198,26 @@ def _noise_row(key0: int, key1: int, start: int, table: Any, z: Any) -> None:
 
 
 @_jit(nogil=True)
-def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: Any) -> None:
+def _scratch(W: int, octaves: int) -> Any:
+    """One thread's work arrays for :func:`_row` on rows of ``W`` pixels (allocated once per block of
+    rows: an allocation per row and array cost a millisecond or two per pair)."""
+    ts = np.empty(W)
+    owners = np.empty(W, np.int64)
+    flt = np.empty((8, W), np.float32)  # lams, lit, px, py, pz, fp, tex, kf
+    z = np.zeros(W, np.float32)
+    signs = np.empty(W, np.int64)
+    tex = (
+        np.empty((octaves, W), np.float32),
+        np.empty((octaves, W), np.float32),
+        np.empty((octaves, W), np.float32),
+        np.empty((octaves, W), np.float32),
+        np.empty((octaves, W), np.uint32),
+    )
+    return ts, owners, flt, z, signs, tex
+
+
+@_jit(nogil=True)
+def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: Any, scratch: Any) -> None:
     """Refine, texture, shade, add noise and round one row of camera ``cam`` given its triangle ids
     (the tuples are those of :func:`render_embree`)."""
     rx, ry, rx32, ry32, origins, origins32, Rs, Rs32, n_cams, nums, tri_owner, tri_lambert = geometry[:12]
@@ -213,10 +230,9 @@ def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: 
     R32 = Rs32[cam]
     n_cam = n_cams[cam]
     num = nums[cam]
-    ts = np.empty(W)
-    owners = np.empty(W, np.int64)
-    lams = np.empty(W, np.float32)
-    lit = np.empty(W, np.float32)  # albedo times the ambient-plus-Lambert term; 0 where nothing is hit
+    ts, owners, flt, z, signs, tex_scratch = scratch
+    lams = flt[0]
+    lit = flt[1]  # albedo times the ambient-plus-Lambert term; 0 where nothing is hit
     for col in range(W):
         i = row * W + col
         # the exact hit on the primitive behind triangle p, in float64 (written out here: an inlined
@@ -249,10 +265,7 @@ def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: 
         return
     # the hit points in float32 (the texture lattice needs ~1e-4 of a 4 cm cell); no hit: the
     # camera centre, a finite point whose texture is not used
-    px = np.empty(W, np.float32)
-    py = np.empty(W, np.float32)
-    pz = np.empty(W, np.float32)
-    fp = np.empty(W, np.float32)
+    px, py, pz, fp = flt[2], flt[3], flt[4], flt[5]
     base = row * W
     for col in range(W):
         hit = owners[col] >= 0
@@ -263,11 +276,10 @@ def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: 
         py[col] = o32[1] + d32 * (R32[1, 0] * x + R32[1, 1] * y + R32[1, 2])
         pz[col] = o32[2] + d32 * (R32[2, 0] * x + R32[2, 1] * y + R32[2, 2])
         fp[col] = np.float32(max(ts[col] * inv_focal, 1e-9)) if hit else np.float32(1.0)
-    tex = np.empty(W, np.float32)
-    _texture_row(px, py, pz, fp, tables, inv_scales, half_scales, mask, tex)
-    z = np.zeros(W, np.float32)
-    if keys.shape[1] > 0:
-        _noise_row(keys[cam, 0], keys[cam, 1], base, table, z)
+    tex = flt[6]
+    _texture_row(px, py, pz, fp, tables, inv_scales, half_scales, mask, tex, tex_scratch)
+    if keys.shape[1] > 0:  # (else z stays 0)
+        _noise_row(keys[cam, 0], keys[cam, 1], base, table, z, signs, flt[7])
     for col in range(W):  # without branches: where nothing is hit, lit is 0 and the texture finite
         grey = lit[col] * (np.float32(0.15) + np.float32(0.8) * tex[col])
         grey *= np.float32(255.0)
@@ -280,7 +292,7 @@ def _row(cam: int, row: int, prim: Any, W: int, geometry: Any, model: Any, out: 
 def render_embree(
     intersect: Any, lanes: int, scene: int, H: int, W: int, geometry: Any, model: Any, out: Any
 ) -> None:
-    """The images (and camera 0's hits) of C cameras, rows in parallel; Embree casts the rays.
+    """The images (and camera 0's hits) of C cameras, blocks of rows in parallel; Embree casts the rays.
 
     Args (N = H W pixels, T triangles):
         intersect: ``rtcIntersect16`` or ``rtcIntersect8`` (ctypes); lanes: its packet width, 16 or 8;
@@ -305,11 +317,14 @@ def render_embree(
     """
     origins32, Rs32 = geometry[5], geometry[7]
     rx32, ry32 = geometry[2], geometry[3]
-    for job in nb.prange(len(origins32) * H):
-        cam = job // H
-        row = job - cam * H
+    octaves = model[1].shape[0]
+    blocks = (H + BLOCK - 1) // BLOCK
+    for job in nb.prange(len(origins32) * blocks):
+        cam = job // blocks
+        first = (job - cam * blocks) * BLOCK
         o32 = origins32[cam]
         R32 = Rs32[cam]
+        scratch = _scratch(W, octaves)
         # 64-byte aligned RTCRayHit16/8 and valid mask inside plain arrays
         raw = np.empty(RAY_WORDS * MAX_PACKET + 16, np.float32)
         off = ((64 - raw.ctypes.data % 64) % 64) // 4
@@ -323,7 +338,7 @@ def render_embree(
         args_i = args.view(np.int32)
         args_i[ARGS_FLAGS] = RAY_QUERY_FLAG_COHERENT
         args_i[ARGS_FEATURES] = -1  # RTC_FEATURE_FLAG_ALL
-        for j in range(lanes):  # the words every ray of the row shares
+        for j in range(lanes):  # the words every ray of the camera shares
             for k in range(3):
                 ray[(ORG + k) * lanes + j] = o32[k]
             ray[TNEAR * lanes + j] = 0.0
@@ -332,34 +347,39 @@ def render_embree(
             ray_i[ID * lanes + j] = 0
             ray_i[FLAGS * lanes + j] = 0
         prim = np.empty(W, np.int64)
-        for c0 in range(0, W, lanes):
-            for j in range(lanes):
-                col = c0 + j
-                if col >= W:
-                    valid[j] = 0
-                    continue
-                valid[j] = -1
-                i = row * W + col
-                for k in range(3):  # the direction as CameraRays.world computes it
-                    d = rx32[i] * R32[k, 0]
-                    d += ry32[i] * R32[k, 1]
-                    d += R32[k, 2]
-                    ray[(DIR + k) * lanes + j] = d
-                ray[TFAR * lanes + j] = np.inf
-                ray_i[PRIM_ID * lanes + j] = -1
-                ray_i[GEOM_ID * lanes + j] = -1
-                ray_i[INST_ID * lanes + j] = -1
-            intersect(valid.ctypes.data, scene, ray.ctypes.data, args.ctypes.data)
-            for j in range(min(lanes, W - c0)):
-                hit = ray_i[GEOM_ID * lanes + j] != -1
-                prim[c0 + j] = ray_i[PRIM_ID * lanes + j] if hit else -1
-        _row(cam, row, prim, W, geometry, model, out)
+        for row in range(first, min(first + BLOCK, H)):
+            for c0 in range(0, W, lanes):
+                for j in range(lanes):
+                    col = c0 + j
+                    if col >= W:
+                        valid[j] = 0
+                        continue
+                    valid[j] = -1
+                    i = row * W + col
+                    for k in range(3):  # the direction as CameraRays.world computes it
+                        d = rx32[i] * R32[k, 0]
+                        d += ry32[i] * R32[k, 1]
+                        d += R32[k, 2]
+                        ray[(DIR + k) * lanes + j] = d
+                    ray[TFAR * lanes + j] = np.inf
+                    ray_i[PRIM_ID * lanes + j] = -1
+                    ray_i[GEOM_ID * lanes + j] = -1
+                    ray_i[INST_ID * lanes + j] = -1
+                intersect(valid.ctypes.data, scene, ray.ctypes.data, args.ctypes.data)
+                for j in range(min(lanes, W - c0)):
+                    hit = ray_i[GEOM_ID * lanes + j] != -1
+                    prim[c0 + j] = ray_i[PRIM_ID * lanes + j] if hit else -1
+            _row(cam, row, prim, W, geometry, model, out, scratch)
 
 
 @_jit(parallel=True, nogil=True)
 def render_given(prims: Any, H: int, W: int, geometry: Any, model: Any, out: Any) -> None:
     """As :func:`render_embree`, from triangle ids already cast: ``prims`` (C, N), -1 where none."""
-    for job in nb.prange(len(prims) * H):
-        cam = job // H
-        row = job - cam * H
-        _row(cam, row, prims[cam, row * W : (row + 1) * W], W, geometry, model, out)
+    octaves = model[1].shape[0]
+    blocks = (H + BLOCK - 1) // BLOCK
+    for job in nb.prange(len(prims) * blocks):
+        cam = job // blocks
+        first = (job - cam * blocks) * BLOCK
+        scratch = _scratch(W, octaves)
+        for row in range(first, min(first + BLOCK, H)):
+            _row(cam, row, prims[cam, row * W : (row + 1) * W], W, geometry, model, out, scratch)
