@@ -94,6 +94,28 @@ def test_noise_is_seeded() -> None:
     assert np.array_equal(a.left, b.left) and np.array_equal(a.right, b.right)
 
 
+def test_noise_draws_are_standard_normal_and_independent() -> None:
+    """The counter-based draws: zero mean, unit variance, Gaussian tails and kurtosis, and no
+    correlation between frames, cameras or neighbouring pixels."""
+    from hardware.sim.camera import noise_keys, normal_draws, normal_table
+
+    table = normal_table()
+    words = np.array([s.generate_state(2) for s in np.random.SeedSequence(3).spawn(2)], dtype=np.uint32)
+    n = 200_000
+    draws = {(f, c): normal_draws(noise_keys(words, f)[c], n, table) for f in (0, 1) for c in (0, 1)}
+    z = np.concatenate(list(draws.values())).astype(float)
+    assert abs(z.mean()) < 0.005 and abs(z.std() - 1.0) < 0.005
+    assert abs((z**4).mean() - 3.0) < 0.05  # kurtosis
+    for k, p_tail in ((1.0, 0.31731), (2.0, 0.04550), (3.0, 0.0026998)):
+        assert abs((np.abs(z) > k).mean() / p_tail - 1.0) < 0.05
+    assert np.abs(z).max() > 4.0
+    a = draws[(0, 0)]
+    for b in (draws[(1, 0)], draws[(0, 1)], a[1:]):
+        assert abs(np.corrcoef(a[: len(b)], b)[0, 1]) < 0.01
+    # the same keys give the same draws; a pixel's draw does not depend on how many are drawn
+    assert np.array_equal(normal_draws(noise_keys(words, 1)[0], 1000, table), draws[(1, 0)][:1000])
+
+
 def test_calibration_file_is_opencv_filestorage(tmp_path) -> None:
     rig = StereoRig(width=320, height=240)
     path = write_calibration(tmp_path / "stereo.yaml", rig)
