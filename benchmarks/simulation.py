@@ -101,6 +101,7 @@ def render_stages(width: int, height: int, views: list[Any]) -> list[dict[str, A
     cpu: dict[str, list[float]] = {k: [] for k in ("cast", "quiet", "kernel", "kernel_all", "pair")}
 
     def cpu_of(key: str, fn: Any, *args: Any, **kw: Any) -> None:
+        fn(*args, **kw)  # warm: the pose's first call pays for the caches (and for the other calls' threads)
         c0 = time.process_time()
         fn(*args, **kw)
         cpu[key].append(time.process_time() - c0)
