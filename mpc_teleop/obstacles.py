@@ -23,7 +23,7 @@ from .errors import ConfigError
 from .field import DistanceField
 from .params import AvoidanceParams
 from .records import fast_frozen
-from .scan_kernel import ahead_kernel
+from .scan_kernel import ahead_kernel, inside_kernel
 from .trajectory import Trajectory
 
 FloatArray = NDArray[np.float64]
@@ -175,6 +175,8 @@ class PathScanner:
         self._kernel = ahead_kernel() if compiled is not False else None
         if compiled and self._kernel is None:
             raise ConfigError("PathScanner(compiled=True) needs numba, which is not installed")
+        self._inside = inside_kernel() if compiled is not False else None
+        self._rows = np.empty(len(self._steps), dtype=np.intp)  # the points inside, for that test
         if self._kernel is not None:
             self._kernel_args = tuple(
                 np.array(a, dtype=float, order="C")
@@ -324,7 +326,13 @@ class PathScanner:
         h = nearest - pos
         h *= h
         m = h @ self._weights  # ellipsoid_norm_sq of eq. (14)
-        if len(m) and float(m.min()) > 1.0:  # nothing inside, and no NaN (the minimum would be NaN)
+        test = self._inside if len(m) <= len(self._rows) else None
+        first = -1  # the first collision point ahead (-1: none)
+        if test is not None:
+            count, first = test(m, self._rows)  # the numpy path below, in one loop
+            any_inside = count > 0
+            seen = nearest.take(self._rows[:count], axis=0) if any_inside else _NO_POINTS
+        elif len(m) and float(m.min()) > 1.0:  # nothing inside, and no NaN (the minimum would be NaN)
             any_inside, seen = False, _NO_POINTS
         else:
             if math.isnan(float(m.sum())):  # a non-finite offset is never inside
@@ -340,8 +348,10 @@ class PathScanner:
         else:
             u = int(np.argmin(observed))  # the first point not observed
             unseen, unseen_index = abs(float(s[u]) - float(s[0])), float(idx[u])
-        hits = np.flatnonzero(collision_ahead(m)) if any_inside else _NO_INDEX
-        if hits.size == 0:
+        if test is None:
+            hits = np.flatnonzero(collision_ahead(m)) if any_inside else _NO_INDEX
+            first = int(hits[0]) if hits.size else -1
+        if first < 0:
             return PathScan.nothing_ahead(
                 direction,
                 float(idx[-1]),
@@ -350,7 +360,7 @@ class PathScanner:
                 unseen_distance=unseen,
                 unseen_index=unseen_index,
             )
-        k = int(hits[0])
+        k = first
         obstacle = nearest[k]
         return PathScan(
             found=True,

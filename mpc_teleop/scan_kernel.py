@@ -101,3 +101,41 @@ def _build(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
 ahead_kernel = compiled_once(_build)
 """The compiled kernel (compiled, or loaded from numba's cache, on the first call), or None without
 numba."""
+
+
+def _build_inside(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
+    """The test of the scanned points against eq. (14), from their ellipsoid norms."""
+
+    def inside(norm_sq: Any, rows: Any) -> Any:
+        """(how many points lie inside the ellipsoid, the first of them that is also approached or
+        -1) for the squared ellipsoid norms ``norm_sq`` in scan order; a NaN norm becomes inf in
+        place (never inside), the indices of the points inside go to ``rows``. The approach test is
+        :func:`mpc_teleop.obstacles.collision_ahead`'s."""
+        m = norm_sq.shape[0]
+        count = 0
+        for j in range(m):
+            if norm_sq[j] != norm_sq[j]:
+                norm_sq[j] = np.inf
+            if norm_sq[j] <= 1.0:
+                rows[count] = j
+                count += 1
+        first = -1
+        for c in range(count):
+            j = rows[c]
+            if j == 0:
+                approaching = not (norm_sq[1] > norm_sq[0] + 1e-12) if m > 1 else True
+            else:
+                approaching = norm_sq[j] <= norm_sq[j - 1] + 1e-12
+            if approaching:
+                first = j
+                break
+        return count, first
+
+    vector = nb.types.Array(nb.float64, 1, "C")
+    index = nb.types.Array(nb.intp, 1, "C")
+    return inside, [nb.types.UniTuple(nb.int64, 2)(vector, index)]
+
+
+inside_kernel = compiled_once(_build_inside)
+"""The compiled test of the scanned points (compiled, or loaded from numba's cache, on the first
+call), or None without numba."""

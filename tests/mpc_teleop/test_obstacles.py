@@ -195,3 +195,38 @@ def test_scan_flies_the_same_compiled_or_not(straight_trajectory):
                 b.free_index,
             ) or (np.isnan(a.index) and np.isnan(b.index) and a.free_index == b.free_index)
             assert np.array_equal(a.collision_points, b.collision_points)
+
+
+@pytest.mark.skipif(
+    __import__("mpc_teleop.scan_kernel", fromlist=["x"]).inside_kernel() is None, reason="no numba"
+)
+def test_compiled_inside_test_is_numpys():
+    """Norms in scan order with NaN, exactly 1, plateaus within 1e-12, any length: the same points
+    inside and the same first approached one as the numpy path's."""
+    from mpc_teleop.obstacles import collision_ahead
+    from mpc_teleop.scan_kernel import inside_kernel
+
+    test = inside_kernel()
+    rng = np.random.default_rng(5)
+    rows = np.empty(200, dtype=np.intp)
+    edge = np.array([0.2, 0.5, 0.5 + 1e-12])  # the third point approached exactly at the tolerance
+    assert test(edge.copy(), rows) == (3, 2)
+    assert test(np.array([0.5, 0.5 + 1e-12]), rows) == (2, 0)  # so is the second from the first
+    for k in range(3000):
+        n = int(rng.integers(0, 40)) if k > 10 else k % 4
+        m = (
+            rng.choice([0.2, 0.5, 1.0, 1.0 + 1e-13, 1.5, np.nan, np.inf], n)
+            if k % 2
+            else rng.uniform(0, 2, n)
+        )
+        if n > 3 and k % 3 == 0:  # plateaus within, at and beyond the approach tolerance
+            step = (0.5e-12, 1e-12, 2e-12)[k % 9 // 3]
+            m[1], m[3] = m[0] + step, m[2] - step
+            m[2] = m[1] + step
+        plain = m.copy()
+        plain[np.isnan(plain)] = np.inf
+        hits = np.flatnonzero(collision_ahead(plain))
+        count, first = test(m, rows)
+        assert np.array_equal(m, plain)  # NaN read as inf, in place
+        assert np.array_equal(rows[:count], np.flatnonzero(plain <= 1.0))
+        assert first == (int(hits[0]) if hits.size else -1)
