@@ -63,8 +63,21 @@ def pd_feedforward(
 
 
 def _vec3(x: FloatArray | Vec3) -> Vec3:
+    if type(x) is tuple and len(x) == 3:
+        a, b, c = x
+        if type(a) is float and type(b) is float and type(c) is float:
+            return a, b, c  # float() of a float is itself
     a, b, c = (float(v) for v in x)
     return a, b, c
+
+
+def _hypot(x: float, y: float) -> float:
+    """``float(np.hypot(x, y))`` of two floats: the C library's hypot, which both numpy's ufunc and
+    Python's complex absolute value call (the same bits), without numpy's per-call overhead."""
+    try:
+        return abs(complex(x, y))
+    except OverflowError:  # numpy's hypot overflows to inf
+        return math.inf
 
 
 def pd_feedforward3(
@@ -114,7 +127,7 @@ def saturate3(x: float, y: float, z: float, gains: GuidanceParams) -> Vec3:
 def is_saturated(u: FloatArray | Vec3, gains: GuidanceParams) -> bool:
     """Whether ``u`` sits on a bound of :func:`saturate_acceleration` (to the nearest 0.1 %)."""
     x, y, z = u if type(u) is tuple else (float(v) for v in u)
-    h = float(np.hypot(x, y))
+    h = _hypot(x, y)
     return h >= 0.999 * gains.max_horizontal_acceleration or abs(z) >= 0.999 * gains.max_vertical_acceleration
 
 
@@ -203,7 +216,7 @@ class DisturbanceObserver:
         if not (frozen or saturated):
             g = ts * lam * lam
             dx, dy, dz = dx + g * ex, dy + g * ey, dz + g * ez
-            h = float(np.hypot(dx, dy))
+            h = _hypot(dx, dy)
             bound = self.gains.max_disturbance_horizontal
             if h > bound:
                 scale = bound / h

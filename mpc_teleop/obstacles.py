@@ -114,8 +114,7 @@ class PathScan:
     @classmethod
     def nothing_ahead(cls, direction: int, free_index: float, clearance: float, **rest: Any) -> PathScan:
         """A scan that found no collision point ahead (``rest``: the optional fields)."""
-        no_point = np.full(3, np.nan)
-        return cls(False, direction, math.nan, math.inf, no_point, math.inf, clearance, free_index, **rest)
+        return cls(False, direction, math.nan, math.inf, _NO_POINT, math.inf, clearance, free_index, **rest)
 
 
 @fast_frozen
@@ -130,6 +129,8 @@ class _ScanMemo:
     scan: PathScan
 
 
+_NO_POINT: FloatArray = np.full(3, np.nan)  # the obstacle point of a scan that found none (shared)
+_NO_POINT.flags.writeable = False
 _NO_POINTS: FloatArray = np.zeros((0, 3))
 _NO_POINTS.flags.writeable = False
 _NO_INDEX = np.zeros(0, dtype=np.intp)

@@ -65,6 +65,11 @@ def _real(x: object) -> float | None:
     """``x`` as a float if it is a real number (not a boolean), else None; never raises."""
     if type(x) is float:  # the common case, without the abstract base class's isinstance
         return x
+    if isinstance(x, float):  # a float subclass (numpy's float64): a real number, as below
+        try:
+            return float(x)
+        except (OverflowError, ValueError, TypeError):
+            return None
     if isinstance(x, bool) or not isinstance(x, numbers.Real):
         return None
     try:

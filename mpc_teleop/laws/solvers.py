@@ -240,7 +240,7 @@ class DaqpSolver(QpSolver):
         if self._model is None:
             return _failed("not set up", self._n, t0)
         try:
-            flag = self._model.update(f=vectors.q, bupper=vectors.upper, blower=vectors.lower)
+            flag = self._model.update(None, vectors.q, None, vectors.upper, vectors.lower)  # H, f, A, bupper, blower
             if flag < 0:
                 return _failed(f"update refused ({flag})", self._n, t0)
             x, _, exitflag, info = self._model.solve()

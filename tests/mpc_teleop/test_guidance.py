@@ -70,3 +70,17 @@ def test_thrust_and_attitude_realise_the_acceleration(ax, ay, az, yaw):
     if abs(r) < G.max_tilt - 1e-9 and abs(p) < G.max_tilt - 1e-9 and t < V.max_thrust:
         assert np.allclose(got, u, atol=1e-9)
     assert np.isfinite([t, r, p]).all() and tilt <= np.sqrt(2) * G.max_tilt + 1e-9
+
+
+def test_plain_hypot_is_numpys_bit_for_bit():
+    from mpc_teleop.guidance import _hypot
+
+    rng = np.random.default_rng(2)
+    for scale in (1e-310, 1e-8, 1.0, 1e6, 1e200, 1e307):
+        x, y = rng.normal(0.0, scale, 20000), rng.normal(0.0, scale, 20000)
+        want = np.hypot(x, y)
+        got = np.array([_hypot(a, b) for a, b in zip(x.tolist(), y.tolist(), strict=True)])
+        assert np.array_equal(got, want)
+    for a, b in ((np.inf, np.nan), (np.nan, 1.0), (-0.0, 0.0), (1.7e308, 1.7e308)):
+        with np.errstate(over="ignore"):
+            assert np.array_equal(_hypot(a, b), np.hypot(a, b), equal_nan=True)
