@@ -53,6 +53,13 @@ DEEPER_TOLERANCE = 0.003
 #: the map "shows the MAV inside d_safe" once its clearance there is under d_safe plus this, m: the
 #: campaign maps' EDT error (a 0.1 m voxel: up to half a diagonal, 0.087 m), rounded up
 MAPPED_INSIDE_MARGIN = 0.1
+#: disparity search of the full-stack flights' stereo, px: reaches f b / 175 = 268 x 0.22 / 175 =
+#: 0.34 m, under the campaign's nearest start (0.35 m) and over the collision radius (0.3 m). The
+#: default 96 px reaches only 0.62 m, about d_safe: a MAV already inside d_safe of a surface in
+#: view sees it matched at too small a disparity, behind where it is (seed 20: its post 0.38 m away
+#: mapped at 0.65-0.75 m, and the MAV drifted to 0.31 m; with 176 px mapped at 0.41 m and drawn out
+#: to 0.51 m). The matcher's work grows with the search: 176 / 96 = 1.8 times
+FULL_STACK_DISPARITIES = 176
 
 
 @dataclass(frozen=True)
@@ -518,6 +525,18 @@ def campaign_rig(spec: CaseSpec, scenario: Any) -> Any:
     return CameraRig(tuple(pairs))
 
 
+def full_stack_perception() -> Any:
+    """The full-stack flights' mapping settings: the recommended rig's
+    (:func:`hardware.sim.rig.recommended_perception`) with the stereo search at
+    :data:`FULL_STACK_DISPARITIES`."""
+    from dataclasses import replace
+
+    from hardware.sim.rig import recommended_perception
+
+    p = recommended_perception()
+    return replace(p, stereo=replace(p.stereo, num_disparities=FULL_STACK_DISPARITIES))
+
+
 def fly(
     spec: CaseSpec,
     config: Any,
@@ -525,13 +544,16 @@ def fly(
     prepared: Prepared | None = None,
     full_stack: bool = False,
     rig: Any = None,
+    perception: Any = None,
 ) -> tuple[dict[str, Any], Any]:
     """Fly one case with one law; returns (the campaign record, the :class:`SimResult`).
 
     ``full_stack`` flies it on the full stack instead: the map built online from the rendered
-    stereo pairs of :func:`campaign_rig` (with the recommended rig's mapping settings,
-    :func:`hardware.sim.rig.recommended_perception`) and the on-board estimator, the case's
-    obstacles inside a :func:`hall`; the case's map reveal and delay do not apply. ``rig`` overrides the pairs (a :class:`~hardware.sim.rig.CameraRig`).
+    stereo pairs of :func:`campaign_rig` (mapping settings :func:`full_stack_perception`) and
+    the on-board estimator, the case's
+    obstacles inside a :func:`hall`; the case's map reveal and delay do not apply. ``rig``
+    overrides the pairs (a :class:`~hardware.sim.rig.CameraRig`), ``perception`` the mapping
+    chain's settings (a :class:`~perception.pipeline.PerceptionParams`).
     """
     from hardware.sim.plant import PlantParams
     from hardware.sim.runner import SimOptions, Simulation
@@ -572,14 +594,17 @@ def fly(
     if full_stack:
         import dataclasses
 
-        from hardware.sim.rig import recommended_perception
         from hardware.sim.world import World
 
         world = World((*prep.world.obstacles, *hall(prep.world.bounds)), prep.world.bounds, prep.world.name)
         scenario = dataclasses.replace(scenario, world=world)
         rig = rig if rig is not None else campaign_rig(spec, scenario)
         options = dataclasses.replace(
-            options, map="perceived", state="estimated", rig=rig, perception=recommended_perception()
+            options,
+            map="perceived",
+            state="estimated",
+            rig=rig,
+            perception=perception if perception is not None else full_stack_perception(),
         )
         sim = Simulation(scenario, config, options, sinks=sinks, operator=operator)
     else:
