@@ -84,3 +84,18 @@ def test_full_stack_flight_leaves_an_unseen_post_along_the_path():
     assert record["final_progress"] > 0.5  # it flew
     assert record["path_not_seen_s"] < 1.0
     assert record["collisions"] == 0 and record["deeper_than_start_m"] <= DEEPER_TOLERANCE
+
+
+def test_full_stack_stereo_sees_a_post_inside_d_safe():
+    """Seed 20 on the full stack starts 0.38 m from a post in the obstacle pair's view. With the
+    stereo search stopping at 0.62 m (96 px), the post was matched too far (mapped 0.65-0.75 m
+    away) and the MAV drifted to 0.31 m of it; searching down to 0.34 m, the map shows the post
+    inside d_safe from the first frames and the MAV is drawn out."""
+    from benchmarks.campaign_worlds import fly, make_case
+
+    spec = dataclasses.replace(make_case(20), duration=3.0)
+    record, _ = fly(spec, ControllerConfig(law="analytic"), "analytic", full_stack=True)
+    assert record["start_clearance_m"] < 0.4
+    assert not record["unobserved_start"] and record["mapped_inside_at_s"] <= 0.2
+    assert not record["breach"] and record["collisions"] == 0
+    assert record["deeper_than_start_m"] <= DEEPER_TOLERANCE
