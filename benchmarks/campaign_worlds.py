@@ -58,7 +58,9 @@ MAPPED_INSIDE_MARGIN = 0.1
 #: default 96 px reaches only 0.62 m, about d_safe: a MAV already inside d_safe of a surface in
 #: view sees it matched at too small a disparity, behind where it is (seed 20: its post 0.38 m away
 #: mapped at 0.65-0.75 m, and the MAV drifted to 0.31 m; with 176 px mapped at 0.41 m and drawn out
-#: to 0.51 m). The matcher's work grows with the search: 176 / 96 = 1.8 times
+#: to 0.51 m). The price, measured on six wall-mission pairs at 640x480: the matcher's CPU time
+#: 31.5 ms instead of 22.8 ms per pair (one thread), and the left image's 176 leftmost columns go
+#: unmatched (70 % of the pixels matched instead of 83 %)
 FULL_STACK_DISPARITIES = 176
 
 
@@ -623,9 +625,11 @@ def rest_distances(series: dict[str, FloatArray], timestep: float, min_rest: flo
     operator pushed forward, for at least ``min_rest`` s: the median over that rest, m.
 
     Unlike ``stop_distances_m`` of the mission summary this counts a rest whatever the law's status
-    (a law that stalls short of d_des while still "braking" is a stop too).
+    (a law that stalls short of d_des while still "braking" is a stop too), but not a wait because
+    the path ahead is not seen (reason ``path_not_seen``): that is no stop before an obstacle.
     """
     from hardware.sim.evaluator import episodes as _episodes
+    from mpc_teleop.laws.base import REASON_CODES, Reason
 
     rest = (
         (series["avoidance_active"] > 0)
@@ -633,6 +637,8 @@ def rest_distances(series: dict[str, FloatArray], timestep: float, min_rest: flo
         & (series["operator_speed"] > 0.05)
         & (series["emergency"] == 0)
     )
+    if "reason_code" in series:
+        rest &= np.asarray(series["reason_code"]) != REASON_CODES[Reason.PATH_NOT_SEEN]
     return [
         float(np.median(series["clearance_true"][a:b]))
         for a, b in _episodes(rest)

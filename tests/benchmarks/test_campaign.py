@@ -168,6 +168,13 @@ def test_rest_distances_count_a_stall_while_braking() -> None:
     }
     s["speed"][:100] = 0.5  # moving, then 1 s at rest
     assert cw.rest_distances(s, 0.01) == [2.5]
+    # waiting because the path ahead is not seen is no stop before an obstacle
+    from mpc_teleop.laws.base import REASON_CODES, Reason
+
+    s["reason_code"] = np.full(n, REASON_CODES[Reason.PATH_NOT_SEEN])
+    assert cw.rest_distances(s, 0.01) == []
+    s["reason_code"][:] = REASON_CODES[Reason.BRAKING_ENVELOPE]
+    assert cw.rest_distances(s, 0.01) == [2.5]
 
 
 def test_campaign_resumes_without_flying_again(tmp_path) -> None:
