@@ -98,6 +98,24 @@ def _cylinder(
     return t, np.float32(abs((px * light[0] + py * light[1]) / rr))
 
 
+@_jit(nogil=True, inline="always")
+def _octave(t: Any, k: Any, x: Any, y: Any, z: Any, sx: Any, sy: Any) -> Any:
+    """One octave's trilinear value at flat lattice index ``k`` (the cell's low corner) for float32
+    smoothstep weights (x, y, z): along z at the cell's four (x, y) corners, then y, then x."""
+    one = np.uint32(1)
+    lo = t[k]
+    c0 = lo + z * (t[k + one] - lo)
+    lo = t[k + sy]
+    c1 = lo + z * (t[k + sy + one] - lo)
+    lo = t[k + sx]
+    c2 = lo + z * (t[k + sx + one] - lo)
+    lo = t[k + sx + sy]
+    c3 = lo + z * (t[k + sx + sy + one] - lo)
+    v0 = c0 + y * (c1 - c0)
+    v1 = c2 + y * (c3 - c2)
+    return v0 + x * (v1 - v0)
+
+
 @_jit(nogil=True)
 def _texture_row(
     px: Any, py: Any, pz: Any, fp: Any, tables: Any, inv_scales: Any, half_scales: Any, mask: int, tex: Any,
@@ -119,6 +137,7 @@ def _texture_row(
     for o in range(n_oct):
         s = inv_scales[o]
         h = half_scales[o]
+        first = o * s1 * s1 * s1  # the octave's lattice in the flat array
         for j in range(n):
             qx = px[j] * s
             qy = py[j] * s
@@ -129,7 +148,7 @@ def _texture_row(
             ix = np.int32(bx) & mask
             iy = np.int32(by) & mask
             iz = np.int32(bz) & mask
-            cell[o, j] = np.uint32((ix * s1 + iy) * s1 + iz)
+            cell[o, j] = np.uint32((ix * s1 + iy) * s1 + iz + first)
             f = qx - bx
             fx[o, j] = (f * np.float32(-2.0) + np.float32(3.0)) * (f * f)  # smoothstep: C1 texture
             f = qy - by
@@ -137,31 +156,36 @@ def _texture_row(
             f = qz - bz
             fz[o, j] = (f * np.float32(-2.0) + np.float32(3.0)) * (f * f)
             ww[o, j] = min(max(h / fp[j] - one, zero), one)
-    flat = tables.reshape(n_oct, -1)
+    flat = tables.ravel()
     sy = np.uint32(s1)  # flat offsets of the next lattice point along y, x and z
     sx = np.uint32(s1 * s1)
-    sz = np.uint32(1)
+    if n_oct == 3:  # the rig's texture: the octaves written out (about 10 % faster than the loop)
+        k0, k1, k2 = cell[0], cell[1], cell[2]
+        w0, w1, w2 = ww[0], ww[1], ww[2]
+        for j in range(n):
+            total = zero
+            weight_sum = zero
+            w = w0[j]
+            if w > zero:
+                total += _octave(flat, k0[j], fx[0, j], fy[0, j], fz[0, j], sx, sy) * w
+                weight_sum += w
+            w = w1[j]
+            if w > zero:
+                total += _octave(flat, k1[j], fx[1, j], fy[1, j], fz[1, j], sx, sy) * w
+                weight_sum += w
+            w = w2[j]
+            if w > zero:
+                total += _octave(flat, k2[j], fx[2, j], fy[2, j], fz[2, j], sx, sy) * w
+                weight_sum += w
+            tex[j] = total / max(weight_sum, np.float32(1e-9)) if weight_sum > zero else np.float32(0.5)
+        return
     for j in range(n):
         total = zero
         weight_sum = zero
         for o in range(n_oct):
             w = ww[o, j]
             if w > zero:
-                t = flat[o]
-                k = cell[o, j]
-                z = fz[o, j]
-                lo = t[k]
-                c0 = lo + z * (t[k + sz] - lo)
-                lo = t[k + sy]
-                c1 = lo + z * (t[k + sy + sz] - lo)
-                lo = t[k + sx]
-                c2 = lo + z * (t[k + sx + sz] - lo)
-                lo = t[k + sx + sy]
-                c3 = lo + z * (t[k + sx + sy + sz] - lo)
-                y = fy[o, j]
-                v0 = c0 + y * (c1 - c0)
-                v1 = c2 + y * (c3 - c2)
-                total += (v0 + fx[o, j] * (v1 - v0)) * w
+                total += _octave(flat, cell[o, j], fx[o, j], fy[o, j], fz[o, j], sx, sy) * w
                 weight_sum += w
         tex[j] = total / max(weight_sum, np.float32(1e-9)) if weight_sum > zero else np.float32(0.5)
 

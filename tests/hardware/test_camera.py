@@ -247,8 +247,27 @@ def test_compiled_pair_is_the_image_model_applied_to_the_engine_hits() -> None:
     from hardware.sim.scenarios import warehouse
 
     rig = StereoRig(width=164, height=90)
-    cam = StereoCamera(warehouse(), rig, seed=5)
-    model = StereoCamera(warehouse(), rig, seed=5)
+    _assert_kernel_is_the_model(StereoCamera(warehouse(), rig, seed=5), StereoCamera(warehouse(), rig, seed=5))
+
+
+@pytest.mark.parametrize("octaves", [4, 5])
+def test_compiled_texture_of_other_octave_counts_is_the_image_model(octaves: int) -> None:
+    """The kernel's general texture loop (the rig's three octaves are written out) against the
+    numpy image model."""
+    from hardware.sim.camera import Shading, _Texture
+    from hardware.sim.scenarios import warehouse
+
+    rig = StereoRig(width=48, height=32)
+    cams = [StereoCamera(warehouse(), rig, seed=5) for _ in range(2)]
+    for cam in cams:
+        cam.texture = _Texture(rig.texture_scale, 5, octaves=octaves)
+        cam._shading = Shading.of(cam.texture, cam._albedo32, rig)
+    _assert_kernel_is_the_model(*cams, contrast=3.0)
+
+
+def _assert_kernel_is_the_model(cam: StereoCamera, model: StereoCamera, contrast: float = 10.0) -> None:
+    """``cam``'s pairs along the wall poses are ``model``'s numpy image model of the same hits, and
+    have some contrast (grey-level standard deviation)."""
     for frame, (pos, yaw, pitch, roll) in enumerate(WALL_POSES):
         f = cam.render(pos, yaw, pitch, roll)
         T_left, T_right = model.poses(pos, yaw, pitch, roll)
@@ -256,7 +275,7 @@ def test_compiled_pair_is_the_image_model_applied_to_the_engine_hits() -> None:
         right, _ = model._image(T_right, 1, frame)
         assert _close(f.left, left) and _close(f.right, right)
         assert np.array_equal(f.depth, depth)
-        assert f.left.std() > 10 and f.right.std() > 10
+        assert f.left.std() > contrast and f.right.std() > contrast
 
 
 @pytest.mark.parametrize(
