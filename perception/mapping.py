@@ -153,6 +153,23 @@ class MapDistanceField(DistanceField):
         if compiled and self._slots is not None and self._kernel is None:
             raise MapError("MapDistanceField(compiled=True) needs numba, which is not installed")
 
+    def __getstate__(self) -> dict[str, object]:
+        # sent between processes (the simulator's frame worker): not the compiled kernel (the
+        # receiver loads its own) nor the window-sized slot table (rebuilt from the voxels' list)
+        state = dict(self.__dict__)
+        state["_kernel"] = self._kernel is not None
+        if self._slots is not None:
+            state["_slots"] = np.flatnonzero(self._slots >= 0).astype(np.int32)
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        if self._slots is not None:
+            local = self._slots
+            self._slots = np.full(self.grid.size, -1, dtype=np.int32)
+            self._slots[local] = np.arange(len(local), dtype=np.int32)
+        self._kernel = refine_kernel() if state["_kernel"] else None
+
     @property
     def stamp(self) -> float:
         return self._stamp

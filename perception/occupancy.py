@@ -395,8 +395,7 @@ class OccupancyMap:
         deviation about it along x, y and z (m), NaN where no point did (a voxel set occupied
         otherwise)."""
         flat = np.asarray(flat, dtype=np.intp)
-        ijk = np.stack(np.unravel_index(flat, self.shape), axis=1)
-        return self._surface_at(flat, ijk, self.origin)
+        return self._surface_at(flat, np.unravel_index(flat, self.shape), self.origin)
 
     def surface_in(
         self, window: tuple[slice, slice, slice], mask: NDArray[np.bool_]
@@ -404,24 +403,27 @@ class OccupancyMap:
         """The voxels of ``window`` where ``mask`` (its shape) is True, as flat indices into the
         window (C order), and their surface estimates (:meth:`surface_points`)."""
         local = np.flatnonzero(mask)
-        ijk = np.stack(np.unravel_index(local, mask.shape), axis=1)
-        start = np.array([w.start for w in window], dtype=np.intp)
-        flat = (ijk + start) @ self._strides
-        return (local, *self._surface_at(flat, ijk, self.origin + start * self.resolution))
+        ijk = np.unravel_index(local, mask.shape)
+        start = [w.start for w in window]
+        s0, s1, _ = self._strides
+        flat = (ijk[0] + start[0]) * s0 + (ijk[1] + start[1]) * s1 + (ijk[2] + start[2])
+        return (local, *self._surface_at(flat, ijk, self.origin + np.asarray(start) * self.resolution))
 
     def _surface_at(
-        self, flat: NDArray[np.integer], ijk: NDArray[np.intp], origin: FloatArray
+        self, flat: NDArray[np.integer], ijk: tuple[NDArray[np.intp], ...], origin: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
-        s = self.surface[flat].astype(float)
-        weight = s[:, 3:4]
+        s = self.surface[flat]
         with np.errstate(invalid="ignore", divide="ignore"):
-            mean = s[:, :3] / weight
-            std = np.sqrt(np.maximum(s[:, 4:] / weight - mean * mean, 0.0)) * self.resolution
-            offset = np.clip(mean, -0.5, 0.5)
-        none = ~(weight[:, 0] > 0.0)
-        offset[none] = np.nan
+            inv = 1.0 / s[:, 3:4].astype(float)
+            mean = s[:, :3] * inv
+            std = np.sqrt(np.maximum(s[:, 4:] * inv - mean * mean, 0.0)) * self.resolution
+        none = ~(s[:, 3] > 0.0)
+        mean[none] = np.nan
         std[none] = np.nan
-        return origin + (ijk + 0.5 + offset) * self.resolution, std
+        points = np.empty((len(flat), 3))
+        for a in range(3):
+            points[:, a] = (ijk[a] + 0.5 + np.clip(mean[:, a], -0.5, 0.5)) * self.resolution + origin[a]
+        return points, std
 
     def centres(self, mask: NDArray[np.bool_]) -> FloatArray:
         """World centres of the voxels where ``mask`` is True, m."""

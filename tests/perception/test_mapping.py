@@ -241,3 +241,16 @@ def test_the_compiled_refinement_gives_the_numpy_answers_bit_for_bit() -> None:
     )
     for a, b in zip(fld.query(pts), plain.query(pts), strict=True):
         assert np.array_equal(a, b, equal_nan=True)
+
+
+def test_a_field_sent_to_another_process_answers_the_same() -> None:
+    import pickle
+
+    m = _face_on_a_voxel_boundary(noise=0.02, seed=1)
+    pts = np.random.default_rng(2).uniform([0, 0, 0], [4, 4, 2], (400, 3))
+    for params in (MappingParams(), MappingParams(surface_estimate=False)):
+        fld, _ = MapDistanceTransform(m, params).refresh((2, 2, 1), 3.0)
+        back = pickle.loads(pickle.dumps(fld))
+        assert back.stamp == 3.0 and (back._kernel is None) == (fld._kernel is None)
+        for a, b in zip(fld.query(pts), back.query(pts), strict=True):
+            assert np.array_equal(a, b, equal_nan=True)
