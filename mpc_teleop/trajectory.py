@@ -126,9 +126,11 @@ class Trajectory:
 
     def arc_length_at(self, index: float) -> float:
         """Path length from the start to a fractional index, m."""
-        i = min(max(float(index), 0.0), float(self.n))
-        k = min(int(i), self.n - 1)
-        return float(self.arc_length[k] + (i - k) * (self.arc_length[k + 1] - self.arc_length[k]))
+        n = len(self.position) - 1
+        i = min(max(float(index), 0.0), float(n))
+        k = min(int(i), n - 1)
+        a0, a1 = self.arc_length[k : k + 2].tolist()  # the same float64 arithmetic on plain floats
+        return a0 + (i - k) * (a1 - a0)
 
     def index_at_arc_length(self, s: FloatArray | float) -> FloatArray:
         """Fractional index of the first sample at arc length ``s`` (inverse of :meth:`arc_length_at`)."""
