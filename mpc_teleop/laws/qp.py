@@ -422,6 +422,7 @@ class QpCycle:
         if compiled and self._kernel is None:
             raise ConfigError("QpCycle(compiled=True) needs numba, which is not installed")
         self._offset_c = np.ascontiguousarray(self._offset, dtype=float)
+        self._plain: tuple[QpVectors, FloatArray] | None = None  # the arrays last found fit for the kernel
 
     def _views_of(self, vec: QpVectors) -> tuple[FloatArray, ...]:
         if vec is not self._for:
@@ -452,7 +453,14 @@ class QpCycle:
         diff = self._diff
         lower, upper = vec.lower, vec.upper
         kernel = self._kernel
-        if kernel is not None and _plain_vector(reference) and _plain_vector(lower) and _plain_vector(upper):
+        plain = self._plain
+        if kernel is not None and (plain is None or plain[0] is not vec or plain[1] is not reference):
+            # checked once per pair of objects (the law passes its own vectors and reference)
+            if _plain_vector(reference) and _plain_vector(lower) and _plain_vector(upper):
+                self._plain = (vec, reference)
+            else:
+                kernel = None
+        if kernel is not None:
             kernel(
                 reference,
                 speed,
