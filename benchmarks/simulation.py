@@ -7,12 +7,12 @@
    of the medians and of the p95s. The Embree renderer runs the rays, the exact hits, the texture,
    shading and noise of both images in one compiled kernel on every core; the numpy reference casts
    in numpy and applies the same image model in numpy (two threads, one image each). A second table
-   splits the Embree pair's CPU time (``time.process_time``) into its stages, on one thread (so
-   that no thread waiting for the other counts): the kernel casting only (Embree and the exact
-   hits), the kernel without noise (the texture and shading are the difference), the whole kernel
-   (the noise draws and rounding are the difference); then the whole kernel on every thread (all
-   threads' CPU, waits included) and the pair as ``render`` makes it, and gives the first pair's
-   time of a fresh camera (the compiled kernel loaded from its cache).
+   splits the Embree pair's CPU time into its stages, on one thread (``time.thread_time``: no
+   thread waiting for or spinning after another counts): the kernel casting only (Embree and the
+   exact hits), the kernel without noise (the texture and shading are the difference), the whole
+   kernel (the noise draws and rounding are the difference); then the whole kernel on every thread
+   (all threads' CPU, ``time.process_time``, waits included) and the pair as ``render`` makes it,
+   and gives the first pair's time of a fresh camera (the compiled kernel loaded from its cache).
 2. **Truth-map mission.** ``mpc-teleop sim wall`` (58 s simulated) in this process: start-up (the
    scenario, the voxel map and its EDT, the controller) and the loop alone, as a real-time factor
    (simulated time over wall-clock time of the loop, and over its CPU time), with the controller's
@@ -101,10 +101,13 @@ def render_stages(width: int, height: int, views: list[Any]) -> list[dict[str, A
     cpu: dict[str, list[float]] = {k: [] for k in ("cast", "quiet", "kernel", "kernel_all", "pair")}
 
     def cpu_of(key: str, fn: Any, *args: Any, **kw: Any) -> None:
-        fn(*args, **kw)  # warm: the pose's first call pays for the caches (and for the other calls' threads)
-        c0 = time.process_time()
+        # one thread: this thread's CPU time (numba's one-thread launch runs here), so that the
+        # other threads' spinning after the previous launch does not count; else the process's
+        clock = time.thread_time if kw.get("threads") == 1 else time.process_time
+        fn(*args, **kw)  # warm: the pose's first call pays for the caches
+        c0 = clock()
         fn(*args, **kw)
-        cpu[key].append(time.process_time() - c0)
+        cpu[key].append(clock() - c0)
 
     keys = cam._keys(0)
     for p, yaw, pitch, roll in views:
@@ -376,7 +379,8 @@ def main(argv: list[str] | None = None) -> int:
     command = " ".join(["python -m benchmarks.simulation", *(sys.argv[1:] if argv is None else argv)])
     text = (
         f"Stereo pair render time (wall clock, warehouse, poses along the wall and aisles):\n\n{render_table}\n\n"
-        f"Embree pair, CPU time per stage (all threads, median per pair):\n\n{stage_table}\n\n"
+        "Embree pair, CPU time per stage (median per pair; on one thread: that thread's, on every "
+        f"thread: the process's):\n\n{stage_table}\n\n"
         f"Missions:\n\n{mission_table}\n\n"
         f"Where the missions' time goes (controller step per period, the truth-map loop's rest per "
         f"period; shares of the full stack's wall clock):\n\n{split_table}\n\n"
