@@ -39,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .errors import MapError
 from .ray_kernel import carve_kernel
+from .surface_kernel import gather_kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -111,7 +112,9 @@ class OccupancyMap:
         lo, hi: corners of the mapped volume, world ENU, m.
         params: resolution, sensor model and clamping.
         compiled: carve free space with the compiled kernel of :mod:`perception.ray_kernel` (the
-            same voxels, several times faster); None: where numba is installed; False: numpy.
+            same voxels, several times faster) and gather the surface estimates with that of
+            :mod:`perception.surface_kernel` (the same values); None: where numba is installed;
+            False: numpy.
     """
 
     def __init__(
@@ -144,6 +147,7 @@ class OccupancyMap:
         # module)
         self.surface = np.zeros((size, 7), dtype=np.float32)
         self._kernel = carve_kernel() if compiled is not False else None
+        self._gather = gather_kernel() if compiled is not False else None
         if compiled and self._kernel is None:
             raise MapError("OccupancyMap(compiled=True) needs numba, which is not installed")
         # the kernel stamps the voxels it has taken in _mark with a negative number per insertion:
@@ -402,9 +406,20 @@ class OccupancyMap:
     ) -> tuple[NDArray[np.intp], FloatArray, FloatArray]:
         """The voxels of ``window`` where ``mask`` (its shape) is True, as flat indices into the
         window (C order), and their surface estimates (:meth:`surface_points`)."""
+        start = [w.start for w in window]
+        if self._gather is not None:
+            local_c, points, std = self._gather(
+                np.ascontiguousarray(mask, dtype=bool),
+                np.asarray(start, dtype=np.int64),
+                self._strides,
+                self.surface,
+                self.origin + np.asarray(start) * self.resolution,
+                self.resolution,
+                int(np.count_nonzero(mask)),
+            )
+            return local_c.astype(np.intp), points, std
         local = np.flatnonzero(mask)
         ijk = np.unravel_index(local, mask.shape)
-        start = [w.start for w in window]
         s0, s1, _ = self._strides
         flat = (ijk[0] + start[0]) * s0 + (ijk[1] + start[1]) * s1 + (ijk[2] + start[2])
         return (local, *self._surface_at(flat, ijk, self.origin + np.asarray(start) * self.resolution))

@@ -1,5 +1,5 @@
 """The map distance field's sub-voxel refinement, compiled (numba): one loop over the points and the
-27 voxels of each one's block.
+27 voxels of each one's block; and the gather of a window's surface estimates at each refresh.
 
 :meth:`perception.mapping.MapDistanceField._refine` in numpy works on (points x 27) arrays, some
 thirty array calls of a few microseconds each on the controller's ~120 points. Here each candidate
@@ -127,6 +127,58 @@ refine_kernel = compiled_once(_build)
 numba."""
 
 
-def as_kernel_args(*arrays: Any) -> list[Any]:
-    """The arrays as the kernel's signatures take them: C-contiguous."""
-    return [np.ascontiguousarray(a) for a in arrays]
+def _build_gather(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
+    """The gather of a window's surface estimates, and its signatures."""
+
+    def gather(mask: Any, start: Any, strides: Any, surface: Any, origin: Any, res: float, n: int) -> Any:
+        """(flat window indices (n,), points (n, 3), scatter (n, 3)) of the ``n`` voxels where
+        the window's ``mask`` is True, as :meth:`perception.occupancy.OccupancyMap.surface_in`."""
+        local = np.empty(n, dtype=np.int64)
+        points = np.empty((n, 3))
+        std = np.empty((n, 3))
+        nx, ny, nz = mask.shape
+        row = 0
+        for i in range(nx):
+            for j in range(ny):
+                base = (i + start[0]) * strides[0] + (j + start[1]) * strides[1] + start[2]
+                for k in range(nz):
+                    if not mask[i, j, k]:
+                        continue
+                    local[row] = (i * ny + j) * nz + k
+                    s = surface[base + k]
+                    w = np.float64(s[3])
+                    inv = 1.0 / w if w != 0.0 else math.inf
+                    for a in range(3):
+                        c = i if a == 0 else (j if a == 1 else k)
+                        if w > 0.0:
+                            mean = np.float64(s[a]) * inv
+                            var = np.float64(s[4 + a]) * inv - mean * mean
+                            std[row, a] = math.sqrt(var if var > 0.0 else 0.0) * res
+                            off = mean if mean >= -0.5 else -0.5
+                            off = off if off <= 0.5 else 0.5
+                            points[row, a] = (c + 0.5 + off) * res + origin[a]
+                        else:
+                            std[row, a] = math.nan
+                            points[row, a] = math.nan
+                    row += 1
+        return local, points, std
+
+    ints = nb.types.Array(nb.int64, 1, "C")
+    vector = nb.types.Array(nb.float64, 1, "C")
+    answer = nb.types.Tuple((ints, nb.types.Array(nb.float64, 2, "C"), nb.types.Array(nb.float64, 2, "C")))
+    signatures = [
+        answer(
+            nb.types.Array(nb.bool_, 3, "C"),
+            ints,
+            ints,
+            nb.types.Array(nb.float32, 2, "C"),
+            vector,
+            nb.float64,
+            nb.int64,
+        )
+    ]
+    return gather, signatures
+
+
+gather_kernel = compiled_once(_build_gather)
+"""The compiled gather of a window's surface estimates, or None without numba."""

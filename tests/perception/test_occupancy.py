@@ -190,3 +190,26 @@ def test_each_voxel_keeps_the_inverse_variance_weighted_mean_of_its_points() -> 
     assert np.all(np.isnan(pts[2])) and np.all(np.isnan(std[2]))  # a voxel no point fell in has none
     # the estimate stays inside its voxel
     assert np.array_equal(np.floor(pts[:2] / m.resolution + 1e-9).astype(int), [[10, 0, 0], [15, 0, 0]])
+
+
+def test_the_compiled_gather_gives_the_numpy_surface_estimates() -> None:
+    rng = np.random.default_rng(4)
+    maps = [
+        OccupancyMap((0.0, 0.0, 0.0), (2.0, 1.0, 1.0)),
+        OccupancyMap((0.0, 0.0, 0.0), (2.0, 1.0, 1.0), compiled=False),
+    ]
+    if maps[0]._gather is None:
+        pytest.skip("numba is not installed")
+    assert maps[1]._gather is None
+    for _ in range(3):
+        pts, origin = rng.uniform([-0.2, -0.2, -0.2], [2.2, 1.2, 1.2], (300, 3)), rng.uniform(0.1, 0.9, 3)
+        for m in maps:
+            m.insert_point_cloud(pts, origin)
+    window = maps[0].index_window((0.3, 0.2, 0.1), (1.7, 0.9, 0.8))
+    mask = maps[0].observed[window].copy()  # voxels with and without points
+    a, b = (m.surface_in(window, mask) for m in maps)
+    assert (
+        len(a[0]) == int(mask.sum()) > 100 and np.isnan(a[1][:, 0]).any() and not np.isnan(a[1][:, 0]).all()
+    )
+    for x, y in zip(a, b, strict=True):
+        assert np.array_equal(x, y, equal_nan=True)
