@@ -39,7 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .errors import MapError
 from .ray_kernel import carve_kernel
-from .surface_kernel import gather_kernel
+from .surface_kernel import add_kernel, gather_kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -148,6 +148,7 @@ class OccupancyMap:
         self.surface = np.zeros((size, 7), dtype=np.float32)
         self._kernel = carve_kernel() if compiled is not False else None
         self._gather = gather_kernel() if compiled is not False else None
+        self._add = add_kernel() if compiled is not False else None
         if compiled and self._kernel is None:
             raise MapError("OccupancyMap(compiled=True) needs numba, which is not installed")
         # the kernel stamps the voxels it has taken in _mark with a negative number per insertion:
@@ -268,6 +269,18 @@ class OccupancyMap:
     ) -> None:
         """Add the end points ``pts`` (in voxels ``flat``, whose distinct ones are at positions
         ``first``, as :meth:`_unique` just left them in ``_mark``) to their voxels' surface sums."""
+        if self._add is not None:
+            self._add(
+                np.ascontiguousarray(pts, dtype=float),
+                np.ascontiguousarray(flat, dtype=np.int64),
+                np.asarray(first, dtype=np.int64),
+                self._mark,
+                self.origin,
+                1.0 / self.resolution,
+                np.ascontiguousarray(o, dtype=float),
+                self.surface,
+            )
+            return
         v = (pts - self.origin) * (1.0 / self.resolution)
         offset = v - np.floor(v) - 0.5  # in [-0.5, 0.5) voxel
         d = pts - o

@@ -182,3 +182,57 @@ def _build_gather(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
 
 gather_kernel = compiled_once(_build_gather)
 """The compiled gather of a window's surface estimates, or None without numba."""
+
+
+def _build_add(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
+    """The accumulation of a cloud's end points into their voxels' surface sums, and its signatures."""
+
+    def add(
+        pts: Any, flat: Any, first: Any, mark: Any, origin: Any, inv_res: float, o: Any, surface: Any
+    ) -> None:
+        """:meth:`perception.occupancy.OccupancyMap._add_surface`: the same sums, in the same
+        order (each voxel's points in the cloud's order, in float64, then added in float32)."""
+        n = pts.shape[0]
+        acc = np.zeros((n, 7))
+        for i in range(n):
+            owner = mark[flat[i]]
+            d0 = pts[i, 0] - o[0]
+            d1 = pts[i, 1] - o[1]
+            d2 = pts[i, 2] - o[2]
+            r2 = d0 * d0 + d1 * d1 + d2 * d2
+            if not r2 >= 1e-4:  # np.maximum(r2, 1e-4), NaN kept
+                r2 = r2 if r2 != r2 else 1e-4
+            w = 1.0 / (r2 * r2)
+            for a in range(3):
+                v = (pts[i, a] - origin[a]) * inv_res
+                off = v - math.floor(v) - 0.5
+                wo = w * off
+                acc[owner, a] += wo
+                acc[owner, 4 + a] += wo * off
+            acc[owner, 3] += w
+        for r in range(first.shape[0]):
+            f = first[r]
+            g = flat[f]
+            for c in range(7):
+                surface[g, c] += np.float32(acc[f, c])
+
+    points = nb.types.Array(nb.float64, 2, "C")
+    vector = nb.types.Array(nb.float64, 1, "C")
+    ints = nb.types.Array(nb.int64, 1, "C")
+    signatures = [
+        nb.types.void(
+            points,
+            ints,
+            ints,
+            nb.types.Array(nb.int32, 1, "C"),
+            vector,
+            nb.float64,
+            vector,
+            nb.types.Array(nb.float32, 2, "C"),
+        )
+    ]
+    return add, signatures
+
+
+add_kernel = compiled_once(_build_add)
+"""The compiled accumulation of surface sums, or None without numba."""
