@@ -217,7 +217,7 @@ class MpcLaw(SpeedLaw):
         i_hit = float(scan.index)
         i_free = float(scan.free_index)
         i_b = i_hit
-        if math.isfinite(i_free) and abs(i_hit - i_free) > 1e-9 and math.isfinite(float(scan.obstacle.sum())):
+        if math.isfinite(i_free) and abs(i_hit - i_free) > 1e-9 and _finite_sum(scan.obstacle):
             top = self._top
             i_free_c, i_hit_c = min(max(i_free, 0.0), top), min(max(i_hit, 0.0), top)
             idx = self._refine_index
@@ -399,3 +399,12 @@ class MpcLaw(SpeedLaw):
 def _point3(a: object) -> bool:
     """A C-ordered float64 3-vector (what the compiled refinement takes as the obstacle point)."""
     return type(a) is np.ndarray and a.shape == (3,) and a.dtype == np.float64 and a.flags.c_contiguous
+
+
+def _finite_sum(point: np.ndarray) -> bool:
+    """``math.isfinite(float(point.sum()))``: for a float64 3-vector numpy adds x, y, z in order,
+    which plain floats do in one step (the same sum, so the same answer when it overflows)."""
+    if type(point) is np.ndarray and point.shape == (3,) and point.dtype == np.float64:
+        x, y, z = point.tolist()
+        return math.isfinite(x + y + z)
+    return math.isfinite(float(point.sum()))

@@ -14,7 +14,7 @@ from mpc_teleop.params import ControllerConfig
 from mpc_teleop.path import polyline
 from mpc_teleop.trajectory import from_path
 
-pytestmark = pytest.mark.skipif(refine_kernel() is None or bounds_kernel() is None, reason="no numba")
+NO_NUMBA = refine_kernel() is None or bounds_kernel() is None
 
 
 def _laws(tr, **mpc):
@@ -54,6 +54,7 @@ def _same(a, b):
     return type(a) is type(b) and (a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b)))
 
 
+@pytest.mark.skipif(NO_NUMBA, reason="no numba")
 def test_refinement_and_problem_are_numpys(straight_trajectory):
     """Anywhere on a straight and a bent path, the hit and the free point inside, at or off the
     path's ends (the clamp), both directions, the obstacle point on, beside or far from the path,
@@ -84,6 +85,7 @@ def test_refinement_and_problem_are_numpys(straight_trajectory):
                         assert np.array_equal(x, y)
 
 
+@pytest.mark.skipif(NO_NUMBA, reason="no numba")
 def test_bounds_are_numpys_finite_infinite_or_nan_boundary(straight_trajectory):
     law = MpcLaw(ControllerConfig(law="mpc"), straight_trajectory)
     qp = law.qp
@@ -112,3 +114,17 @@ def test_compiled_needs_numba_only_when_asked(straight_trajectory, monkeypatch):
     assert MpcLaw(cfg, straight_trajectory)._refine_kernel is None  # numpy, silently
     with pytest.raises(ConfigError, match="numba"):
         MpcLaw(cfg, straight_trajectory, compiled=True)
+
+
+def test_finite_sum_is_numpys_also_where_the_sum_overflows():
+    import itertools
+    import warnings
+
+    from mpc_teleop.laws.mpc import _finite_sum
+
+    values = [1e308, -1e308, 1.7e308, -1.7e308, np.inf, -np.inf, np.nan, 0.0, -0.0, 1.0, 5e307]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # numpy's overflow in the sum
+        for point in itertools.product(values, repeat=3):
+            a = np.array(point)
+            assert _finite_sum(a) == math.isfinite(float(a.sum())), point
