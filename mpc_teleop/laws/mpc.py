@@ -42,7 +42,7 @@ from ..stopping import stop_distance
 from ..trajectory import Trajectory
 from .analytic import AnalyticLaw, envelope_deceleration, stopping_distance
 from .base import FallbackKind, LawInput, Reason, SpeedDecision, SpeedLaw, Status
-from .mpc_kernel import refine_kernel
+from .mpc_kernel import margin_kernel, refine_kernel
 from .qp import (
     ProgressQp,
     QpCycle,
@@ -157,6 +157,7 @@ class MpcLaw(SpeedLaw):
         if compiled and self._refine_kernel is None:
             raise ConfigError("MpcLaw(compiled=True) needs numba, which is not installed")
         self._refine_squared = np.empty((p.refine_points, 3))
+        self._margin_kernel = margin_kernel() if compiled is not False else None
         self._path_table = (
             np.ascontiguousarray(trajectory.position, dtype=float),
             np.ascontiguousarray(self._path_steps, dtype=float),
@@ -287,15 +288,19 @@ class MpcLaw(SpeedLaw):
             v_op = inp.filtered_speed
         v_op = min(max(v_op, -vmax), vmax)
         reference = self._reference
-        np.multiply(self._decay, s * (inp.filtered_speed - v_op), out=reference)
-        reference += s * v_op
+        # r = s v_op + alpha^(j-1) s (v_f - v_op), written with the vectors below
+        decay, scale, shift = self._decay, s * (inp.filtered_speed - v_op), s * v_op
+        tracking: tuple[np.ndarray, float, float] | None = (decay, scale, shift)
         b = self.boundary(inp)
         if self.params.early_braking and math.isfinite(b):
+            np.multiply(decay, scale, out=reference)
+            reference += shift
+            tracking = None  # written here: the envelope below caps it
             # the envelope of the analytic law, along the progress flown at v_0 (eq. 15's d_act)
             reach = np.maximum(b - v0 * self._times, 0.0)
             np.minimum(reference, np.sqrt(2.0 * self._a_env * reach), out=reference)
         self._box = box = self._cycle.first_input_bounds(a_prev)
-        vectors = self._cycle.write(self._vectors, v0, a_prev, reference, b, box)
+        vectors = self._cycle.write(self._vectors, v0, a_prev, reference, b, box, tracking)
         return vectors, b, v0, a_prev, reference
 
     def step(self, inp: LawInput) -> SpeedDecision:
@@ -342,9 +347,14 @@ class MpcLaw(SpeedLaw):
         active = False
         if math.isfinite(b):
             # b - p_k (and the terminal's b - p_N - c v_N) with the slack given back
-            margin = vectors.upper[self._boundary_rows] - self._boundary_matrix @ x
+            planned = self._boundary_matrix @ x
+            upper = vectors.upper
+            if self._margin_kernel is not None and _plain(upper) and _plain(planned):
+                low = self._margin_kernel(upper, self._boundary_rows.start, planned)
+            else:
+                low = float((upper[self._boundary_rows] - planned).min())
             # at or past the boundary (a MAV pushed in) the plan is the obstacle's even if it backs off
-            active = float(margin.min()) < 5e-3 or b < 5e-3
+            active = low < 5e-3 or b < 5e-3
         if active and abs(v1) < self.config.speed.stabilize_below:
             status, reason = Status.HOLD, Reason.WITHIN_DESIRED
             detail = f"holding before the obstacle ({b:.2f} m of progress left)"
@@ -408,3 +418,8 @@ def _finite_sum(point: np.ndarray) -> bool:
         x, y, z = point.tolist()
         return math.isfinite(x + y + z)
     return math.isfinite(float(point.sum()))
+
+
+def _plain(a: object) -> bool:
+    """A C-ordered float64 vector (what the compiled margin takes)."""
+    return type(a) is np.ndarray and a.ndim == 1 and a.dtype == np.float64 and a.flags.c_contiguous

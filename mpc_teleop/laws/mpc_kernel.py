@@ -70,9 +70,30 @@ def _build_refine(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
     return refine, signatures
 
 
+def _build_margin(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
+    def margin(upper: Any, start: int, planned: Any) -> float:
+        """``(upper[start:start + len(planned)] - planned).min()``: NaN when any difference is NaN
+        (as numpy's minimum)."""
+        low = upper[start] - planned[0]
+        for j in range(1, planned.shape[0]):
+            if low != low:
+                return low
+            d = upper[start + j] - planned[j]
+            if d < low or d != d:
+                low = d
+        return low
+
+    vector = nb.types.Array(nb.float64, 1, "C")
+    return margin, [nb.float64(vector, nb.int64, vector)]
+
+
 def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
     def bounds(
         reference: Any,
+        make_reference: bool,
+        decay: Any,
+        scale: float,
+        shift: float,
         speed: float,
         max_speed: float,
         box_lower: float,
@@ -87,10 +108,16 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
         infinity: float,
         diff: Any,
     ) -> None:
-        """``diff`` = v_0 - r; the first-input box into row 0; -v_max - v_0 and v_max - v_0 into the
+        """With ``make_reference``, r = ``decay`` * ``scale`` + ``shift`` into ``reference`` first
+        (a product, then a sum); then ``diff`` = v_0 - r; the first-input box into row 0; -v_max - v_0 and v_max - v_0 into the
         N speed rows from ``speed_rows``; b - v_0 t (``offset`` * -v_0, plus b) into the boundary rows
         from ``boundary_rows``, or ``infinity`` when ``finite`` is False."""
         n = reference.shape[0]
+        if make_reference:
+            for j in range(n):
+                r = decay[j] * scale
+                r += shift
+                reference[j] = r
         for j in range(n):
             diff[j] = speed - reference[j]
         lower[0] = box_lower
@@ -110,8 +137,9 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
 
     vector = nb.types.Array(nb.float64, 1, "C")
     f8, i8 = nb.float64, nb.int64
+    flag = nb.types.boolean
     signature = nb.types.void(
-        vector, f8, f8, f8, f8, vector, f8, nb.types.boolean, vector, vector, i8, i8, f8, vector
+        vector, flag, vector, f8, f8, f8, f8, f8, f8, vector, f8, flag, vector, vector, i8, i8, f8, vector
     )
     return bounds, [signature]
 
@@ -119,6 +147,10 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
 refine_kernel = compiled_once(_build_refine)
 """The refinement kernel (compiled, or loaded from numba's cache, on the first call), or None
 without numba."""
+
+margin_kernel = compiled_once(_build_margin)
+"""The boundary margin's minimum (compiled, or loaded from numba's cache, on the first call), or
+None without numba."""
 
 bounds_kernel = compiled_once(_build_bounds)
 """The bounds kernel (compiled, or loaded from numba's cache, on the first call), or None without

@@ -422,7 +422,9 @@ class QpCycle:
         if compiled and self._kernel is None:
             raise ConfigError("QpCycle(compiled=True) needs numba, which is not installed")
         self._offset_c = np.ascontiguousarray(self._offset, dtype=float)
-        self._plain: tuple[QpVectors, FloatArray] | None = None  # the arrays last found fit for the kernel
+        self._plain: tuple[QpVectors, FloatArray, FloatArray] | None = (
+            None  # the arrays last found fit for the kernel
+        )
 
     def _views_of(self, vec: QpVectors) -> tuple[FloatArray, ...]:
         if vec is not self._for:
@@ -444,25 +446,35 @@ class QpCycle:
         reference: FloatArray,
         boundary: float,
         box: tuple[float, float] | None = None,
+        tracking: tuple[FloatArray, float, float] | None = None,
     ) -> QpVectors:
         """This cycle's entries of ``vec`` (see :func:`cycle_vectors`), in place; ``box`` is
-        :meth:`first_input_bounds` of ``previous_acceleration`` when the caller has it already."""
+        :meth:`first_input_bounds` of ``previous_acceleration`` when the caller has it already;
+        ``tracking`` = (decay, scale, shift): ``reference`` is first filled with decay * scale +
+        shift (the caller's buffer, written in place)."""
         q_u, lower_speed, upper_speed, upper_boundary = self._views_of(vec)
         lo, hi = box if box is not None else self.first_input_bounds(previous_acceleration)
         finite = math.isfinite(boundary) and boundary < INFINITY
         diff = self._diff
         lower, upper = vec.lower, vec.upper
         kernel = self._kernel
+        decay, scale, shift = tracking if tracking is not None else (reference, 0.0, 0.0)
         plain = self._plain
-        if kernel is not None and (plain is None or plain[0] is not vec or plain[1] is not reference):
-            # checked once per pair of objects (the law passes its own vectors and reference)
-            if _plain_vector(reference) and _plain_vector(lower) and _plain_vector(upper):
-                self._plain = (vec, reference)
+        if kernel is not None and (
+            plain is None or plain[0] is not vec or plain[1] is not reference or plain[2] is not decay
+        ):
+            # checked once per set of objects (the law passes its own vectors, reference and decay)
+            if all(_plain_vector(a) for a in (reference, lower, upper, decay)):
+                self._plain = (vec, reference, decay)
             else:
                 kernel = None
         if kernel is not None:
             kernel(
                 reference,
+                tracking is not None,
+                decay,
+                scale,
+                shift,
                 speed,
                 self._vmax,
                 lo,
@@ -480,6 +492,9 @@ class QpCycle:
             np.matmul(self._gain, diff, out=q_u)
             vec.q[0] -= self._jerk * previous_acceleration / self._dt0
             return vec
+        if tracking is not None:
+            np.multiply(decay, scale, out=reference)
+            reference += shift
         # tracking: sum w_k (v_0 + (S_v u)_k - r_k)^2 -> q_u = G (v_0 - r); jerk from u_{-1} = a_prev
         np.subtract(speed, reference, out=diff)
         np.matmul(self._gain, diff, out=q_u)

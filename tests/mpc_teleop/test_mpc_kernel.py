@@ -128,3 +128,47 @@ def test_finite_sum_is_numpys_also_where_the_sum_overflows():
         for point in itertools.product(values, repeat=3):
             a = np.array(point)
             assert _finite_sum(a) == math.isfinite(float(a.sum())), point
+
+
+@pytest.mark.skipif(NO_NUMBA, reason="no numba")
+def test_margin_and_tracking_are_numpys(straight_trajectory):
+    from mpc_teleop.laws.mpc_kernel import margin_kernel
+
+    margin = margin_kernel()
+    rng = np.random.default_rng(9)
+    for k in range(2000):
+        upper = rng.normal(0.0, 3.0, 60)
+        planned = rng.normal(0.0, 3.0, int(rng.integers(1, 30)))
+        start = int(rng.integers(0, 60 - len(planned) + 1))
+        if k % 4 == 0:
+            planned[int(rng.integers(0, len(planned)))] = np.nan
+        if k % 7 == 0:
+            upper[start + int(rng.integers(0, len(planned)))] = np.inf
+        want = float((upper[start : start + len(planned)] - planned).min())
+        got = margin(upper, start, planned)
+        assert got == want or (math.isnan(got) and math.isnan(want))
+    # the reference written with the bounds: decay * scale + shift, as numpy writes it
+    law = MpcLaw(ControllerConfig(law="mpc"), straight_trajectory)
+    fast, plain = QpCycle(law.qp, compiled=True), QpCycle(law.qp, compiled=False)
+    va, vb = constant_vectors(law.qp), constant_vectors(law.qp)
+    ra, rb = np.empty(law.qp.n), np.empty(law.qp.n)
+    for _ in range(200):
+        scale, shift, v0 = (float(x) for x in rng.uniform(-2.0, 2.0, 3))
+        fast.write(va, v0, 0.3, ra, 4.0, None, (law._decay, scale, shift))
+        plain.write(vb, v0, 0.3, rb, 4.0, None, (law._decay, scale, shift))
+        assert np.array_equal(ra, rb) and np.array_equal(ra, law._decay * scale + shift)
+        for x, y in ((va.q, vb.q), (va.lower, vb.lower), (va.upper, vb.upper)):
+            assert np.array_equal(x, y)
+
+
+@pytest.mark.skipif(NO_NUMBA, reason="no numba")
+def test_early_braking_problem_is_the_same_compiled_or_not(straight_trajectory):
+    fast, plain = _laws(straight_trajectory, early_braking=True)
+    tr = straight_trajectory
+    for hit in np.linspace(5.0, tr.n - 1.0, 40):
+        obstacle = np.asarray(tr.sample(float(hit))[0], dtype=float) + np.array([0.3, 0.0, 0.0])
+        inp = _input(tr, max(float(hit) - 300.0, 0.0), 1, float(hit), float(hit) - 10.0, obstacle)
+        (va, ba, *_), (vb, bb, *_) = fast.problem(inp), plain.problem(inp)
+        assert ba == bb and all(
+            np.array_equal(x, y) for x, y in zip(va.__dict__.values(), vb.__dict__.values(), strict=True)
+        )
