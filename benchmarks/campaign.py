@@ -248,13 +248,15 @@ def aggregate(
 
 
 def plot(records: list[dict[str, Any]], labels: list[str], out: Path, d_safe: float) -> list[Path]:
-    """Histograms of the stand-off error at rest and of the smallest distance, per law."""
+    """Histograms of the stand-off error at rest and of the smallest distance, per law; with
+    full-stack flights, of the share of the path they flew."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    full = [r for r in records if r.get("stack") == "full"]
+    fig, ax = plt.subplots(1, 3 if full else 2, figsize=(18 if full else 12, 4.5))
     for i, law in enumerate(labels):
         mine = [r for r in records if r["law"] == law]
         err = [e for r in mine for e in r.get("standoff_errors_m", [])]
@@ -263,6 +265,13 @@ def plot(records: list[dict[str, Any]], labels: list[str], out: Path, d_safe: fl
             ax[0].hist(err, bins=50, alpha=0.5, color=f"C{i}", label=f"{law} ({len(err)} rests)")
         if mind:
             ax[1].hist(np.clip(mind, 0, 6), bins=60, alpha=0.5, color=f"C{i}", label=law)
+        progress = [r.get("final_progress", 0.0) for r in full if r["law"] == law]
+        if progress:
+            ax[2].hist(progress, bins=20, range=(0, 1), alpha=0.5, color=f"C{i}", label=law)
+    if full:
+        ax[2].set_xlabel("share of the path flown at the end")
+        ax[2].set_ylabel("flights")
+        ax[2].set_title("full-stack flights: how far they got")
     ax[0].set_xlabel("distance at rest - $d_{des}$ [m]")
     ax[0].set_ylabel("rests")
     ax[0].set_title("stand-off error at rest")
