@@ -60,7 +60,10 @@ MAPPED_INSIDE_MARGIN = 0.1
 #: mapped at 0.65-0.75 m, and the MAV drifted to 0.31 m; with 176 px mapped at 0.41 m and drawn out
 #: to 0.51 m). The price, measured on six wall-mission pairs at 640x480: the matcher's CPU time
 #: 31.5 ms instead of 22.8 ms per pair (one thread), and the left image's 176 leftmost columns go
-#: unmatched (70 % of the pixels matched instead of 83 %)
+#: unmatched (70 % of the pixels matched instead of 83 %); and the longer search matches some
+#: texture at a wrong, large disparity, phantoms about 0.4 m from the camera that take the
+#: emergency stop (seed 2: 60 emergency steps with the true distance over 1.4 m, none with 96 px).
+#: On the safe side, unlike the 96 px search's post mapped too far
 FULL_STACK_DISPARITIES = 176
 
 
