@@ -30,7 +30,9 @@ from .errors import FrameError, PerceptionError
 from .mapping import MapDistanceField, MapDistanceTransform, MappingParams
 from .messages import FrameSchedule, StereoFrame
 from .occupancy import OccupancyMap, OccupancyParams
+from .ray_kernel import carve_kernel
 from .stereo import StereoCalibration, StereoParams, StereoProcessor
+from .surface_kernel import add_kernel, gather_kernel, refine_kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -156,6 +158,9 @@ class PerceivedMap:
         # the stamp whose pairs are in the occupancy map but not yet in a field, and its centre:
         # the EDT is refreshed once per stamp, when its field is due or the next stamp begins
         self._unrefreshed: tuple[float, FloatArray] | None = None
+        # the map's compiled kernels loaded (or compiled) now, before the loop, not at its first frame
+        for load in (carve_kernel, gather_kernel, add_kernel, refine_kernel):
+            load()
 
     @property
     def map(self) -> OccupancyMap:
