@@ -234,6 +234,7 @@ def aggregate(
                         (float(r.get("deeper_than_start_m", 0.0)) for r in sel if r.get("unobserved_start")),
                         default=math.nan,
                     ),
+                    "map_false_inside_flights": sum(r.get("map_false_inside_s", 0.0) > 0 for r in sel),
                     "progress_p50": float(np.median([r.get("final_progress", 0.0) for r in sel])),
                     "path_not_seen_share": sum(r.get("path_not_seen_s", 0.0) for r in sel)
                     / max(sum(r.get("duration_s", 0.0) for r in sel), 1e-9),
@@ -329,6 +330,7 @@ TABLE_COLUMNS = (
     "deepest_inside_start_m",
     "unobserved_starts",
     "deepest_unobserved_start_m",
+    "map_false_inside_flights",
     "progress_p50",
     "path_not_seen_share",
 )

@@ -688,6 +688,11 @@ def assess(
         if unobserved:
             breach_steps = 0
     standoff = [d - av.desired_distance for d in rest_distances(series, config.timestep)]
+    # the map shows the MAV inside d_safe where it is clear of every surface by more than the maps'
+    # error: a phantom (on a perceived map) that takes the emergency stop
+    false_inside = (series["clearance_map"] < av.safety_distance) & (
+        clear > av.safety_distance + MAPPED_INSIDE_MARGIN
+    )
     record = {
         "seed": spec.seed,
         **spec.describe(),
@@ -709,6 +714,7 @@ def assess(
         "final_progress": summary["final_progress"],
         "avoidance_active_s": summary["avoidance_active_s"],
         "path_not_seen_s": float(summary.get("speed_limits_s", {}).get("path_not_seen", 0.0)),
+        "map_false_inside_s": float(np.sum(false_inside) * config.timestep),
         "step_time_p50_ms": summary["step_time_p50_ms"],
         "step_time_p99_ms": summary["step_time_p99_ms"],
     }

@@ -116,6 +116,11 @@ def test_breach_verdict_by_hand() -> None:
     assert full["unobserved_starts"] == 1 and full["breaches"] == 0
     assert full["deepest_unobserved_start_m"] == pytest.approx(0.02)
     assert failing["analytic"]["unobserved_start"] == [0]
+    # a map that shows the MAV inside d_safe where it is clear by more than the maps' error
+    clear = [1.5, 1.5, 1.5, 1.5]
+    rec = cw.assess(spec, cfg, _series(clear, [1.5, 0.4, 0.4, 1.5]), _summary(clear))
+    assert rec["map_false_inside_s"] == pytest.approx(2 * cfg.timestep) and not rec["failed"]
+    assert cw.assess(spec, cfg, _series(clear), _summary(clear))["map_false_inside_s"] == 0.0
 
 
 def test_the_full_stack_rig_looks_along_every_leg() -> None:
