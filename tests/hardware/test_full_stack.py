@@ -44,14 +44,15 @@ def test_wall_approach_is_a_prefix_of_the_wall_mission() -> None:
 
 
 @pytest.mark.slow
-def test_the_recommended_rig_flies_the_first_approach_with_unknown_space_failing_closed() -> None:
+@pytest.mark.parametrize("law", ["mpc", "analytic"])
+def test_the_recommended_rig_flies_the_first_approach_with_unknown_space_failing_closed(law: str) -> None:
     # an obstacle pair facing the direction of travel (the body's left: the MAV faces the wall and
     # flies along it) observes the path ahead, so the fail-closed default flies the approach that
     # the inspection pair alone waits at (x stays 9 m, "path ahead not seen")
     from hardware.sim.rig import recommended
 
     sc = scenarios.wall_approach(start_x=9.0)
-    cfg = ControllerConfig()
+    cfg = ControllerConfig(law=law)
     assert not cfg.avoidance.unseen_counts_as_free
     rig = recommended(sc)
     assert len(rig.pairs) == 2
