@@ -151,6 +151,7 @@ class PathScanner:
         installed; False: numpy."""
         self.trajectory = trajectory
         self.avoidance = avoidance
+        self._body_radius_sq = avoidance.body_radius**2
         self.length = lookahead_length(avoidance, max_speed)
         s = trajectory.arc_length
         keep = np.concatenate([[True], np.diff(s) > 1e-9])
@@ -344,6 +345,12 @@ class PathScanner:
         # a checked field of the interface's default observed() knows every point: nothing unseen
         everything = getattr(field, "observes_everything", False)
         observed = None if everything else np.asarray(field.observed(pos), dtype=bool)
+        if observed is not None and not observed.all():
+            # the space the MAV occupies (or occupied: obstacles do not move) is free, though its
+            # cameras cannot see it
+            near = pos - mav_position
+            near *= near
+            observed = observed | (near.sum(axis=1) <= self._body_radius_sq)
         if observed is None or observed.all():
             unseen, unseen_index = math.inf, math.nan
         else:

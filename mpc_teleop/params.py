@@ -186,11 +186,13 @@ class AvoidanceParams(Section):
     emergency_release_margin: float = 0.05  # the emergency ends this far beyond d_safe (hysteresis), m
     command_latency: float = 0.0  # controller-to-vehicle latency until the runner measures it, s
     unseen_counts_as_free: bool = False  # True: unknown space on the path ahead is flown into (fails open)
+    body_radius: float = 0.25  # the MAV's own volume about its centre: path points in it count as observed (nothing else can be there), m
 
     def check(self) -> None:
         check_range(self, "late_obstacle_age", 0.0, 60.0)
         check_range(self, "emergency_release_margin", 0.0, 5.0)
         check_range(self, "command_latency", 0.0, 1.0)
+        check_range(self, "body_radius", 0.0, 2.0)
         check_range(self, "late_stop_speed", 0.0, 100.0, lo_open=True)
         check_range(self, "hard_braking_acceleration", 0.0, 20.0, lo_open=True)
         check_range(self, "activation_distance", 0.0, 50.0, lo_open=True)

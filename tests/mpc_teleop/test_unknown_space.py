@@ -32,8 +32,8 @@ def test_delay_worked_by_hand():
     assert stopping_distance(2.0, 1.0, 3.0, 1.2, 0.3) == pytest.approx(0.6 + 2.0)
 
 
-def fly(tr, law, field, steps, unseen_free=False, x0=5.0):
-    cfg = ControllerConfig(law=law, avoidance=AvoidanceParams(unseen_counts_as_free=unseen_free))
+def fly(tr, law, field, steps, unseen_free=False, x0=5.0, **avoidance):
+    cfg = ControllerConfig(law=law, avoidance=AvoidanceParams(unseen_counts_as_free=unseen_free, **avoidance))
     i = float(tr.index_at_arc_length(x0))
     p, _, _ = tr.sample(i)
     p, v = p.copy(), np.zeros(3)
@@ -59,3 +59,26 @@ def test_the_mav_stops_d_des_before_the_unseen_path(straight_trajectory, law):
     assert 9.0 - p[0] == pytest.approx(1.2, abs=0.1)
     p, _, _, reasons = fly(straight_trajectory, law, SeenUpTo(9.0), 900, unseen_free=True)
     assert p[0] > 12.0 and Reason.PATH_NOT_SEEN not in reasons
+
+
+class BlindAround(EmptyField):
+    """No obstacle and everything observed except a ball of ``radius`` about ``centre`` (the
+    cameras' own voxel, which their rays never cross)."""
+
+    def __init__(self, centre, radius: float) -> None:
+        self.centre, self.radius = np.asarray(centre, dtype=float), radius
+
+    def observed(self, points):
+        return np.linalg.norm(np.atleast_2d(points) - self.centre, axis=1) > self.radius
+
+
+@pytest.mark.parametrize("law", ["analytic", "mpc"])
+def test_the_space_the_mav_is_in_counts_as_observed(straight_trajectory, law):
+    # the map has not observed the 0.15 m about the MAV's start: with the MAV's own volume known
+    # free it flies; with a body radius of zero the path ahead starts unseen and it waits
+    tr = straight_trajectory
+    start, _, _ = tr.sample(float(tr.index_at_arc_length(5.0)))
+    p, _, _, reasons = fly(tr, law, BlindAround(start, 0.15), 300)
+    assert Reason.PATH_NOT_SEEN not in reasons and p[0] > 6.0
+    p, v, _, reasons = fly(tr, law, BlindAround(start, 0.15), 300, body_radius=0.0)
+    assert Reason.PATH_NOT_SEEN in reasons and p[0] < 5.02 and np.linalg.norm(v) < 0.05
