@@ -122,10 +122,12 @@ def _stop(s: dict[str, np.ndarray], teleop: np.ndarray, ts: float) -> float:
 
 @pytest.mark.slow
 def test_full_stack_camera_loss_stops_and_lands(tmp_path):
-    """The camera goes dark 3 s into tele-operation at full speed: the visual odometry loses track,
+    """The camera goes dark during tele-operation (at 16 s of the autopilot's clock, which free-runs
+    until fly connects: its start-up took 1-8 s of that clock on a busy machine, so the outage is
+    set late enough to fall after the take-off whatever it took): the visual odometry loses track,
     the estimate turns unhealthy, the controller brakes to a stop on it, and after --pose-hold-time
     the MAV lands on the estimate (its dead reckoning and the telemeter)."""
-    sitl, fly = start_full_stack(tmp_path, 12.0, "--camera-outage", "7,1000")
+    sitl, fly = start_full_stack(tmp_path, 20.0, "--camera-outage", "16,1000")
     fly_err, sitl_err = finish(sitl, fly, timeout=900)
     summary = json.loads((tmp_path / "fly" / "fly_summary.json").read_text())
     assert fly.returncode == 0, fly_err[-3000:]
@@ -136,9 +138,9 @@ def test_full_stack_camera_loss_stops_and_lands(tmp_path):
     sc = scenarios.get("wall")
     truth = read_csv(tmp_path / "sitl" / "sitl_series.csv")
     s = with_truth(read_csv(tmp_path / "fly" / "fly_series.csv"), truth, sc.world)
-    dark = s["t"] >= 7.0
+    dark = s["t"] >= 16.0
     assert np.any(s["healthy"][~dark] > 0.5) and np.any(s["healthy"][dark] < 0.5)
-    assert float(np.max(s["speed"][~dark])) > 0.5  # flying at speed when the camera went dark
+    assert float(np.max(s["speed"][~dark])) > 0.5  # it flew at speed before the camera went dark
     lost = dark & (s["healthy"] < 0.5)
     hold = s["t"] >= float(s["t"][np.argmax(lost)]) + 1.5
     assert float(np.min(s["speed"][lost & hold])) < 0.1  # braked to a stop before the landing

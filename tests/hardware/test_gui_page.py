@@ -105,6 +105,13 @@ class Mission:
         return f"http://127.0.0.1:{self.station.http_port}/"
 
 
+def two_decimals(v: float) -> str:
+    """What the page writes for a value: two decimals, and a value that rounds to zero as "0.00"
+    (never "-0.00")."""
+    t = f"{v:.2f}"
+    return t[1:] if t == "-0.00" else t
+
+
 def _values(page) -> tuple[dict[str, str], dict[str, str]]:
     """The data-value and the text of every element that shows a value, read at one instant."""
     both = page.evaluate(
@@ -153,8 +160,8 @@ def test_four_areas_show_the_telemetry_and_screenshots(browser, tmp_path: Path) 
             assert shown["late-steps"] == str(msg["late_steps"])  # the paced loop's late periods
             assert not page.locator("#chip-late").is_hidden()
             # the text a person reads agrees with the value (2 decimals)
-            assert text["v-filtered"] == f"{msg['speed_filtered']:.2f}"
-            assert text["clearance"] == f"{msg['clearance']:.2f} m"
+            assert text["v-filtered"] == two_decimals(msg["speed_filtered"])
+            assert text["clearance"] == f"{two_decimals(msg['clearance'])} m"
             checked += 1
             page.wait_for_timeout(150)
         assert checked == 5
