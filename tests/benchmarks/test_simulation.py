@@ -32,9 +32,10 @@ def test_poses_follow_the_wall_and_the_aisles() -> None:
 
 
 def test_the_realtime_row_reports_the_late_steps_and_the_period() -> None:
-    row = simulation.realtime_mission(1.5)
+    # 5 s: the frame worker's process starts, loads its kernels and maps a first frame in about 2 s
+    row = simulation.realtime_mission(5.0)
     assert row["exit_status"] == 0, row.get("error")
     assert isinstance(row["late_steps"], int) and row["late_steps"] >= 0
-    assert row["paced_steps"] >= 140
+    assert row["paced_steps"] >= 480
     assert 0 < row["period_p50_ms"] <= row["period_p99_ms"] <= row["period_max_ms"]
     assert row["frames_delivered"] >= 1 and row["collisions"] == 0
