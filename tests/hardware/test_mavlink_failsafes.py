@@ -196,17 +196,25 @@ def path_distance(trajectory, points: np.ndarray) -> np.ndarray:
 def test_position_gap_in_teleop_resumes_on_the_path():
     """0.6 s without position telemetry 3 s into tele-operation at full stick: position control goes
     on, on the predicted state (the controller brakes along the path on it), and tele-operation
-    resumes from where the MAV is as soon as the telemetry is back."""
+    resumes from where the MAV is as soon as the telemetry is back.
+
+    The gap is cut on the runtime's own tele-operation clock (an observer of its steps), so a
+    loaded machine that delays a timer thread cannot shorten it."""
     with Flight(duration=7.0, pose_timeout=0.3, hold_time=2.0) as f:
         f.on_teleop(0.0, lambda: f.stick(7.0))
         gap: dict[str, float] = {}
 
-        def cut(off: bool) -> None:
-            gap["off" if off else "on"] = f.ap.time
-            f.ap.position_off = off
+        def cut(rec) -> None:
+            if not math.isfinite(rec.teleop_time):
+                return
+            if "off" not in gap and rec.teleop_time >= 3.0:
+                gap["off"] = f.ap.time
+                f.ap.position_off = True
+            elif "off" in gap and "on" not in gap and rec.teleop_time >= 3.6:
+                gap["on"] = f.ap.time
+                f.ap.position_off = False
 
-        f.on_teleop(3.0, lambda: cut(True))
-        f.on_teleop(3.6, lambda: cut(False))
+        f.runtime.observers.append(cut)
         summary = f.run()
     assert summary["final_state"] == "landed"
     states = [e["to"] for e in summary["events"] if e["accepted"]]
@@ -222,16 +230,16 @@ def test_position_gap_in_teleop_resumes_on_the_path():
     assert (
         s["status_code"][unhealthy] == STATUS_CODES[Status.ESTIMATE_LOST_STOP]
     ).all()  # braking on the path
+    before = teleop & (t < gap["off"])
+    assert float(np.min(s["commanded_speed"][unhealthy])) < float(s["commanded_speed"][before][-1]) - 0.1
     back = teleop & (t > gap["on"] + 0.1)
     assert (s["healthy"][back] > 0.5).all()
-    low = float(s["commanded_speed"][unhealthy][-1])
-    resumed = (
-        back
-        & (s["commanded_speed"] > low + 0.1)
-        & (s["status_code"] != STATUS_CODES[Status.ESTIMATE_LOST_STOP])
-    )
-    assert resumed.any() and float(t[resumed][0]) - gap["on"] < 1.0  # tele-operating again within 1 s
-    assert np.max(s["commanded_speed"][back]) > 0.3
+    assert (s["status_code"][back] != STATUS_CODES[Status.ESTIMATE_LOST_STOP]).all()
+    # the jerk-limited ramp ends the deceleration it was in, then speeds up again to the stick
+    speed_back = s["commanded_speed"][back]
+    trough = int(np.argmin(speed_back))
+    assert float(t[back][trough]) - gap["on"] < 1.0  # speeding up again within 1 s
+    assert np.max(speed_back[trough:]) > speed_back[trough] + 0.25
     flown = np.array([p for _, p, st in f.truth if st is State.TELEOP])
     assert len(flown) > 400
     assert float(np.max(path_distance(f.trajectory, flown))) < 0.3
