@@ -369,6 +369,7 @@ def run(args: argparse.Namespace) -> int:
         "state_source": args.state,
         "map_source": "perceived" if args.map == "perceived" else "given",
         "link_counts": link.counts,
+        "command_latency_s": link.command_latency,  # TIMESYNC: half the median round trip (None: none)
         "link": mav.counters.as_dict(),
         "operator_links": [x.counters.as_dict() for x in extra],
     }

@@ -65,6 +65,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="LOCAL_POSITION_NED rate (default 50)",
     )
     p.add_argument(
+        "--timesync-hz",
+        type=number(0.0, 100.0, unit=" Hz"),
+        default=0.0,
+        help="TIMESYNC requests per second on the onboard link, as ArduPilot sends them (default 0: none)",
+    )
+    p.add_argument(
         "--offboard-loss", choices=("hold", "land", "rtl"), default="hold", help="after COM_OF_LOSS_T"
     )
     p.add_argument(
@@ -134,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
             position_hz=args.position_hz,
             offboard_loss_action=args.offboard_loss,
             offboard_loss_timeout=args.offboard_loss_timeout,
+            timesync_hz=args.timesync_hz,
             lockstep=args.lockstep,
             lockstep_timeout=args.lockstep_timeout,
         )

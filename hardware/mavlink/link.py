@@ -23,7 +23,10 @@ What it does on the wire:
   ns); the autopilot's answer echoes ``ts1``, and half the round trip is the one-way latency
   (:attr:`MavlinkLink.command_latency`: the median of the last round trips; the runtime hands it to
   the controller's stopping distance). Not in lockstep: there the autopilot's clock, not the wall's,
-  is the vehicle's time.
+  is the vehicle's time. Answers that echo a ``ts1`` we never sent (another client's, behind a
+  router: TIMESYNC answers are broadcast) are counted and ignored. A TIMESYNC request of the
+  autopilot (ArduPilot sends them) is answered with our clock, which is the autopilot's as we
+  estimate it: the external-vision stamps are on that clock, so the offset it estimates is ours.
 
 Clock: the runtime's clock is the autopilot's (``time_boot`` of its messages), so that sensor stamps,
 the camera's and the control clock agree. In lockstep each new ATTITUDE_QUATERNION is a period; in
@@ -127,7 +130,15 @@ class MavlinkLink:
         self.landed_state = 0
         self.attitude: AttitudeSample | None = None
         self.pose: PoseSample | None = None
-        self.counts = {"setpoints": 0, "vision_sent": 0, "mode_from_ack": 0, "invalid_sensor": 0}
+        self.counts = {
+            "setpoints": 0,
+            "vision_sent": 0,
+            "mode_from_ack": 0,
+            "invalid_sensor": 0,
+            "timesync_round_trips": 0,  # answers to our own requests
+            "timesync_foreign": 0,  # answers to requests we never sent (another client's)
+            "timesync_answered": 0,  # the autopilot's requests we answered
+        }
         self._inbox: list[Any] = []
         self._t0 = time.monotonic()
         self._last_hb_sent = -math.inf
@@ -266,13 +277,22 @@ class MavlinkLink:
             self.link.counters.unexpected += 1
 
     def _timesync(self, msg: Any) -> None:
-        """An answer to our TIMESYNC request (``tc1`` set, ``ts1`` ours): half its round trip."""
-        sent = self._timesync_sent.pop(int(msg.ts1), None)
-        if int(msg.tc1) == 0 or sent is None:
-            return  # the autopilot's own request, or an answer to nothing we sent
+        """A TIMESYNC: the autopilot's request (``tc1`` 0) is answered with our clock in ``tc1``;
+        an answer to our own request (``ts1`` ours) gives half its round trip."""
+        ts1 = int(msg.ts1)
+        if int(msg.tc1) == 0:
+            tc1 = max(int(self.now() * 1e9), 1)  # never 0: that would read as a request
+            self.link.send(lambda mav: mav.timesync_encode(tc1, ts1))
+            self.counts["timesync_answered"] += 1
+            return
+        sent = self._timesync_sent.pop(ts1, None)
+        if sent is None:
+            self.counts["timesync_foreign"] += 1
+            return
         rtt = self.wall() - sent
         if not 0.0 <= rtt < 5.0:
             return
+        self.counts["timesync_round_trips"] += 1
         self._round_trips = [*self._round_trips[-(_ROUND_TRIPS - 1) :], rtt]
         rt = sorted(self._round_trips)
         self.command_latency = 0.5 * rt[len(rt) // 2]

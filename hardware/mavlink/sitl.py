@@ -13,7 +13,8 @@ What a client sees, as with PX4 SITL:
   MAV_CMD_SET_MESSAGE_INTERVAL changes the rate on the link it came from only, and is ACCEPTED only
   for these messages (DENIED otherwise); MAV_CMD_GET_MESSAGE_INTERVAL answers MESSAGE_INTERVAL;
   MAV_CMD_REQUEST_MESSAGE sends one of them, or AUTOPILOT_VERSION, once. PING and TIMESYNC are
-  answered; the parameter protocol (PARAM_REQUEST_LIST, PARAM_REQUEST_READ, PARAM_SET) serves a
+  answered; with ``timesync_hz`` it also sends TIMESYNC requests on the onboard link, as ArduPilot
+  does, and reports the round trip and the clock offset its client's answers give; the parameter protocol (PARAM_REQUEST_LIST, PARAM_REQUEST_READ, PARAM_SET) serves a
   minimal PX4 parameter set (:func:`default_parameters`). COMMAND_ACK names its requester.
 * **Modes** (MAV_CMD_DO_SET_MODE with PX4's custom modes): POSCTL and AUTO.LOITER (HOLD) hold the
   position, AUTO.TAKEOFF climbs to MIS_TAKEOFF_ALT (or MAV_CMD_NAV_TAKEOFF's altitude) and then
@@ -105,6 +106,8 @@ class SitlParams:
         takeoff_speed: climb speed of AUTO.TAKEOFF and RTL (PX4 MPC_TKO_SPEED), m/s.
         return_altitude: height above home at which RTL flies home (PX4 RTL_RETURN_ALT), m.
         cruise_speed: horizontal speed of RTL, m/s.
+        timesync_hz: TIMESYNC requests per second on the onboard link (0: none, PX4's way; ArduPilot
+            sends them), Hz.
         lockstep: step once per setpoint (see the module docstring).
         lockstep_timeout: in lockstep, free-run in real time after this long without a setpoint, wall s.
         collision_radius: the centre this close to an obstacle is a crash, m.
@@ -124,6 +127,7 @@ class SitlParams:
     takeoff_speed: float = 1.5
     return_altitude: float = 3.0
     cruise_speed: float = 2.0
+    timesync_hz: float = 0.0
     lockstep: bool = False
     lockstep_timeout: float = 0.1
     collision_radius: float = 0.3
@@ -153,6 +157,8 @@ class SitlParams:
                 f"SitlParams.offboard_loss_action = {self.offboard_loss_action!r}: "
                 f"one of {', '.join(OFFBOARD_LOSS_ACTIONS)}"
             )
+        if not 0.0 <= self.timesync_hz <= 100.0:
+            raise ParamError(f"SitlParams.timesync_hz = {self.timesync_hz}: allowed range is [0, 100] Hz")
         if not 1 <= self.system_id <= 255:
             raise ParamError(f"SitlParams.system_id = {self.system_id}: allowed range is [1, 255]")
 
@@ -286,6 +292,9 @@ class SimulatedAutopilot:
         self.events: list[dict[str, Any]] = []
         self.crashes: list[dict[str, Any]] = []
         self.counts: dict[str, int] = {"setpoints": 0, "odometry_in": 0, "vision_in": 0}
+        self._timesync_sent: dict[int, float] = {}  # ts1 of our requests (ns) -> wall time sent, s
+        self._next_timesync = 0.0  # simulated time of the next request, s
+        self.timesync: list[tuple[float, float]] = []  # (round trip, client clock - ours), s
         self.rows: list[tuple[float, ...]] = []
         self.guidance = GuidanceParams()
         self.vehicle = VehicleParams(mass=self.p.plant.mass, gravity=self.p.plant.gravity, max_thrust=40.0)
@@ -605,9 +614,11 @@ class SimulatedAutopilot:
                 t_us, seq = int(msg.time_usec), int(msg.seq)
                 self._send(link, lambda mav: mav.ping_encode(t_us, seq, src, comp))
         elif kind == "TIMESYNC":
+            ts1 = int(msg.ts1)
             if int(msg.tc1) == 0:
-                ts1 = int(msg.ts1)
                 self._send(link, lambda mav: mav.timesync_encode(int(self.time * 1e9) + 1, ts1))
+            else:
+                self._timesync_answer(ts1, int(msg.tc1))
         elif kind == "HEARTBEAT":
             pass
         elif kind in ("MANUAL_CONTROL", "STATUSTEXT"):
@@ -922,10 +933,31 @@ class SimulatedAutopilot:
             CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid
         )
 
+    def _timesync_request(self) -> None:
+        """A TIMESYNC request on the onboard link when one is due (``timesync_hz``)."""
+        if self.p.timesync_hz <= 0 or self.time + 1e-9 < self._next_timesync:
+            return
+        self._next_timesync = self.time + 1.0 / self.p.timesync_hz
+        ts1 = int(round(self.time * 1e9)) + 1
+        w = self.wall()
+        self._timesync_sent = {k: t for k, t in self._timesync_sent.items() if w - t < 5.0}
+        self._timesync_sent[ts1] = w
+        self._send(self.onboard, lambda mav: mav.timesync_encode(0, ts1))
+
+    def _timesync_answer(self, ts1: int, tc1: int) -> None:
+        """An answer to one of our requests: its round trip (wall clock) and the client's clock
+        minus ours at the request's midpoint."""
+        sent = self._timesync_sent.pop(ts1, None)
+        if sent is None:
+            return
+        rtt = self.wall() - sent
+        self.timesync.append((rtt, tc1 * 1e-9 - ((ts1 - 1) * 1e-9 + 0.5 * rtt)))
+
     def telemetry(self) -> None:
         """Send what is due on each link, at that link's rates."""
         if self.output_off:
             return
+        self._timesync_request()
         for ls in self.links:
             for mid, stream in self.streams.items():
                 if mid == 31 and ls.role is Role.ONBOARD and self.sensors is not None:
@@ -1001,10 +1033,18 @@ class SimulatedAutopilot:
             "armed": self.armed,
             "landed": self.landed,
             "counts": self.counts,
+            "timesync": self._timesync_summary(),
             "onboard_link": self.onboard.counters.as_dict(),
             "gcs_link": self.gcs.counters.as_dict() if self.gcs else None,
             "events": self.events,
         }
+
+    def _timesync_summary(self) -> dict[str, Any]:
+        """Our TIMESYNC requests' answers: how many, and the medians of their round trip and of
+        the client's clock offset (s; None without an answer)."""
+        n = len(self.timesync)
+        rtt, offset = np.median(np.asarray(self.timesync), axis=0).tolist() if n else (None, None)
+        return {"answers": n, "round_trip_s": rtt, "offset_s": offset}
 
     def write(self, out: Path) -> None:
         out.mkdir(parents=True, exist_ok=True)

@@ -37,12 +37,18 @@ def test_half_the_timesync_round_trip_is_the_command_latency() -> None:
             assert _answer_timesyncs(autopilot, 0.04) == 1
             mav._pump(0.5)
         assert mav.command_latency == pytest.approx(0.02, abs=0.015)
-        # an answer to a request never sent, and the autopilot's own request, change nothing
+        assert mav.counts["timesync_round_trips"] == 3
+        # an answer to a request never sent (another client's, behind a router) and the autopilot's
+        # own request change nothing; the request is answered with our clock (the autopilot's, as
+        # estimated from its attitude stamps: none yet here, so the smallest valid stamp)
         before = mav.command_latency
         autopilot.send(lambda mav_: mav_.timesync_encode(5, 12345))
         autopilot.send(lambda mav_: mav_.timesync_encode(0, 777))
         mav._pump(0.3)
         assert mav.command_latency == before
+        assert mav.counts["timesync_foreign"] == 1 and mav.counts["timesync_answered"] == 1
+        answers = [x for x in autopilot.poll(0.5) if x.get_type() == "TIMESYNC"]
+        assert [(int(x.tc1), int(x.ts1)) for x in answers] == [(1, 777)]
     finally:
         link.close()
         autopilot.close()

@@ -4,6 +4,10 @@
   it stops where the direct flight stops (within 0.02 m). The direct flight is signed, and a forged
   frame (wrong key, timestamp an hour ahead, claiming ``fly``'s stream) is sent to the autopilot in
   the middle of it: the signed flight goes on.
+- MAVProxy between the two in real time (not lockstep), the autopilot sending TIMESYNC requests as
+  ArduPilot does: ``fly`` measures its command latency by its own round trips through the router,
+  and the autopilot's round trips through it find ``fly``'s clock on its own (the offset is near 0,
+  so external-vision stamps need no correction).
 - MAVSDK (the ``mavsdk`` 4.x native binding) with every address at its default: a ground station on
   ``udpin://0.0.0.0:14550`` and an offboard client on ``udpin://0.0.0.0:14540``, against ``sitl``
   with its defaults (it sends to 14540 and 14550, as PX4 SITL). Connect, arm, take off, offboard
@@ -166,6 +170,52 @@ def test_wall_mission_through_mavproxy_stops_as_the_signed_direct_flight(tmp_pat
     for a, b in zip(d_stops, m_stops, strict=True):
         assert abs(a - b) < 0.02
     assert abs(d_progress - m_progress) < 0.01
+
+
+def test_timesync_through_mavproxy_both_ways_in_real_time(tmp_path: Path) -> None:
+    exe = mavproxy()
+    need(exe is not None, "MAVProxy")
+    assert exe is not None
+    m_in, m_out = free_port(), free_port()
+    procs: list[subprocess.Popen] = []
+    try:
+        sitl = subprocess.Popen(
+            cli("sitl", "--world", "wall", "--onboard", f"udpout:127.0.0.1:{m_in}", "--gcs", "none",
+                "--timesync-hz", "2", "--exit-after-landing", "--out", str(tmp_path / "sitl")),
+            stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        router = subprocess.Popen(
+            [exe, f"--master=udpin:127.0.0.1:{m_in}", f"--out=udpout:127.0.0.1:{m_out}", "--daemon",
+             "--non-interactive", "--state-basedir", str(tmp_path)],
+            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        procs += [sitl, router]
+        fly = subprocess.Popen(
+            cli("fly", "--connect", f"udpin:127.0.0.1:{m_out}", "--autopilot", "px4", "--trajectory",
+                "scenario:wall", "--map", "scenario:wall", "--operator", "script:wall", "--duration", "6",
+                "--request-mode", "--heartbeat-timeout", "10", "--no-log", "--out", str(tmp_path / "fly")),
+            stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        procs.append(fly)
+        _, err = fly.communicate(timeout=240)
+        assert fly.returncode == 0, err
+        sitl.wait(timeout=30)
+    finally:
+        stop(*procs)
+    summary = json.loads((tmp_path / "fly" / "fly_summary.json").read_text())
+    truth = json.loads((tmp_path / "sitl" / "sitl_summary.json").read_text())
+    assert summary["final_state"] == "landed" and truth["collisions"] == 0
+    counts = summary["link_counts"]
+    # fly's own requests, once a second, answered through the router: half the round trip is a
+    # loopback figure (well under 50 ms), never zero
+    assert counts["timesync_round_trips"] >= 5, counts
+    latency = summary["command_latency_s"]
+    assert latency is not None and 0.0 < latency < 0.05, latency
+    # the autopilot's requests, twice a second, each answered once by fly
+    assert counts["timesync_answered"] >= 10, counts
+    ts = truth["timesync"]
+    assert ts["answers"] >= 10 and ts["answers"] <= counts["timesync_answered"], (ts, counts)
+    assert 0.0 < ts["round_trip_s"] < 0.1 and abs(ts["offset_s"]) < 0.05, ts
 
 
 def _ports_free(*ports: int) -> bool:
