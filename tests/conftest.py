@@ -1,5 +1,7 @@
 """Named scenarios shared by the tests: a wall ahead, a helix around a pillar, an obstacle inside the
-emergency distance, a reversal during braking."""
+emergency distance, a reversal during braking; and every compiled kernel compiled once before the
+first test (:mod:`hardware.warmup`), so that no test's subprocess spends its first seconds
+compiling while a peer's clock runs."""
 
 from __future__ import annotations
 
@@ -15,6 +17,16 @@ from mpc_teleop.trajectory import Trajectory, from_path
 from perception.distance_field import GridDistanceField
 
 BOUNDS = ((-2.0, -6.0, -0.5), (30.0, 6.0, 6.0))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels() -> None:
+    """Compile (or load from numba's on-disk cache) every kernel once, in this process: the
+    processes the tests start then load them from the cache instead of compiling them (the
+    renderer's kernels take over 10 s to compile on a fresh install)."""
+    from hardware.warmup import compile_kernels
+
+    compile_kernels()
 
 
 def straight(length: float = 20.0, z: float = 2.0, speed: float = 1.0) -> Trajectory:
