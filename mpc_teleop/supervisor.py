@@ -318,11 +318,13 @@ class ObstacleMemory:
         if compiled and self._kernel is None:
             raise ConfigError("ObstacleMemory(compiled=True) needs numba, which is not installed")
         self._last_points: FloatArray | None = None  # the last read-only batch observed
+        self._last_cells = b""  # the last batch's distinct cells from the compiled loop, as bytes
         self._last_age: tuple[tuple[int, int, int], int, float] | None = None  # cell, cells known, oldest
 
     def reset(self) -> None:
         self.first_seen.clear()
         self._last_points = None
+        self._last_cells = b""
         self._last_age = None
 
     def _oldest_around(self, key: tuple[int, int, int]) -> float:
@@ -351,6 +353,12 @@ class ObstacleMemory:
         if kernel is not None and pts.dtype == np.float64 and pts.flags.c_contiguous:
             distinct, ok = kernel(pts, _MEMORY_CELL, CELL_LIMIT)
             if ok:
+                # the same distinct cells as the last batch (the nearest points of a wall sliding
+                # within its cells while the MAV moves): the last call filed every one of them
+                cells_bytes = distinct.tobytes()
+                if cells_bytes == self._last_cells:
+                    return
+                self._last_cells = cells_bytes
                 rows = distinct.tolist()
         if rows is None:
             rows = np.floor(pts / _MEMORY_CELL).astype(np.int64).tolist()

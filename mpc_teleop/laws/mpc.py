@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ConfigError
-from ..obstacles import ellipsoid_weights
+from ..obstacles import PathScan, ellipsoid_weights
 from ..params import ControllerConfig, MpcParams
 from ..records import fast_frozen
 from ..stopping import stop_distance
@@ -172,10 +172,13 @@ class MpcLaw(SpeedLaw):
         self._last_previous: float | None = None
         self._cpu0 = 0.0
         self._progress = (math.inf, math.inf)  # obstacle and unseen progress of the last boundary, m
+        # the last refinement: (obstacle point, hit index, free index, refined index)
+        self._refined: tuple[object, object, object, float] | None = None
 
     def reset(self) -> None:
         """Forget the previous step (the acceleration estimate restarts from zero)."""
         self._last_previous = None
+        self._refined = None
         self.fallback.reset()
         self.last = None
 
@@ -215,6 +218,21 @@ class MpcLaw(SpeedLaw):
         scan = inp.scan
         if not scan.found:
             return math.inf
+        # the refined index depends on the scan's hit, free index and obstacle point only: a scan
+        # reused while the MAV holds (the same read-only point, the same index objects) gives the last
+        last = self._refined
+        obstacle = scan.obstacle
+        if last is not None and last[0] is obstacle and last[1] is scan.index and last[2] is scan.free_index:
+            i_b = last[3]
+        else:
+            i_b = self._refined_index(scan)
+            shared = type(obstacle) is np.ndarray and not obstacle.flags.writeable
+            self._refined = (obstacle, scan.index, scan.free_index, i_b) if shared else None
+        return abs(i_b - inp.index) * self._scale
+
+    def _refined_index(self, scan: PathScan) -> float:
+        """The fractional index where eq. (14) with d_des starts to hold, between the scan's last
+        free point and its first hit, against the obstacle point found there."""
         i_hit = float(scan.index)
         i_free = float(scan.free_index)
         i_b = i_hit
@@ -258,7 +276,7 @@ class MpcLaw(SpeedLaw):
                 i_b = float(i0 + w * (i1 - i0))
             elif m[0] <= 1.0:
                 i_b = i_free
-        return abs(i_b - inp.index) * self._scale
+        return i_b
 
     def _positions(self, idx: np.ndarray, within: bool = False) -> np.ndarray:
         """Path points at fractional trajectory indices ``idx`` (clamped to the trajectory), (len, 3);
