@@ -24,6 +24,7 @@ simulator's plant or an autopilot over MAVLink, or whether the state is estimate
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -292,6 +293,37 @@ numbers (:data:`~mpc_teleop.laws.base.STATUS_CODES`, :data:`~mpc_teleop.laws.bas
 _AIRBORNE = (State.TAKEOFF, State.TELEOP, State.LANDING, State.POSE_HOLD)
 
 
+class FloatRows:
+    """Rows of ``width`` floats kept in one growing buffer of C doubles, not as tuples of Python
+    floats: a flight's records then do not grow the Python object heap step after step. (With
+    tuples, some 60 new float objects a period filled fresh heap pages, and the next allocations
+    to touch those pages first, most of them inside the control step, took the page faults: about
+    one step in three of the wall mission had one.) The values are the ones ``np.asarray(rows,
+    dtype=float)`` gives."""
+
+    def __init__(self, width: int) -> None:
+        self.width = width
+        self._data = array("d")
+
+    def append(self, values: Sequence[float]) -> None:
+        """Add one row; raises ValueError when it is not ``width`` values long."""
+        if len(values) != self.width:
+            raise ValueError(f"a row of {len(values)} values, expected {self.width}")
+        n = len(self._data)
+        try:
+            self._data.extend(values)
+        except TypeError:  # a value that array does not take (None, ...): numpy's conversion
+            del self._data[n:]
+            self._data.extend(np.asarray(values, dtype=float).tolist())
+
+    def __len__(self) -> int:
+        return len(self._data) // self.width
+
+    def array(self) -> FloatArray:
+        """The rows so far, (rows, width), a copy."""
+        return np.array(self._data, dtype=float).reshape(-1, self.width)
+
+
 @dataclass
 class RunResult:
     """What a run produced: the series (:data:`SERIES`), the mission's figures, its events."""
@@ -354,7 +386,7 @@ class Runtime:
         self.mission = Mission(guards={State.TELEOP: self._guard_teleop}, listeners=list(listeners))
         self.stop_requested = False
         self.now = 0.0
-        self._rows: list[tuple[float, ...]] = []  # one per control period, in SERIES' order
+        self._rows = FloatRows(len(SERIES))  # one per control period, in SERIES' order
         self.counts = {"operator_stale_steps": 0, "pose_lost_steps": 0, "teleop_steps": 0}
         self.last_field: DistanceField | None = None
         self._status = VehicleStatus(0.0)
@@ -673,7 +705,7 @@ class Runtime:
 
     def series(self) -> dict[str, FloatArray]:
         """The series so far, one array per column of :data:`SERIES`."""
-        a = np.asarray(self._rows, dtype=float).reshape(-1, len(SERIES))
+        a = self._rows.array()
         return {k: a[:, i].copy() for i, k in enumerate(SERIES)}
 
     def _event_time(self, target: State, source: State | None = None) -> float | None:

@@ -20,7 +20,7 @@ from mpc_teleop.params import ControllerConfig
 from mpc_teleop.progress import path_tangent
 from mpc_teleop.trajectory import Trajectory
 
-from ..runtime import StepRecord
+from ..runtime import FloatRows, StepRecord
 from .plant import QuadrotorPlant
 from .world import World
 
@@ -56,7 +56,8 @@ class Evaluator:
         self.trajectory = trajectory
         self.estimator = estimator
         self.keys = TRUTH_SERIES + (ESTIMATION_SERIES if estimator is not None else ())
-        self._rows: list[tuple[float, ...]] = []  # one per step, every key but clearance_true
+        # one per step, every key but clearance_true
+        self._rows = FloatRows(len([k for k in self.keys if k != "clearance_true"]))
 
     def observe(self, record: StepRecord) -> None:
         plant = self.plant
@@ -94,7 +95,7 @@ class Evaluator:
         positions at once (:meth:`World.signed_distance` is exact and per point, so this is what
         a call per step gives, at a fraction of its cost), ``chunk`` points at a time."""
         others = [k for k in self.keys if k != "clearance_true"]
-        a = np.asarray(self._rows, dtype=float).reshape(-1, len(others))
+        a = self._rows.array()
         out = {k: a[:, i].copy() for i, k in enumerate(others)}
         pts = a[:, 0:3]
         clear = np.empty(len(a))

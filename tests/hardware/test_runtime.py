@@ -11,7 +11,7 @@ import pytest
 
 from hardware.links import VehicleStatus
 from hardware.mavlink.mission import STATE_CODES, State
-from hardware.runtime import SERIES, AutopilotState, RuntimeParams
+from hardware.runtime import SERIES, AutopilotState, FloatRows, RuntimeParams
 from hardware.sim.camera import StereoRig
 from hardware.sim.operators import Segment
 from hardware.sim.runner import SimOptions, Simulation
@@ -181,3 +181,22 @@ def test_one_stereo_pair_feeds_both_the_map_and_the_odometry() -> None:
     assert cam.frames == 5
     assert sim.estimator is not None and sim.estimator.vo is not None and sim.estimator.vo.frames == 5
     assert res.summary["perception"]["frames"] + res.summary["perception"]["dropped"] == 3
+
+
+def test_float_rows_keep_the_values_numpy_would() -> None:
+    """The series' rows as numpy makes them from tuples: Python and numpy floats, bools, ints, NaN,
+    None (NaN); a row of the wrong width is refused and leaves the rows as they were."""
+    rows = [
+        (1.5, np.float64(-0.1), True, 3, float("nan")),
+        (np.float32(0.1), False, -0.0, 1e300, None),
+    ]
+    kept = FloatRows(5)
+    for row in rows:
+        kept.append(row)
+    with pytest.raises(ValueError, match="expected 5"):
+        kept.append((1.0, 2.0))
+    assert len(kept) == 2
+    expected = np.asarray(rows, dtype=float)
+    got = kept.array()
+    assert got.shape == (2, 5) and got.tobytes() == expected.tobytes()
+    assert FloatRows(3).array().shape == (0, 3)
