@@ -16,11 +16,18 @@ controllers, and each step's least CPU time over the replays is reported (``repl
 loaded machine the slowest steps of one flight are not the same steps in the next, and the least
 over a few replays is what each step itself costs.
 
+Every timed step's situation is kept with its CPU time (read after the step, outside the timed
+part): an obstacle ahead in the path scan, the scan reused (the index and direction unchanged),
+the law's status, a fallback, the solver's iterations, a garbage collection inside the step (a
+``gc.callbacks`` hook), the first two steps. The second table (``tail``) compares the slowest 1 %
+of each row's steps (CPU time at or above its p99) with all of them: which situations make the p99.
+
     python -m benchmarks.solver_timing --out DIR [--quick] [--cpus 2,1] [--horizons 25] [--solvers daqp,osqp] [--replays 5]
 """
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import subprocess
@@ -64,6 +71,13 @@ def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None, replays: int = 0)
     solves: list[float] = []
     iters: list[int] = []
     pending: list[Any] = []  # this step's (law input, decision), for the exact solution after it
+    situations: list[tuple[Any, ...]] = []  # per step: see _situation
+    collections = [0]  # garbage collections begun so far
+    previous: list[Any] = [None]  # the last step's index and direction
+
+    def collected(phase: str, info: Any) -> None:
+        if phase == "start":
+            collections[0] += 1
     calls: list[Any] = []  # with replays: each step's inputs, the field's stamp, the command sent
     run_law, run_step = law.step, controller.step
 
@@ -78,23 +92,40 @@ def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None, replays: int = 0)
         return d
 
     def step(*args: Any, **kwargs: Any) -> Any:
+        g, solved = collections[0], len(iters)
         c = time.thread_time()
         t = time.perf_counter()
         out = run_step(*args, **kwargs)
         steps.append(time.perf_counter() - t)
         cpu.append(time.thread_time() - c)
+        diag = out.diagnostics
+        situations.append(
+            (
+                diag.obstacle_ahead,
+                (diag.index, diag.direction) == previous[0],  # the last step's scan reused
+                diag.status.value,
+                diag.fallback,
+                iters[-1] if len(iters) > solved else -1,
+                collections[0] - g,
+            )
+        )
         while pending:  # outside the timed part
             inp, d = pending.pop(0)
             e = exact.step(inp)
             if not d.fallback and not e.fallback:
                 errors.append(abs(d.acceleration - e.acceleration))
+        previous[0] = (diag.index, diag.direction)
         if replays:
             calls.append((args, kwargs, args[2].stamp, out.command.thrust))
         return out
 
     law.step = law_step
     controller.step = step  # type: ignore[method-assign]
-    res = sim.run()
+    gc.callbacks.append(collected)
+    try:
+        res = sim.run()
+    finally:
+        gc.callbacks.remove(collected)
     flown = {
         "steps": steps,
         "cpu": cpu,
@@ -102,10 +133,40 @@ def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None, replays: int = 0)
         "solves": solves,
         "iters": iters,
         "fallbacks": int(res.summary["fallbacks"]),
+        "tail": _tail(cpu, situations),
     }
     if replays:
         flown.update(_replay(scenario, cfg, calls, replays, controller.command_latency))
     return flown
+
+
+def _tail(cpu: list[float], situations: list[tuple[Any, ...]]) -> dict[str, Any]:
+    """The slowest 1 % of the steps (CPU time at or above the p99) against all of them: the share
+    of each situation in both (``tail_*`` and ``all_*``), and the tail's CPU time per situation."""
+    import numpy as np
+
+    a = np.asarray(cpu)
+    if not len(a):
+        return {}
+    slow = a >= np.percentile(a, 99)
+    found, reused, status, fallback, iters, gcs = (np.asarray(col) for col in zip(*situations, strict=True))
+    first = np.arange(len(a)) < 2
+    kinds = {
+        "obstacle_ahead": found.astype(bool),
+        "scan_reused": reused.astype(bool),
+        "braking": status == "braking",
+        "hold": status == "hold",
+        "fallback": fallback.astype(bool),
+        "iterations_4_or_more": iters >= 4,
+        "gc_in_step": gcs > 0,
+        "first_two_steps": first,
+    }
+    out: dict[str, Any] = {"tail_steps": int(slow.sum()), "steps": len(a)}
+    for name, mask in kinds.items():
+        out[f"tail_{name}"] = float(mask[slow].mean())
+        out[f"all_{name}"] = float(mask.mean())
+    out["gc_collections_in_steps"] = int(gcs.sum())
+    return out
 
 
 def _replay(scenario: Any, cfg: Any, calls: list[Any], replays: int, latency: float) -> dict[str, Any]:
@@ -175,6 +236,7 @@ def _worker(
             "fallbacks": 0,
             "p99_over_period": analytic["p99"] / (cfg0.timestep * 1e3),
             "steps": analytic["n"],
+            "tail": flown["tail"],
             **_replay_columns(flown),
         }
     ]
@@ -220,6 +282,7 @@ def _worker(
                     "fallbacks": flown["fallbacks"],
                     "p99_over_period": step["p99"] / (cfg.timestep * 1e3),
                     "steps": step["n"],
+                    "tail": flown["tail"],
                     **_replay_columns(flown),
                 }
             )
@@ -317,6 +380,13 @@ def main(argv: list[str] | None = None) -> int:
         ),
         "",
         markdown_table(rows, cols),
+        "",
+        "The slowest 1 % of each row's steps (CPU time at or above its p99) against all its steps: the "
+        "share of the steps with an obstacle ahead in the path scan, the last scan reused (the index "
+        "and direction unchanged), braking, holding, a fallback, 4 or more solver iterations, a garbage "
+        "collection inside the step, and the first two steps (tail / all).",
+        "",
+        markdown_table(_tail_rows(rows), None),
     ]
     text = "\n".join(lines)
     print(text)
@@ -327,6 +397,32 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         pass
     return 0
+
+
+_TAIL_KINDS = (
+    "obstacle_ahead",
+    "scan_reused",
+    "braking",
+    "hold",
+    "fallback",
+    "iterations_4_or_more",
+    "gc_in_step",
+    "first_two_steps",
+)
+
+
+def _tail_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One table row per benchmark row: each situation's share of the tail and of all the steps."""
+    out = []
+    for r in rows:
+        t = r.get("tail") or {}
+        row: dict[str, Any] = {"cpus": r["cpus"], "solver": r["solver"], "horizon": r["horizon"]}
+        row["tail_steps"] = t.get("tail_steps", 0)
+        for kind in _TAIL_KINDS:
+            row[kind] = f"{t.get('tail_' + kind, float('nan')):.2f} / {t.get('all_' + kind, float('nan')):.2f}"
+        row["gc_in_steps"] = t.get("gc_collections_in_steps", 0)
+        out.append(row)
+    return out
 
 
 def argparse_hidden() -> str:

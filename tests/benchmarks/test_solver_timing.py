@@ -21,4 +21,13 @@ def test_quick_run_writes_the_table_and_json(tmp_path, capsys):
     # the replays sent the flights' commands again
     for r in rows:
         assert r["replay_same"] is True and 0 < r["replay_cpu_p50_ms"] <= r["replay_cpu_p99_ms"]
-    assert "| solver |" in capsys.readouterr().out
+    # the slowest 1 % of the steps against all of them, by situation
+    for r in rows:
+        tail = r["tail"]
+        assert tail["steps"] == r["steps"] and 0 < tail["tail_steps"] <= 0.02 * r["steps"] + 1
+        assert all(0.0 <= v <= 1.0 for k, v in tail.items() if k.startswith(("tail_", "all_")) and k != "tail_steps")
+        assert tail["all_first_two_steps"] == 2 / r["steps"]
+    assert rows[0]["tail"]["all_iterations_4_or_more"] == 0.0  # the analytic law solves nothing
+    assert daqp["tail"]["all_obstacle_ahead"] > 0.2  # the wall mission's approaches
+    out = capsys.readouterr().out
+    assert "| solver |" in out and "| obstacle_ahead |" in out
