@@ -399,18 +399,6 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-_TAIL_KINDS = (
-    "obstacle_ahead",
-    "scan_reused",
-    "braking",
-    "hold",
-    "fallback",
-    "iterations_4_or_more",
-    "gc_in_step",
-    "first_two_steps",
-)
-
-
 def _tail_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One table row per benchmark row: each situation's share of the tail and of all the steps."""
     out = []
@@ -418,8 +406,8 @@ def _tail_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         t = r.get("tail") or {}
         row: dict[str, Any] = {"cpus": r["cpus"], "solver": r["solver"], "horizon": r["horizon"]}
         row["tail_steps"] = t.get("tail_steps", 0)
-        for kind in _TAIL_KINDS:
-            row[kind] = f"{t.get('tail_' + kind, float('nan')):.2f} / {t.get('all_' + kind, float('nan')):.2f}"
+        for kind in (k.removeprefix("all_") for k in t if k.startswith("all_")):
+            row[kind] = f"{t['tail_' + kind]:.2f} / {t['all_' + kind]:.2f}"
         row["gc_in_steps"] = t.get("gc_collections_in_steps", 0)
         out.append(row)
     return out
