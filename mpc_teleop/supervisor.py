@@ -298,6 +298,18 @@ class Supervisor:
         return obs.law_reason, obs.law_detail
 
 
+def _plain_points(points: object) -> bool:
+    """A C-ordered float64 (M, 3) array of some points: what the compiled cells loop takes as it is."""
+    return (
+        type(points) is np.ndarray
+        and points.dtype == np.float64
+        and points.ndim == 2
+        and points.shape[1] == 3
+        and points.shape[0] > 0
+        and points.flags.c_contiguous
+    )
+
+
 class ObstacleMemory:
     """When each piece of obstacle surface entered the map, on a coarse grid (``_MEMORY_CELL``).
 
@@ -341,31 +353,47 @@ class ObstacleMemory:
             return
         if isinstance(points, np.ndarray) and not points.flags.writeable:
             self._last_points = points
-        pts = np.asarray(points, dtype=float).reshape(-1, 3)
-        if not math.isfinite(float(pts.sum())):  # a finite sum: every coordinate is finite
-            pts = pts[np.all(np.isfinite(pts), axis=1)]
-        if not len(pts) or len(self.first_seen) >= _MEMORY_CAP:
+        if len(self.first_seen) >= _MEMORY_CAP:
             return
         # the distinct cells (a set of tuples: np.unique over rows sorts, ten times dearer here);
-        # the compiled loop gives them without a tuple per point
-        rows = None
+        # the compiled loop gives them without a tuple per point. A float64 (M, 3) batch goes to it
+        # as it is: it declines a batch with a non-finite (or huge) coordinate, which the general
+        # path below then filters
         kernel = self._kernel
-        if kernel is not None and pts.dtype == np.float64 and pts.flags.c_contiguous:
-            distinct, ok = kernel(pts, _MEMORY_CELL, CELL_LIMIT)
-            if ok:
-                # the same distinct cells as the last batch (the nearest points of a wall sliding
-                # within its cells while the MAV moves): the last call filed every one of them
-                cells_bytes = distinct.tobytes()
-                if cells_bytes == self._last_cells:
-                    return
-                self._last_cells = cells_bytes
-                rows = distinct.tolist()
+        rows = self._compiled_cells(points) if _plain_points(points) else None
         if rows is None:
-            rows = np.floor(pts / _MEMORY_CELL).astype(np.int64).tolist()
+            pts = np.asarray(points, dtype=float).reshape(-1, 3)
+            if not math.isfinite(float(pts.sum())):  # a finite sum: every coordinate is finite
+                pts = pts[np.all(np.isfinite(pts), axis=1)]
+            if kernel is not None and pts.dtype == np.float64 and pts.flags.c_contiguous:
+                rows = self._compiled_cells(pts)
+            if rows is None:
+                rows = np.floor(pts / _MEMORY_CELL).astype(np.int64).tolist()
+        if not rows:
+            return
         cells = set(map(tuple, rows))
         new = sorted(c for c in cells if c not in self.first_seen)
         times = [min(self._oldest_around(c), now) for c in new]  # from the cells known before
         self.first_seen.update(zip(new, times, strict=True))
+
+    def _compiled_cells(self, pts: FloatArray) -> list[list[int]] | None:
+        """The distinct cells of ``pts`` from the compiled loop ([] when they are the last batch's:
+        the last call filed every one of them), or None where it declines (no numba, a non-finite
+        or huge coordinate)."""
+        kernel = self._kernel
+        if kernel is None:
+            return None
+        distinct, ok = kernel(pts, _MEMORY_CELL, CELL_LIMIT)
+        if not ok:
+            return None
+        # the same distinct cells as the last batch: the nearest points of a wall sliding within
+        # their cells while the MAV moves
+        cells = distinct.tobytes()
+        if cells == self._last_cells:
+            return []
+        self._last_cells = cells
+        rows: list[list[int]] = distinct.tolist()
+        return rows
 
     def age(self, point: FloatArray, now: float) -> float:
         """How long the surface within one cell of ``point`` has been known, s (0 if never seen)."""

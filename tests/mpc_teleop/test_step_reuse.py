@@ -31,13 +31,15 @@ def test_obstacle_memory_skips_a_batch_of_known_cells_only():
         (base + 0.01, 1.0),  # the same cells (0.2 m grid)
         (np.vstack([base, [[3.0, 2.0, 0.5]]]), 2.0),  # one new cell, far from the others: its own time
         (base + 0.02, 3.0),  # fewer cells than the last batch: known
+        (np.vstack([base, [[np.nan, 1.0, 1.0], [5.0, 5.0, 1.0]]]), 4.0),  # a NaN row (dropped), a new cell
+        (np.zeros((0, 3)), 4.5),  # nothing
     ]
     for points, now in batches:
         fast.observe(points, now)
         plain.observe(points, now)
         assert list(fast.first_seen.items()) == list(plain.first_seen.items())
-    assert fast.first_seen[(15, 10, 2)] == 2.0
-    assert all(t == 0.0 for c, t in fast.first_seen.items() if c != (15, 10, 2))
+    assert fast.first_seen[(15, 10, 2)] == 2.0 and fast.first_seen[(25, 25, 5)] == 4.0
+    assert all(t == 0.0 for c, t in fast.first_seen.items() if c not in ((15, 10, 2), (25, 25, 5)))
     for mem in (fast, plain):
         mem.reset()
         mem.observe(base + 0.01, 5.0)
