@@ -250,7 +250,8 @@ class DaqpSolver(QpSolver):
         # 1: optimal; 2: soft optimal (not used here); anything else (infeasible, cycling, limits) fails
         if exitflag != 1:
             return _failed(_DAQP_STATUS.get(exitflag, f"exit flag {exitflag}"), self._n, t0, iters)
-        x = np.asarray(x, dtype=float)
+        if not (type(x) is np.ndarray and x.dtype == np.float64):  # daqp returns a float64 array
+            x = np.asarray(x, dtype=float)
         found = x.shape == (self._n,) and _all_finite(x)
         return QpResult(found, x, "solved" if found else "non-finite", iters, time.perf_counter() - t0)
 
