@@ -39,7 +39,7 @@ from .guidance import (
 )
 from .laws import SpeedLaw, make_law
 from .laws.base import FallbackKind, LawInput, Reason, SpeedDecision, Status
-from .obstacles import PathScan, PathScanner, ellipsoid_norm_sq
+from .obstacles import PathScan, PathScanner, ellipsoid_weights
 from .operator import OperatorInput, YawMode, sanitize
 from .params import ControllerConfig
 from .progress import advance, direction, filter_speed, path_tangent, reference, time_multiplier
@@ -134,6 +134,8 @@ class Controller:
         self.trajectory = trajectory
         self.law = law or make_law(self.config.law, self.config, trajectory)
         self.scanner = PathScanner(trajectory, self.config.avoidance, self.config.speed.max_speed)
+        av = self.config.avoidance
+        self._ellipsoid_weights = ellipsoid_weights(av.desired_distance, av.vertical_ratio)
         self.yaw = YawController(self.config.yaw, self.config.timestep)
         self.inputs = InputScreen(self.config.timestep)
         self.supervisor = Supervisor(self.config.avoidance)
@@ -232,15 +234,30 @@ class Controller:
     ) -> float:
         """:meth:`_retreat`'s choice among the path points ``pos`` behind (indices ``idx``), given the
         field's nearest obstacle points there."""
-        av = self.config.avoidance
-        m = ellipsoid_norm_sq(nearest - pos, av.desired_distance, av.vertical_ratio)
-        if np.all(np.isfinite(obstacle)):
-            away = ellipsoid_norm_sq(obstacle[None, :] - pos, av.desired_distance, av.vertical_ratio)
-            closer = np.flatnonzero(np.diff(away) < -1e-9)
-            if closer.size:  # beyond this point the path turns back towards the obstacle
-                idx, m = idx[: closer[0] + 1], m[: closer[0] + 1]
-        outside = np.flatnonzero(m > 1.0)
-        return float(idx[outside[0]] if outside.size else idx[int(np.argmax(m))])
+        # ellipsoid_norm_sq of eq. (14) with the weights computed once; the searches below on plain
+        # floats (the same comparisons and differences as np.diff, np.flatnonzero and np.argmax)
+        weights = self._ellipsoid_weights
+        h = nearest - pos
+        h *= h
+        norm = h @ weights
+        if math.isnan(float(norm.sum())):  # a non-finite offset is never inside
+            norm[np.isnan(norm)] = np.inf
+        m = norm.tolist()
+        if _all_finite3(obstacle):
+            a = obstacle - pos
+            a *= a
+            away_sq = a @ weights
+            if math.isnan(float(away_sq.sum())):
+                away_sq[np.isnan(away_sq)] = np.inf
+            away = away_sq.tolist()
+            for j in range(len(away) - 1):
+                if away[j + 1] - away[j] < -1e-9:  # beyond this point the path turns back towards the obstacle
+                    m = m[: j + 1]
+                    break
+        for k, mk in enumerate(m):
+            if mk > 1.0:  # the first point out of d_des
+                return float(idx[k])
+        return float(idx[max(range(len(m)), key=m.__getitem__)])  # the farthest out (the first of them)
 
     def _outside_safety(self, ref_pos: FloatArray, field: DistanceField) -> FloatArray:
         """``ref_pos`` moved out to d_safe + the emergency release margin from the closest mapped
@@ -508,6 +525,14 @@ _ZERO3 = (0.0, 0.0, 0.0)
 def _same_key(a: tuple[object, ...], b: tuple[object, ...]) -> bool:
     """Equal memo keys: the same field object (identity), then equal values."""
     return a[0] is b[0] and a[1:] == b[1:]
+
+
+def _all_finite3(v: FloatArray) -> bool:
+    """``np.all(np.isfinite(v))``, for a float64 3-vector on plain floats."""
+    if type(v) is np.ndarray and v.shape == (3,) and v.dtype == np.float64:
+        x, y, z = v.tolist()
+        return math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+    return bool(np.all(np.isfinite(v)))
 
 
 def _floats3(v: FloatArray) -> tuple[float, float, float]:

@@ -173,6 +173,7 @@ class PathScanner:
         self._n = trajectory.n
         self._length = trajectory.length
         self._memo: _ScanMemo | None = None
+        self._other_length, self._other_steps = math.nan, self._steps  # the last other length asked
         # the compiled points ahead (None without numba: numpy), on writeable C-ordered copies
         self._kernel = ahead_kernel() if compiled is not False else None
         if compiled and self._kernel is None:
@@ -198,12 +199,15 @@ class PathScanner:
         self, index: float, direction: int, length: float | None = None
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Arc lengths, fractional indices and positions of the scanned points, from ``index``."""
-        steps = (
-            self._steps
-            if length is None
-            else np.arange(int(np.ceil(length / self.avoidance.scan_spacing)) + 1)
-            * self.avoidance.scan_spacing
-        )
+        if length is None:
+            steps = self._steps
+        elif length == self._other_length:  # the hold point's search asks the same length each time
+            steps = self._other_steps
+        else:
+            steps = (
+                np.arange(int(np.ceil(length / self.avoidance.scan_spacing)) + 1) * self.avoidance.scan_spacing
+            )
+            self._other_length, self._other_steps = length, steps
         return self._ahead(index, direction, steps, 0)
 
     def _ahead(

@@ -111,3 +111,46 @@ def test_hold_reuses_the_refinement_of_the_reused_scan_with_the_same_boundary(wa
     sim.run()
     assert computed["steps"] > 100
     assert computed["reused"] > 50  # the hold's steps
+
+
+def _retreat_point_numpy(idx, pos, nearest, obstacle, d_des, ratio):
+    """The hold point's choice as numpy's array calls make it (the reference for the plain-float
+    search): eq. (14)'s norms, the first point where the path turns back towards the obstacle,
+    the first point out of d_des or the farthest out."""
+    from mpc_teleop.obstacles import ellipsoid_norm_sq
+
+    m = ellipsoid_norm_sq(nearest - pos, d_des, ratio)
+    if np.all(np.isfinite(obstacle)):
+        away = ellipsoid_norm_sq(obstacle[None, :] - pos, d_des, ratio)
+        closer = np.flatnonzero(np.diff(away) < -1e-9)
+        if closer.size:
+            idx, m = idx[: closer[0] + 1], m[: closer[0] + 1]
+    outside = np.flatnonzero(m > 1.0)
+    return float(idx[outside[0]] if outside.size else idx[int(np.argmax(m))])
+
+
+def test_hold_point_search_chooses_as_numpy_does(wall_ahead):
+    """Random paths behind a hold, with nearest points inside and outside d_des, NaN answers, an
+    obstacle point the path turns back towards, a non-finite obstacle point, ties of the farthest
+    point: the same index, bit for bit."""
+    from mpc_teleop.controller import Controller
+
+    cfg = ControllerConfig()
+    ctl = Controller(wall_ahead.trajectory, cfg)
+    av = cfg.avoidance
+    rng = np.random.default_rng(5)
+    for k in range(400):
+        n = int(rng.integers(1, 60))
+        idx = np.sort(rng.uniform(0.0, 2000.0, n))[:: 1 if k % 2 else -1].copy()
+        pos = np.cumsum(rng.normal(0.0, 0.1, (n, 3)), axis=0) + [5.0, 0.0, 2.0]
+        nearest = pos + rng.normal(0.0, 1.2, (n, 3))
+        if k % 5 == 0:
+            nearest[rng.integers(0, n)] = np.nan
+        if k % 7 == 0:  # every point inside: the farthest out, with ties
+            nearest = pos + 0.1
+        obstacle = pos[n // 2] + rng.normal(0.0, 0.5, 3)
+        if k % 11 == 0:
+            obstacle[1] = np.inf
+        got = ctl._retreat_point(idx, pos, nearest, obstacle)
+        want = _retreat_point_numpy(idx, pos, nearest, obstacle, av.desired_distance, av.vertical_ratio)
+        assert got == want, k
