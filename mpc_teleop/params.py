@@ -340,6 +340,8 @@ class MpcParams(Section):
         jerk_weight: w_j, per s per (m/s^3)^2.
         discount_time: tau_d, the tracking term at horizon time t weighs exp(-t / tau_d), s (see
             :class:`~mpc_teleop.laws.qp.QpWeights`: without it the plan creeps to the boundary).
+        effort_discount_time: tau_e, the acceleration and jerk terms at horizon time t weigh
+            exp(-t / tau_e), s (without it a low-speed stop starts early and gently).
         slack_price: M, linear price of the boundary and speed slacks (per m, per m/s).
         horizon_margin: the horizon must last this many times the quickest stop from v_max.
         terminal_margin: factor on the terminal coefficient c = D(v_max) / v_max.
@@ -367,9 +369,10 @@ class MpcParams(Section):
     max_acceleration: float | None = None
     max_jerk: float = 5.0
     speed_weight: float = 10.0
-    acceleration_weight: float = 0.1
+    acceleration_weight: float = 0.13
     jerk_weight: float = 0.005
-    discount_time: float = 0.3
+    discount_time: float = 0.25
+    effort_discount_time: float = 0.5
     slack_price: float = 100.0
     horizon_margin: float = 1.5
     terminal_margin: float = 1.05
@@ -394,7 +397,14 @@ class MpcParams(Section):
         if self.max_acceleration is not None:
             check_range(self, "max_acceleration", 0.0, 50.0, lo_open=True, convert=False)
         check_range(self, "max_jerk", 0.0, 1000.0, lo_open=True, convert=False)
-        for name in ("speed_weight", "acceleration_weight", "jerk_weight", "discount_time", "slack_price"):
+        for name in (
+            "speed_weight",
+            "acceleration_weight",
+            "jerk_weight",
+            "discount_time",
+            "effort_discount_time",
+            "slack_price",
+        ):
             check_range(self, name, 0.0, 1e6, lo_open=True, convert=False)
         check_range(self, "horizon_margin", 1.0, 10.0, convert=False)
         check_range(self, "terminal_margin", 1.0, 10.0, convert=False)

@@ -18,12 +18,15 @@ the N inputs and two slacks (position, m; speed, m/s) that keep the QP solvable 
 moves by map noise; the supervisor treats a slack above its tolerance as infeasibility. Cost
 (0.5 z'Hz + q'z)::
 
-    sum_k g(t_k) dt_{k-1} w_v (v_k - r_k)^2 + sum_k dt_k w_a u_k^2 + sum_k w_j (u_k - u_{k-1})^2 / tau_k
+    sum_k g(t_k) dt_{k-1} w_v (v_k - r_k)^2
+      + sum_k h(t_k - dt_k) (dt_k w_a u_k^2 + w_j (u_k - u_{k-1})^2 / tau_k)
       + M_p e_p + M_v e_v + w_e (e_p^2 + e_v^2)
 
-(g(t) = exp(-t / tau_d), the discount of :class:`QpWeights`, on the tracking term only) with r the
-operator's filtered speed (eq. 2) predicted over the horizon, u_{-1} = a_prev the acceleration flown
-at the previous step, tau_0 = dt_0, tau_k = (dt_{k-1} + dt_k) / 2. H is dense, (N + 2) square, and
+(g(t) = exp(-t / tau_d) on the tracking, h(t) = exp(-t / tau_e) on the effort from the start of
+each interval: the discounts of :class:`QpWeights`) with r the operator's filtered speed (eq. 2)
+predicted over the horizon, u_{-1} = a_prev the acceleration flown at the previous step, tau_0 =
+dt_0, tau_k = (dt_{k-1} + dt_k) / 2 (h = 1 on the first interval, so the first input's terms weigh
+the same whatever tau_e is). H is dense, (N + 2) square, and
 positive definite (w_a > 0 on every input, w_e on the slacks): every solver, active-set ones that
 need strict convexity included, solves this same problem. Constraints::
 
@@ -71,11 +74,18 @@ class QpWeights:
         slack_position: M_p, linear price of e_p, per m.
         slack_speed: M_v, linear price of e_v, per m/s.
         slack_quadratic: w_e, keeps P positive definite in the slacks.
-        discount_time: tau_d; every term at time t of the horizon is weighted by exp(-t / tau_d), s.
-            Without it, tracking v - r over a horizon that must end stopped before b is cheapest at
-            the uniform speed b / T (the plan creeps towards the boundary); discounting makes the
-            near future count most, so the plan keeps the operator's speed and brakes as late as
-            its bounds allow.
+        discount_time: tau_d; the tracking term at time t of the horizon is weighted by
+            exp(-t / tau_d), s. Without it, tracking v - r over a horizon that must end stopped
+            before b is cheapest at the uniform speed b / T (the plan creeps towards the boundary);
+            discounting makes the near future count most, so the plan keeps the operator's speed.
+            The speed deficit a stop needs is then spread as 1 / g: it grows like exp(t / tau_d)
+            ahead of the braking, so the closed loop starts slowing about tau_d early.
+        effort_discount_time: tau_e; the acceleration and jerk terms of interval k are weighted by
+            exp(-(t_k - dt_k) / tau_e), s. Undiscounted, a braking planned late in the horizon costs
+            as much effort as one now, and the effort (which, unlike the limits, does not scale with
+            the speed) spreads the stop over a time of its own: at low speed the plan brakes more
+            gently and earlier than its bounds require. Discounted, the plan keeps the speed and
+            brakes at its bounds; near the present the effort still weighs fully.
     """
 
     speed: float
@@ -84,6 +94,7 @@ class QpWeights:
     slack_position: float
     slack_speed: float
     discount_time: float
+    effort_discount_time: float
     slack_quadratic: float = 1.0
 
     def __post_init__(self) -> None:
@@ -100,6 +111,7 @@ class QpWeights:
             slack_position=p.slack_price,
             slack_speed=p.slack_price,
             discount_time=p.discount_time,
+            effort_discount_time=p.effort_discount_time,
         )
 
 
@@ -273,6 +285,7 @@ class ProgressQp:
         weights: the cost weights.
         limits: the bounds.
         tracking: the tracking weights g(t_k) dt_{k-1} w_v at the nodes, (N,).
+        effort: the effort discount h(t_k - dt_k) of each interval, (N,) (1 on the first).
         tracking_gain: G = 2 S_v' diag(tracking), (N, N): the inputs' linear cost is G (v_0 - r).
     """
 
@@ -285,6 +298,7 @@ class ProgressQp:
     limits: QpLimits
     tracking: FloatArray
     tracking_gain: FloatArray
+    effort: FloatArray
 
     @property
     def n(self) -> int:
@@ -327,11 +341,12 @@ def build_qp(steps: FloatArray, weights: QpWeights, limits: QpLimits) -> Progres
     n = layout.n
     tau = jerk_tau(dt)
     w_track = weights.speed * dt * np.exp(-t / weights.discount_time)
+    effort = np.exp(-(t - dt) / weights.effort_discount_time)  # from each interval's start: 1 first
     d = np.eye(n) - np.eye(n, k=-1)  # (Delta u)_k = u_k - u_{k-1}, u_{-1} in q
     h = np.zeros((layout.n_var, layout.n_var))
     h[:n, :n] = (
-        np.diag(2.0 * weights.acceleration * dt)
-        + 2.0 * weights.jerk * d.T @ np.diag(1.0 / tau) @ d
+        np.diag(2.0 * weights.acceleration * dt * effort)
+        + 2.0 * weights.jerk * d.T @ np.diag(effort / tau) @ d
         + 2.0 * sv.T @ np.diag(w_track) @ sv
     )
     h[n:, n:] = np.diag([2.0 * weights.slack_quadratic] * 2)
@@ -347,6 +362,7 @@ def build_qp(steps: FloatArray, weights: QpWeights, limits: QpLimits) -> Progres
         limits=limits,
         tracking=w_track,
         tracking_gain=2.0 * sv.T * w_track[None, :],
+        effort=effort,
     )
 
 

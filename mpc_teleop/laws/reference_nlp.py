@@ -93,7 +93,7 @@ def solve_reference(law: MpcLaw, inp: LawInput, *, tol: float = 1e-9) -> Referen
         opti.subject_to(v[k] == v_prev + dt[k] * u[k])
         opti.subject_to(p[k] == p_prev + dt[k] * v_prev + 0.5 * dt[k] ** 2 * u[k])
         cost += qp.tracking[k] * (v[k] - reference[k]) ** 2
-        cost += w.acceleration * dt[k] * u[k] ** 2 + w.jerk * (u[k] - u_prev) ** 2 / tau[k]
+        cost += qp.effort[k] * (w.acceleration * dt[k] * u[k] ** 2 + w.jerk * (u[k] - u_prev) ** 2 / tau[k])
         opti.subject_to(opti.bounded(-lim.max_acceleration, u[k], lim.max_acceleration))
         opti.subject_to(opti.bounded(-lim.max_speed, v[k], lim.max_speed))
         if k > 0:

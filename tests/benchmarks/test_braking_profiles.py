@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -80,3 +81,31 @@ def test_quick_run_writes_outputs_and_brakes_before_the_wall(tmp_path) -> None:
     for r in ours:
         assert literal[r["v0_mps"]]["min_dist_m"] < r["min_dist_m"]
     assert data["settings"]["limit_max_jerk_mps3"] > 0
+
+
+@pytest.mark.parametrize("speed", [0.25, 0.5])
+def test_mpc_low_speed_stop_is_within_10_percent_of_the_time_optimal_stop(speed: float) -> None:
+    """The default MPC at a low operator speed keeps it until its bounds require braking: from the
+    activation point (d_act = 2 m) to rest in at most 1.1x the time-optimal jerk-limited stop from
+    the operator's speed over the same distance (simulated time), at d_des, without fallbacks."""
+    from mpc_teleop.params import ControllerConfig
+
+    d_act = 2.0
+    base = ControllerConfig(law="mpc")
+    cfg = base.replace(
+        avoidance=dataclasses.replace(
+            base.avoidance, activation_distance=d_act, late_stop_speed=bp.NO_LATE_STOP
+        )
+    )
+    setup = bp.wall_setup(d_act)
+    wall_x = setup[1].obstacles[0].lo[0]
+    hold = 0.5
+    duration = 1.0 + 1.5 * (wall_x - cfg.avoidance.desired_distance + 0.5) / speed + hold + 3.0
+    result = bp.fly(bp.WallCase(speed, d_act, wall_x, duration), "mpc", cfg, setup, hold)
+    row, profile = result["row"], result["profile"]
+    budget = profile["dist_at_activation"] - cfg.avoidance.desired_distance
+    limit = bp.time_optimal_stop(speed, budget, cfg.avoidance.braking_acceleration, cfg.mpc.max_jerk)
+    assert row["fallbacks"] == 0
+    assert abs(row["standoff_err_m"]) < 0.01
+    assert row["min_dist_m"] > cfg.avoidance.desired_distance - 0.02
+    assert row["t_rest_s"] <= 1.1 * limit.time_to_rest_speed, (row["t_rest_s"], limit.time_to_rest_speed)
