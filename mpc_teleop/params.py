@@ -342,6 +342,10 @@ class MpcParams(Section):
             :class:`~mpc_teleop.laws.qp.QpWeights`: without it the plan creeps to the boundary).
         effort_discount_time: tau_e, the acceleration and jerk terms at horizon time t weigh
             exp(-t / tau_e), s (without it a low-speed stop starts early and gently).
+        braking_reserve: share of a_max the plan keeps in reserve after its first input: the
+            inputs after the first are bounded by (1 - braking_reserve) a_max, the input flown by
+            a_max, so that what the MAV's lag adds to a hard stop is absorbed by the next inputs
+            instead of the boundary's slack.
         slack_price: M, linear price of the boundary and speed slacks (per m, per m/s).
         horizon_margin: the horizon must last this many times the quickest stop from v_max.
         terminal_margin: factor on the terminal coefficient c = D(v_max) / v_max.
@@ -373,6 +377,7 @@ class MpcParams(Section):
     jerk_weight: float = 0.005
     discount_time: float = 0.25
     effort_discount_time: float = 0.5
+    braking_reserve: float = 0.1
     slack_price: float = 100.0
     horizon_margin: float = 1.5
     terminal_margin: float = 1.05
@@ -406,6 +411,7 @@ class MpcParams(Section):
             "slack_price",
         ):
             check_range(self, name, 0.0, 1e6, lo_open=True, convert=False)
+        check_range(self, "braking_reserve", 0.0, 0.5, convert=False)
         check_range(self, "horizon_margin", 1.0, 10.0, convert=False)
         check_range(self, "terminal_margin", 1.0, 10.0, convert=False)
         check_range(self, "position_tolerance", 0.0, 1.0, convert=False)

@@ -121,8 +121,9 @@ class MpcLaw(SpeedLaw):
             max_acceleration=a_max,
             max_jerk=p.max_jerk,
             terminal_coefficient=p.terminal_margin
-            * stop_distance(spd.max_speed, a_max, p.max_jerk)
+            * stop_distance(spd.max_speed, (1.0 - p.braking_reserve) * a_max, p.max_jerk)
             / spd.max_speed,
+            reserve=p.braking_reserve,
         )
         self.weights = QpWeights.from_params(p)
         self.qp: ProgressQp = build_qp(self.steps, self.weights, self.limits)

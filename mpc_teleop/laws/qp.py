@@ -30,7 +30,8 @@ the same whatever tau_e is). H is dense, (N + 2) square, and
 positive definite (w_a > 0 on every input, w_e on the slacks): every solver, active-set ones that
 need strict convexity included, solves this same problem. Constraints::
 
-    |u_k| <= a_max; u_0 within a_prev +- j_max dt_0          (acceleration, jerk at the loop rate)
+    |u_0| <= a_max, within a_prev +- j_max dt_0              (acceleration, jerk at the loop rate)
+    |u_k| <= (1 - rho) a_max, k >= 1                         (the braking reserve rho)
     |u_k - u_{k-1}| <= j_max tau_k                           (jerk on the coarse grid)
     -v_max <= v_k - e_v <= v_max                             (speed)
     p_k - e_p <= b                                           (no progress into the eq. 14 region)
@@ -38,7 +39,10 @@ need strict convexity included, solves this same problem. Constraints::
     e_p, e_v >= 0
 
 The terminal coefficient c = D(v_max) / v_max bounds the jerk-limited stop distance D(v) by its
-chord (D is convex), so a plan ending at (p_N, v_N) can still stop before b. Everything that
+chord (D is convex), so a plan ending at (p_N, v_N) can still stop before b. The reserve rho keeps a
+share of a_max for the input flown: a plan that brakes at its bounds leaves the MAV's lag nothing
+to absorb (its lead over the reference shortens b while it brakes), so the plan after the first
+input assumes (1 - rho) a_max and the first input, flown at the loop rate, can brake harder. Everything that
 changes per cycle (v_0, a_prev, r, b) enters q, l and u only, and only a few entries of them.
 :class:`QpLayout` is the one place that knows the rows: it builds the constraint matrix, writes the
 constant and the per-cycle bounds, and names every row.
@@ -124,12 +128,20 @@ class QpLimits:
         max_acceleration: a_max (= a_stop of eq. 15 by default), m/s^2.
         max_jerk: j_max, m/s^3.
         terminal_coefficient: c, s (terminal condition p_N + c v_N <= b).
+        reserve: rho, the share of a_max the inputs after the first keep in reserve (their bound is
+            (1 - rho) a_max; the first input's is a_max), in [0, 1).
     """
 
     max_speed: float
     max_acceleration: float
     max_jerk: float
     terminal_coefficient: float
+    reserve: float = 0.0
+
+    @property
+    def plan_acceleration(self) -> float:
+        """(1 - rho) a_max: the bound of the inputs after the first, m/s^2."""
+        return (1.0 - self.reserve) * self.max_acceleration
 
 
 def horizon_steps(control_period: float, interval: float, count: int) -> FloatArray:
@@ -181,7 +193,7 @@ class QpLayout:
     ========  =====  ===============================  ======================================
     block     rows   A z                              bounds
     ========  =====  ===============================  ======================================
-    input     N      u_k                              +-a_max; u_0 in the first-input box
+    input     N      u_k                              +-(1 - rho) a_max; u_0 in the first-input box
     slack     2      e_p, e_v                         [0, inf)
     jerk      N-1    u_k - u_{k-1}                    +-j_max tau_k
     speed     N      (S_v u)_k - e_v                  [-v_max - v_0, v_max - v_0]
@@ -251,8 +263,8 @@ class QpLayout:
         lim = self.limits
         lower = np.zeros(self.m)
         upper = np.zeros(self.m)
-        lower[self.rows["input"]] = -lim.max_acceleration
-        upper[self.rows["input"]] = lim.max_acceleration
+        lower[self.rows["input"]] = -lim.plan_acceleration  # u_0's box is written every cycle
+        upper[self.rows["input"]] = lim.plan_acceleration
         upper[self.rows["slack"]] = INFINITY
         jerk = lim.max_jerk * jerk_tau(self.steps)[1:]
         lower[self.rows["jerk"]] = -jerk

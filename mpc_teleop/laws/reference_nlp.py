@@ -94,7 +94,8 @@ def solve_reference(law: MpcLaw, inp: LawInput, *, tol: float = 1e-9) -> Referen
         opti.subject_to(p[k] == p_prev + dt[k] * v_prev + 0.5 * dt[k] ** 2 * u[k])
         cost += qp.tracking[k] * (v[k] - reference[k]) ** 2
         cost += qp.effort[k] * (w.acceleration * dt[k] * u[k] ** 2 + w.jerk * (u[k] - u_prev) ** 2 / tau[k])
-        opti.subject_to(opti.bounded(-lim.max_acceleration, u[k], lim.max_acceleration))
+        a_k = lim.max_acceleration if k == 0 else lim.plan_acceleration
+        opti.subject_to(opti.bounded(-a_k, u[k], a_k))
         opti.subject_to(opti.bounded(-lim.max_speed, v[k], lim.max_speed))
         if k > 0:
             opti.subject_to(opti.bounded(-lim.max_jerk * tau[k], u[k] - u[k - 1], lim.max_jerk * tau[k]))
@@ -114,7 +115,7 @@ def solve_reference(law: MpcLaw, inp: LawInput, *, tol: float = 1e-9) -> Referen
 
         for k in range(n):
             opti.subject_to(outside(p[k]) >= 1.0)
-        a_m, j_m = lim.max_acceleration, lim.max_jerk
+        a_m, j_m = lim.plan_acceleration, lim.max_jerk
         vn = ca.fmax(v[n - 1], 0)
         opti.subject_to(outside(p[n - 1] + vn**2 / (2 * a_m) + vn * a_m / (2 * j_m)) >= 1.0)
     opti.minimize(cost)
