@@ -14,7 +14,8 @@ strictly convex QP. ``p99_vs_analytic`` is the step p99 over the analytic row's,
 With ``--replays R`` each flight's controller inputs are also replayed R times into fresh
 controllers, and each step's least CPU time over the replays is reported (``replay_cpu_*``): on a
 loaded machine the slowest steps of one flight are not the same steps in the next, and the least
-over a few replays is what each step itself costs.
+over a few replays is what each step itself costs. The inputs are recorded in another, untimed
+flight of the same mission (keeping them in the timed one would grow its heap step by step).
 
 Every timed step's situation is kept with its CPU time (read after the step, outside the timed
 part): an obstacle ahead in the path scan, the scan reused (the index and direction unchanged),
@@ -140,6 +141,14 @@ def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None, replays: int = 0)
     return flown
 
 
+def _replayed(scenario: Any, cfg: Any, law: Any, replays: int) -> dict[str, Any]:
+    """The replay columns from a second, untimed flight of the same (deterministic) mission that
+    keeps every step's inputs: kept in the timed flight, they would grow its heap step by step,
+    which the onboard loop does not do (and the steps would take the first-touch page faults)."""
+    flown = _fly(scenario, cfg, law, replays=replays)
+    return {k: flown[k] for k in ("replay_cpu", "replay_same")}
+
+
 def _tail(cpu: list[float], situations: list[tuple[Any, ...]]) -> dict[str, Any]:
     """The slowest 1 % of the steps (CPU time at or above the p99) against all of them: the share
     of each situation in both (``tail_*`` and ``all_*``), and the tail's CPU time per situation."""
@@ -218,7 +227,9 @@ def _worker(
         solvers = [s for s in only if s in installed]
     exact_name = EXACT if EXACT in installed else "daqp"
     cfg0 = ControllerConfig(law="analytic")
-    flown = _fly(scenario, cfg0, AnalyticLaw(cfg0, scenario.trajectory), replays=replays)
+    flown = _fly(scenario, cfg0, AnalyticLaw(cfg0, scenario.trajectory))
+    if replays:
+        flown.update(_replayed(scenario, cfg0, AnalyticLaw(cfg0, scenario.trajectory), replays))
     analytic = percentiles(flown["steps"], 1e3)
     analytic_cpu = percentiles(flown["cpu"], 1e3)
     rows = [
@@ -249,7 +260,9 @@ def _worker(
             law = MpcLaw(cfg, scenario.trajectory)
             build = time.perf_counter() - t0
             # the exact solution of the same problems: the same law inputs, in the same order
-            flown = _fly(scenario, cfg, law, replays=replays)
+            flown = _fly(scenario, cfg, law)
+            if replays:
+                flown.update(_replayed(scenario, cfg, MpcLaw(cfg, scenario.trajectory), replays))
             # the exact solution of the same problems in a second, untimed flight (the same law
             # inputs in the same order: the flight is deterministic), so that its solves' cache
             # traffic between the steps does not land in the timed ones
