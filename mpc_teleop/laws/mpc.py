@@ -54,7 +54,7 @@ from .qp import (
     cycle_vectors,
     horizon_steps,
 )
-from .solvers import OsqpSettings, QpSolver, make_solver
+from .solvers import OsqpSettings, QpResult, QpSolver, make_solver
 
 log = logging.getLogger(__name__)
 
@@ -169,7 +169,8 @@ class MpcLaw(SpeedLaw):
         )
         self.fallback = AnalyticLaw(config, trajectory)
         self.fallbacks: Counter[FallbackKind] = Counter()
-        self.last: MpcStep | None = None
+        # the last step's MpcStep, or what it is built from until asked for (see last)
+        self._last: MpcStep | tuple[QpVectors, float, float, float, np.ndarray, QpResult] | None = None
         self._last_previous: float | None = None
         self._cpu0 = 0.0
         self._progress = (math.inf, math.inf)  # obstacle and unseen progress of the last boundary, m
@@ -181,7 +182,19 @@ class MpcLaw(SpeedLaw):
         self._last_previous = None
         self._refined = None
         self.fallback.reset()
-        self.last = None
+        self._last = None
+
+    @property
+    def last(self) -> MpcStep | None:
+        """What the MPC computed at its last step (None before the first); built when first asked
+        for, from what the step kept (nothing in the loop reads it)."""
+        parts = self._last
+        if parts is None or isinstance(parts, MpcStep):
+            return parts
+        vectors, b, v0, a_prev, reference, res = parts
+        step = MpcStep(vectors, b, v0, a_prev, reference, res.x, res.iterations, res.solve_time, res.status)
+        self._last = step
+        return step
 
     # ------------------------------------------------------------------------------------------
     def boundary(self, inp: LawInput) -> float:
@@ -336,9 +349,7 @@ class MpcLaw(SpeedLaw):
     def _step(self, inp: LawInput, t0: float) -> SpeedDecision:
         vectors, b, v0, a_prev, reference = self.problem(inp)
         res = self.solver.solve(vectors)
-        self.last = MpcStep(
-            vectors, b, v0, a_prev, reference, res.x, res.iterations, res.solve_time, res.status
-        )
+        self._last = (vectors, b, v0, a_prev, reference, res)
         p = self.params
         if not res.found:
             return self._fall_back(inp, FallbackKind.NOT_SOLVED, res.status, t0)

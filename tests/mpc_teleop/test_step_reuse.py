@@ -154,3 +154,41 @@ def test_hold_point_search_chooses_as_numpy_does(wall_ahead):
         got = ctl._retreat_point(idx, pos, nearest, obstacle)
         want = _retreat_point_numpy(idx, pos, nearest, obstacle, av.desired_distance, av.vertical_ratio)
         assert got == want, k
+
+
+def test_last_step_record_is_the_solve_it_was_built_from(wall_ahead):
+    """The MPC's record of its last step, built when asked for: the step's own solve (its answer,
+    iterations, time and status), the same object when asked again, None after a reset."""
+    cfg = ControllerConfig(law="mpc", mpc={"time_budget": 1.0})
+    sim = Simulation(wall_ahead, cfg, SimOptions())
+    law = sim.controller.law
+    assert isinstance(law, MpcLaw) and law.last is None
+    solve, results, checked = law.solver.solve, [], [0]
+
+    def recording(vectors):
+        res = solve(vectors)
+        results.append((vectors, res))
+        return res
+
+    law.solver.solve = recording  # type: ignore[method-assign]
+    step = sim.controller.step
+
+    def checking(*args, **kwargs):
+        out = step(*args, **kwargs)
+        if results and len(results) % 37 == 0:
+            vectors, res = results[-1]
+            last = law.last
+            assert last is law.last and last.vectors is vectors and last.x is res.x
+            assert (last.iterations, last.solve_time, last.status) == (
+                res.iterations,
+                res.solve_time,
+                res.status,
+            )
+            checked[0] += 1
+        return out
+
+    sim.controller.step = checking  # type: ignore[method-assign]
+    sim.run()
+    assert checked[0] > 10
+    law.reset()
+    assert law.last is None
