@@ -72,24 +72,20 @@ def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None, replays: int = 0)
     solves: list[float] = []
     iters: list[int] = []
     pending: list[Any] = []  # this step's (law input, decision), for the exact solution after it
-    situations: list[tuple[Any, ...]] = []  # per step: see _situation
+    situations: list[tuple[Any, ...]] = []  # per step: see _tail
     collections = [0]  # garbage collections begun so far
     previous: list[Any] = [None]  # the last step's index and direction
 
     def collected(phase: str, info: Any) -> None:
         if phase == "start":
             collections[0] += 1
+
     calls: list[Any] = []  # with replays: each step's inputs, the field's stamp, the command sent
     run_law, run_step = law.step, controller.step
 
-    def law_step(inp: Any) -> Any:
+    def law_step(inp: Any) -> Any:  # only with ``exact``: the timed flight runs the law as it is
         d = run_law(inp)
-        last = getattr(law, "last", None)
-        if last is not None:
-            solves.append(last.solve_time)
-            iters.append(last.iterations)
-        if exact is not None:
-            pending.append((inp, d))
+        pending.append((inp, d))
         return d
 
     def step(*args: Any, **kwargs: Any) -> Any:
@@ -99,6 +95,11 @@ def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None, replays: int = 0)
         out = run_step(*args, **kwargs)
         steps.append(time.perf_counter() - t)
         cpu.append(time.thread_time() - c)
+        # the solve's record, read after the step's timing (the MPC builds it when asked)
+        last = getattr(law, "last", None)
+        if last is not None:
+            solves.append(last.solve_time)
+            iters.append(last.iterations)
         diag = out.diagnostics
         situations.append(
             (
@@ -120,7 +121,8 @@ def _fly(scenario: Any, cfg: Any, law: Any, exact: Any = None, replays: int = 0)
             calls.append((args, kwargs, args[2].stamp, out.command.thrust))
         return out
 
-    law.step = law_step
+    if exact is not None:
+        law.step = law_step
     controller.step = step  # type: ignore[method-assign]
     gc.callbacks.append(collected)
     try:
