@@ -5,7 +5,8 @@ A solver is set up once with the constant matrices of :class:`~mpc_teleop.laws.q
 each cycle gets only the vectors (q, l, u). ``"daqp"`` keeps one DAQP workspace (a dual active-set
 method, exact at its final active set): ``update(f=, bupper=, blower=)`` and a solve that starts
 from the previous step's active set. ``"osqp"`` keeps one OSQP workspace: ``update(q=, l=, u=)`` and a
-warm start from the previous solution. Any other name is a solver of qpsolvers (proxqp, piqp,
+warm start from the previous solution (solved again from zero when the warm start reaches its
+own, lower iteration cap). Any other name is a solver of qpsolvers (proxqp, piqp,
 clarabel, quadprog, highs, ... where installed; ``qpsolvers:daqp`` and ``qpsolvers:osqp`` for those
 two), called with the variable-bound rows as ``lb <= z <= ub`` and the others as ``G z <= h``, which
 those interfaces rebuild each call: they are there to compare against. All of them solve the same
@@ -63,7 +64,13 @@ class OsqpSettings:
         eps_abs: absolute tolerance.
         eps_rel: relative tolerance.
         polish: refine with the active set found (gives near-exact first inputs).
-        max_iter: iteration cap.
+        max_iter: iteration cap of a start from zero (the retry below).
+        warm_max_iter: iteration cap of the warm start from the previous solution; a warm start
+            that reaches it without converging is dropped and the QP solved again from zero
+            (x = y = 0, rho back to its initial value) with ``max_iter``: at rest against the
+            boundary a warm start can stall at any cap, where the start from zero converges
+            (in 400-2900 iterations on the braking profiles' stalls). ``warm_max_iter >=
+            max_iter``: no retry.
         time_limit: wall-clock cap of one solve, s (0: none).
         adaptive_rho: OSQP's step-size adaptation.
     """
@@ -72,6 +79,7 @@ class OsqpSettings:
     eps_rel: float = 1e-4
     polish: bool = True
     max_iter: int = 4000
+    warm_max_iter: int = 500
     time_limit: float = 0.0
     adaptive_rho: bool = True
     extra: dict[str, Any] = field(default_factory=dict)
@@ -107,6 +115,9 @@ class OsqpSolver(QpSolver):
         self.settings = settings or OsqpSettings()
         self._prob: Any = None
         self._n = 0
+        self._warm_cap = min(self.settings.warm_max_iter, self.settings.max_iter)
+        self._rho = 0.1  # OSQP's initial rho, read at setup
+        self.cold_retries = 0  # warm starts dropped for a start from zero
 
     def setup(self, qp: ProgressQp, vectors: QpVectors) -> None:
         s = self.settings
@@ -124,28 +135,47 @@ class OsqpSolver(QpSolver):
             eps_abs=s.eps_abs,
             eps_rel=s.eps_rel,
             polishing=s.polish,
-            max_iter=s.max_iter,
+            max_iter=self._warm_cap,
             adaptive_rho=s.adaptive_rho,
             warm_starting=True,
             **extra,
         )
         self._prob = prob
         self._n = qp.n_var
+        self._rho = float(prob.settings.rho)
 
     def solve(self, vectors: QpVectors) -> QpResult:
         t0 = time.perf_counter()
         if self._prob is None:
             return _failed("not set up", self._n, t0)
+        prob = self._prob
         try:
-            self._prob.update(q=vectors.q, l=vectors.lower, u=vectors.upper)
-            res = self._prob.solve(raise_error=False)  # the status is checked below
+            prob.update(q=vectors.q, l=vectors.lower, u=vectors.upper)
+            res = prob.solve(raise_error=False)  # the status is checked below
+            iterations = int(res.info.iter)
+            stalled = res.info.status_val != 1 and iterations >= self._warm_cap
+            if stalled and self._warm_cap < self.settings.max_iter:
+                res = self._solve_cold()
+                iterations += int(res.info.iter)
         except Exception as exc:  # a solver error is data here
             return _failed(f"error: {exc!r}", self._n, t0)
         status = str(res.info.status)
         solved = res.info.status_val in (1, 2)  # solved, solved inaccurate
         x = np.asarray(res.x, dtype=float) if res.x is not None else np.full(self._n, np.nan)
         found = bool(solved and x.shape == (self._n,) and np.all(np.isfinite(x)))
-        return QpResult(found, x, status, int(res.info.iter), time.perf_counter() - t0)
+        return QpResult(found, x, status, iterations, time.perf_counter() - t0)
+
+    def _solve_cold(self) -> Any:
+        """The same QP from x = y = 0 and the initial rho, up to ``max_iter`` iterations (then the
+        warm cap again for the next cycle's warm start)."""
+        prob = self._prob
+        self.cold_retries += 1
+        prob.warm_start(x=np.zeros(self._n), y=np.zeros(prob.m))
+        prob.update_settings(rho=self._rho, max_iter=self.settings.max_iter)
+        try:
+            return prob.solve(raise_error=False)
+        finally:
+            prob.update_settings(max_iter=self._warm_cap)
 
 
 class QpsolversSolver(QpSolver):
