@@ -358,6 +358,11 @@ class MpcParams(Section):
         eps_rel: OSQP relative tolerance (with ``solver = "osqp"``).
         polish: OSQP solution polishing (with ``solver = "osqp"``).
         lag_compensation: shorten the boundary by how far the MAV runs ahead of its reference.
+        lag_rate: how much faster than |v_MAV - v_0| (the speed at which the MAV's lead over its
+            reference can physically change) the lead used for the boundary may follow its
+            measurement, m/s: a lead that jumps by the position estimate's noise (centimetres in
+            one step) moves the boundary by at most (|v_MAV - v_0| + lag_rate) t_s per step, so a
+            plan is not made infeasible by noise; None: the measured lead as it is.
         refine_points: points used to refine the admissible-region boundary between two scan points.
         early_braking: the paper's early-braking zone d_act (eq. 15, profile v1 of Fig. 2) as a cost:
             the speed tracked at each node is capped by the analytic envelope
@@ -388,6 +393,7 @@ class MpcParams(Section):
     eps_rel: float = 1e-3
     polish: bool = True
     lag_compensation: bool = True
+    lag_rate: float | None = 0.5
     refine_points: int = 11
     early_braking: bool = False
 
@@ -419,6 +425,8 @@ class MpcParams(Section):
         check_range(self, "time_budget", 0.0, 1.0, lo_open=True, convert=False)
         check_range(self, "eps_abs", 1e-10, 1.0, convert=False)
         check_range(self, "eps_rel", 0.0, 1.0, convert=False)
+        if self.lag_rate is not None:
+            check_range(self, "lag_rate", 0.0, 100.0, convert=False)
 
 
 #: the horizontal acceleration the vehicle can give must exceed a_stop by this factor: the PD of

@@ -174,6 +174,7 @@ class MpcLaw(SpeedLaw):
         self._last_previous: float | None = None
         self._cpu0 = 0.0
         self._progress = (math.inf, math.inf)  # obstacle and unseen progress of the last boundary, m
+        self._lead: tuple[float, float] | None = None  # (direction, lead used for the boundary, m)
         # the last refinement: (obstacle point, hit index, free index, refined index)
         self._refined: tuple[object, object, object, float] | None = None
 
@@ -181,6 +182,7 @@ class MpcLaw(SpeedLaw):
         """Forget the previous step (the acceleration estimate restarts from zero)."""
         self._last_previous = None
         self._refined = None
+        self._lead = None
         self.fallback.reset()
         self._last = None
 
@@ -208,14 +210,34 @@ class MpcLaw(SpeedLaw):
         """
         obstacle, unseen = self._obstacle_progress(inp), self._unseen_progress(inp)
         self._progress = (obstacle, unseen)  # which of them bounds the plan, for the step's reason
+        lead = self._lead_of(inp)
         b = min(obstacle, unseen)
         if not math.isfinite(b):
             return math.inf
-        if self.params.lag_compensation and math.isfinite(inp.tracking_lag):
-            b += min(inp.tracking_lag, 0.0)
+        if self.params.lag_compensation:
+            b -= lead
         # what the MAV covers before this step's braking acts (map age, estimate delay, latency)
         b -= max(inp.mav_path_speed, 0.0) * inp.reaction_delay
         return max(b, 0.0)
+
+    def _lead_of(self, inp: LawInput) -> float:
+        """The MAV's lead over its reference used for the boundary, m (>= 0): the measured lead
+        (-tracking_lag when negative), followed at most (|v_MAV - v_0| + lag_rate) t_s per step
+        (the lead moves at the MAV's speed relative to its reference; a faster jump is the
+        position estimate's noise). Kept per direction; 0 when the lag is not finite."""
+        lag = inp.tracking_lag
+        if not math.isfinite(lag):
+            self._lead = None
+            return 0.0
+        lead = max(-lag, 0.0)
+        rate = self.params.lag_rate
+        last = self._lead
+        if rate is not None and last is not None and last[0] == inp.direction:
+            s = inp.direction
+            step = (abs(inp.mav_path_speed - s * inp.previous_speed) + rate) * self.config.timestep
+            lead = min(max(lead, last[1] - step), last[1] + step)
+        self._lead = (inp.direction, lead)
+        return lead
 
     def _unseen_progress(self, inp: LawInput) -> float:
         """Progress to d_des before the first point of the path ahead the map has not observed, m

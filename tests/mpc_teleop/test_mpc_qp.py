@@ -199,3 +199,54 @@ def test_unknown_solver_lists_the_installed_ones():
 
     with pytest.raises(SolverError, match="installed: daqp, osqp"):
         make_solver("no-such-solver")
+
+
+def test_a_lead_jump_by_position_noise_moves_the_boundary_at_the_lag_rate_only(setting):
+    """A lead over the reference that jumps by centimetres in one step (the position estimate's
+    noise) moves b by at most (|v_MAV - v_0| + lag_rate) t_s, so the plan stays feasible; a lead
+    that stays is followed in full within a few steps."""
+    tr, field, cfg, scanner = setting
+    laws = {rate: MpcLaw(cfg.replace(mpc={"time_budget": 1.0, "lag_rate": rate}), tr) for rate in (0.5, None)}
+    bounds: dict[float | None, list[float]] = {rate: [] for rate in laws}
+    falls: dict[float | None, int] = {rate: 0 for rate in laws}
+    for k in range(40):
+        lag = -0.01 if k < 10 else -0.07  # a 60 mm jump at step 10, then held
+        inp = law_input(tr, scanner, field, 10.2 + 0.004 * k, 0.4, 0.4, 0.4, lag)
+        for rate, law in laws.items():
+            falls[rate] += law.step(inp).fallback
+            bounds[rate].append(law.last.boundary)
+    filtered, raw = np.array(bounds[0.5]), np.array(bounds[None])
+    moved = 0.004  # progress flown per step
+    assert filtered[9] - filtered[10] <= moved + 0.5 * 0.01 + 1e-6
+    assert raw[9] - raw[10] > moved + 0.05  # the raw lead jumps the boundary by 6 cm
+    assert np.all(np.diff(filtered) <= 1e-9)  # the approach only shortens it
+    assert filtered[-1] == pytest.approx(raw[-1], abs=1e-9)  # the held lead in full
+    assert falls[0.5] == 0
+
+
+def test_osqp_warm_start_at_its_cap_is_solved_again_from_zero(setting):
+    """An OSQP warm start that reaches its iteration cap is dropped and the QP solved from x = y = 0
+    within the full cap: the answer is the exact one, not the stalled iterate."""
+    from mpc_teleop.laws.solvers import OsqpSettings, OsqpSolver
+
+    tr, field, cfg, scanner = setting
+    law = MpcLaw(cfg.replace(mpc={"time_budget": 1.0}), tr)
+    free = law.problem(law_input(tr, scanner, field, 2.0, 1.0, 1.0, 1.0))[0]
+    free = type(free)(free.q.copy(), free.lower.copy(), free.upper.copy())
+    near = law.problem(law_input(tr, scanner, field, 10.4, 0.6, 0.6, 1.0))[0]
+    exact = make_solver("quadprog")
+    exact.setup(law.qp, near)
+    want = exact.solve(near)
+    assert want.found
+    results = {}
+    for cap in (10, 4000):
+        solver = OsqpSolver(OsqpSettings(eps_abs=1e-3, eps_rel=1e-3, warm_max_iter=cap, max_iter=4000))
+        solver.setup(law.qp, free)
+        assert solver.solve(free).found
+        before = solver.cold_retries
+        results[cap] = (solver.solve(near), solver.cold_retries - before)
+    (retried, retries), (plain, none) = results[10], results[4000]
+    assert retries == 1 and none == 0
+    assert retried.status == "solved" and retried.iterations > 10
+    assert retried.x[0] == pytest.approx(want.x[0], abs=0.03)  # as the first-input test above
+    assert plain.status == "solved" and plain.x[0] == pytest.approx(want.x[0], abs=0.03)
