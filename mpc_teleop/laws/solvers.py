@@ -69,8 +69,8 @@ class OsqpSettings:
             that reaches it without converging is dropped and the QP solved again from zero
             (x = y = 0, rho back to its initial value) with ``max_iter``: at rest against the
             boundary a warm start can stall at any cap, where the start from zero converges
-            (in 400-2900 iterations on the braking profiles' stalls). ``warm_max_iter >=
-            max_iter``: no retry.
+            (in a few hundred to a few thousand iterations on the braking profiles' stalls).
+            ``warm_max_iter >= max_iter``: no retry.
         time_limit: wall-clock cap of one solve, s (0: none).
         adaptive_rho: OSQP's step-size adaptation.
     """
