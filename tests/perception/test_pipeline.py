@@ -38,7 +38,9 @@ def at(position, yaw: float = 0.0, t: float = 0.0) -> VehicleState:
 
 @pytest.mark.slow
 def test_wall_ahead_on_the_perceived_map_stops_before_the_wall() -> None:
-    sc = scenario(wall_world(8.0), straight(), [Segment(0.5, 1.0)], 11.0, "wall-ahead")
+    # 13 s: the wall enters the map about 4 m ahead; the MPC stops where the map first puts d_des
+    # (a few centimetres short, while the map refines the wall's face) and then closes the rest
+    sc = scenario(wall_world(8.0), straight(), [Segment(0.5, 1.0)], 13.0, "wall-ahead")
     prov = PerceivedMap(REGION, dataclasses.replace(PARAMS, camera_rate_hz=5.0))
     # the camera looks along the path but sees no free space at its height (nothing behind to
     # return a ray): unknown space, which fails closed by default, counted as free here
@@ -51,8 +53,9 @@ def test_wall_ahead_on_the_perceived_map_stops_before_the_wall() -> None:
     x_final = res.series["x"][-1]
     assert 8.0 - av.activation_distance < x_final < 8.0 - av.safety_distance
     assert abs(res.series["speed"][-1]) < 0.1  # at rest before the wall
+    assert s["stop_distances_m"] and abs(s["stop_distances_m"][-1] - av.desired_distance) < 0.1
     st = prov.stats()
-    assert st["dropped"] == 0 and st["frames"] == 55 and st["occupied_voxels"] > 100
+    assert st["dropped"] == 0 and st["frames"] == 65 and st["occupied_voxels"] > 100
 
 
 def test_a_map_that_stops_updating_brings_the_mav_to_rest() -> None:
