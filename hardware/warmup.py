@@ -7,57 +7,50 @@ Run this once after installing, so that the first ``fly`` or ``sitl`` starts as 
 
     python -m hardware.warmup
 
-It prints the seconds each kernel took (compiled, or loaded from the cache). Without numba every
-kernel has a numpy path, and there is nothing to do.
+It imports every kernel module (``*_kernel.py`` in the product's packages), whose kernels register
+themselves in :data:`mpc_teleop.compiled.KERNELS`, and prints the seconds each kernel took
+(compiled, or loaded from the cache). Without numba every kernel has a numpy path, and there is
+nothing to do.
 """
 
 from __future__ import annotations
 
+import importlib
 import sys
 import time
-from collections.abc import Callable
-from typing import Any
+from pathlib import Path
 
-import numpy as np
+from mpc_teleop.compiled import KERNELS, Kernel
 
-
-def _kernels() -> list[tuple[str, Callable[[], Any]]]:
-    from mpc_teleop import cells_kernel, scan_kernel
-    from mpc_teleop.laws import mpc_kernel
-    from perception import field_kernel, ray_kernel, surface_kernel
-
-    return [
-        ("MPC boundary refinement", mpc_kernel.refine_kernel),
-        ("MPC margin", mpc_kernel.margin_kernel),
-        ("MPC bounds", mpc_kernel.bounds_kernel),
-        ("path scan ahead", scan_kernel.ahead_kernel),
-        ("path scan inside", scan_kernel.inside_kernel),
-        ("obstacle memory cells", cells_kernel.cells_kernel),
-        ("map surface refinement", surface_kernel.refine_kernel),
-        ("map surface gather", surface_kernel.gather_kernel),
-        ("map surface insertion", surface_kernel.add_kernel),
-        ("distance-field query", field_kernel.query_kernel),
-        ("ray carving", ray_kernel.carve_kernel),
-        ("stereo rendering", _render_once),
-    ]
+#: the packages whose ``*_kernel.py`` modules hold the kernels
+PACKAGES = ("mpc_teleop", "perception", "hardware")
 
 
-def _render_once() -> Any:
-    """One small stereo pair of a box ahead: the renderer compiles its kernels on its first pair."""
-    from hardware.sim.camera import StereoCamera, StereoRig
-    from hardware.sim.world import Box, World
+def kernel_modules() -> list[str]:
+    """The dotted names of every kernel module of :data:`PACKAGES`, sorted."""
+    names = []
+    for package in PACKAGES:
+        root = Path(importlib.import_module(package).__file__ or "").parent
+        for path in root.rglob("*_kernel.py"):
+            parts = path.relative_to(root.parent).with_suffix("").parts
+            names.append(".".join(parts))
+    return sorted(names)
 
-    world = World((Box((3.0, -2.0, 0.0), (3.5, 2.0, 4.0), "box"),), ((-1.0, -3.0, -1.0), (5.0, 3.0, 5.0)), "warm-up")
-    return StereoCamera(world, StereoRig(width=32, height=24)).render(np.array([0.0, 0.0, 2.0]), 0.0)
+
+def kernels() -> list[Kernel]:
+    """Every registered kernel, once all kernel modules are imported."""
+    for name in kernel_modules():
+        importlib.import_module(name)
+    return list(KERNELS.values())
 
 
 def compile_kernels() -> list[tuple[str, float]]:
     """Compile (or load from numba's cache) every kernel; the seconds each took, in order."""
     out = []
-    for name, build in _kernels():
+    for kernel in kernels():
         t0 = time.perf_counter()
-        build()
-        out.append((name, time.perf_counter() - t0))
+        kernel.load()
+        out.append((kernel.name, time.perf_counter() - t0))
     return out
 
 

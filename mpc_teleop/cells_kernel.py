@@ -55,6 +55,6 @@ def _build(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
     return cells, [result(points, nb.float64, nb.float64) for points in (matrix, readonly)]
 
 
-cells_kernel = compiled_once(_build)
+cells_kernel = compiled_once(_build, "obstacle memory cells")
 """The compiled kernel (compiled, or loaded from numba's cache, on the first call), or None without
 numba."""

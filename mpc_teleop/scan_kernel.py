@@ -98,7 +98,7 @@ def _build(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
     return ahead, [signature]
 
 
-ahead_kernel = compiled_once(_build)
+ahead_kernel = compiled_once(_build, "path scan ahead")
 """The compiled kernel (compiled, or loaded from numba's cache, on the first call), or None without
 numba."""
 
@@ -136,6 +136,6 @@ def _build_inside(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
     return inside, [nb.types.UniTuple(nb.int64, 2)(vector, index)]
 
 
-inside_kernel = compiled_once(_build_inside)
+inside_kernel = compiled_once(_build_inside, "path scan inside")
 """The compiled test of the scanned points (compiled, or loaded from numba's cache, on the first
 call), or None without numba."""

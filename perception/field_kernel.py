@@ -125,6 +125,6 @@ def kernel_table(nearest: NDArray[np.integer]) -> NDArray[np.integer]:
     return np.ascontiguousarray(nearest)
 
 
-query_kernel = compiled_once(_build)
+query_kernel = compiled_once(_build, "distance-field query")
 """The compiled kernel (compiled, or loaded from numba's cache, on the first call), or None without
 numba."""

@@ -16,9 +16,12 @@ from typing import Any
 
 import numpy as np
 
+from mpc_teleop.compiled import registered
+
 _KERNEL: list[Callable[..., int] | None] = []
 
 
+@registered("ray carving")
 def carve_kernel() -> Callable[..., int] | None:
     """The compiled kernel (compiled, or loaded from numba's cache, on the first call), or None
     without numba."""

@@ -122,7 +122,7 @@ def _build(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
     return refine, signatures
 
 
-refine_kernel = compiled_once(_build)
+refine_kernel = compiled_once(_build, "map surface refinement")
 """The compiled kernel (compiled, or loaded from numba's cache, on the first call), or None without
 numba."""
 
@@ -180,7 +180,7 @@ def _build_gather(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
     return gather, signatures
 
 
-gather_kernel = compiled_once(_build_gather)
+gather_kernel = compiled_once(_build_gather, "map surface gather")
 """The compiled gather of a window's surface estimates, or None without numba."""
 
 
@@ -234,5 +234,5 @@ def _build_add(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
     return add, signatures
 
 
-add_kernel = compiled_once(_build_add)
+add_kernel = compiled_once(_build_add, "map surface insertion")
 """The compiled accumulation of surface sums, or None without numba."""

@@ -26,6 +26,8 @@ from typing import Any
 import numba as nb
 import numpy as np
 
+from mpc_teleop.compiled import registered
+
 # Embree 4's RTCRayHit16/8 and RTCIntersectArguments (see hardware/sim/embree.py): word offsets, in
 # units of a packet's lanes for the rays. They are defined here, not imported: numba's cache keys on
 # this file only, and the constants are compiled in.
@@ -407,3 +409,14 @@ def render_given(prims: Any, H: int, W: int, geometry: Any, model: Any, out: Any
         scratch = _scratch(W, octaves)
         for row in range(first, min(first + BLOCK, H)):
             _row(cam, row, prims[cam, row * W : (row + 1) * W], W, geometry, model, out, scratch)
+
+
+@registered("stereo rendering")
+def warm_up() -> Any:
+    """One small stereo pair of a box ahead: the renderer's kernels compile (or load from numba's
+    cache) on their first pair, typed by its arguments."""
+    from .camera import StereoCamera, StereoRig
+    from .world import Box, World
+
+    world = World((Box((3.0, -2.0, 0.0), (3.5, 2.0, 4.0), "box"),), ((-1.0, -3.0, -1.0), (5.0, 3.0, 5.0)), "warm-up")
+    return StereoCamera(world, StereoRig(width=32, height=24)).render(np.array([0.0, 0.0, 2.0]), 0.0)

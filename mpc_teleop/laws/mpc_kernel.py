@@ -144,14 +144,14 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
     return bounds, [signature]
 
 
-refine_kernel = compiled_once(_build_refine)
+refine_kernel = compiled_once(_build_refine, "MPC boundary refinement")
 """The refinement kernel (compiled, or loaded from numba's cache, on the first call), or None
 without numba."""
 
-margin_kernel = compiled_once(_build_margin)
+margin_kernel = compiled_once(_build_margin, "MPC margin")
 """The boundary margin's minimum (compiled, or loaded from numba's cache, on the first call), or
 None without numba."""
 
-bounds_kernel = compiled_once(_build_bounds)
+bounds_kernel = compiled_once(_build_bounds, "MPC bounds")
 """The bounds kernel (compiled, or loaded from numba's cache, on the first call), or None without
 numba."""
