@@ -156,7 +156,7 @@ class MavlinkLink:
         self.position_covariance: Callable[[], Any] | None = None
         #: controller-to-autopilot latency measured by TIMESYNC, s (None: no round trip yet)
         self.command_latency: float | None = None
-        self._timesync_sent: dict[int, float] = {}  # ts1 (ns) -> wall time sent, s
+        self._timesync_requests = m.TimesyncRequests()
         self._round_trips: list[float] = []
         self._last_timesync = -math.inf
 
@@ -285,12 +285,9 @@ class MavlinkLink:
             self.link.send(lambda mav: mav.timesync_encode(tc1, ts1))
             self.counts["timesync_answered"] += 1
             return
-        sent = self._timesync_sent.pop(ts1, None)
-        if sent is None:
+        rtt = self._timesync_requests.round_trip(ts1, self.wall())
+        if rtt is None:
             self.counts["timesync_foreign"] += 1
-            return
-        rtt = self.wall() - sent
-        if not 0.0 <= rtt < 5.0:
             return
         self.counts["timesync_round_trips"] += 1
         self._round_trips = [*self._round_trips[-(_ROUND_TRIPS - 1) :], rtt]
@@ -353,8 +350,7 @@ class MavlinkLink:
             return
         self._last_timesync = w
         ts1 = int(w * 1e9) + 1  # never 0
-        self._timesync_sent = {k: t for k, t in self._timesync_sent.items() if w - t < 5.0}
-        self._timesync_sent[ts1] = w
+        self._timesync_requests.sent(ts1, w)
         self.link.send(lambda mav: mav.timesync_encode(0, ts1))
 
     def _command_long(self, command: int, *params: float) -> None:

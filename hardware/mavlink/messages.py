@@ -293,3 +293,28 @@ def euler_rates_flu(
     cp = max(math.cos(pitch), 1e-3)
     tp = math.sin(pitch) / cp
     return p + (q * sr + r * cr) * tp, q * cr - r * sr, (q * sr + r * cr) / cp
+
+
+class TimesyncRequests:
+    """Our TIMESYNC (#111) requests in flight: each request's ``ts1`` (ns, never 0) and the wall
+    time it was sent, s. An answer pops its request; requests older than ``horizon`` s are dropped
+    when the next is sent, so a peer that never answers costs nothing."""
+
+    def __init__(self, horizon: float = 5.0) -> None:
+        self.horizon = horizon
+        self._sent: dict[int, float] = {}
+
+    def sent(self, ts1: int, wall: float) -> None:
+        """Record a request sent at wall time ``wall``."""
+        self._sent = {k: t for k, t in self._sent.items() if wall - t < self.horizon}
+        self._sent[ts1] = wall
+
+    def round_trip(self, ts1: int, wall: float) -> float | None:
+        """The round trip of the request an answer with ``ts1`` answers, received at wall time
+        ``wall``, s; None for a request we did not send (another client's) or one older than the
+        horizon."""
+        sent = self._sent.pop(ts1, None)
+        if sent is None:
+            return None
+        rtt = wall - sent
+        return rtt if 0.0 <= rtt < self.horizon else None

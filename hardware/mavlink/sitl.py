@@ -292,7 +292,7 @@ class SimulatedAutopilot:
         self.events: list[dict[str, Any]] = []
         self.crashes: list[dict[str, Any]] = []
         self.counts: dict[str, int] = {"setpoints": 0, "odometry_in": 0, "vision_in": 0}
-        self._timesync_sent: dict[int, float] = {}  # ts1 of our requests (ns) -> wall time sent, s
+        self._timesync_requests = m.TimesyncRequests()
         self._next_timesync = 0.0  # simulated time of the next request, s
         self.timesync: list[tuple[float, float]] = []  # (round trip, client clock - ours), s
         self.rows: list[tuple[float, ...]] = []
@@ -939,18 +939,15 @@ class SimulatedAutopilot:
             return
         self._next_timesync = self.time + 1.0 / self.p.timesync_hz
         ts1 = int(round(self.time * 1e9)) + 1
-        w = self.wall()
-        self._timesync_sent = {k: t for k, t in self._timesync_sent.items() if w - t < 5.0}
-        self._timesync_sent[ts1] = w
+        self._timesync_requests.sent(ts1, self.wall())
         self._send(self.onboard, lambda mav: mav.timesync_encode(0, ts1))
 
     def _timesync_answer(self, ts1: int, tc1: int) -> None:
         """An answer to one of our requests: its round trip (wall clock) and the client's clock
         minus ours at the request's midpoint."""
-        sent = self._timesync_sent.pop(ts1, None)
-        if sent is None:
+        rtt = self._timesync_requests.round_trip(ts1, self.wall())
+        if rtt is None:
             return
-        rtt = self.wall() - sent
         self.timesync.append((rtt, tc1 * 1e-9 - ((ts1 - 1) * 1e-9 + 0.5 * rtt)))
 
     def telemetry(self) -> None:

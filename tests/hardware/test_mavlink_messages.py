@@ -93,3 +93,18 @@ def test_mode_names():
     assert m.mode_name(m.Autopilot.PX4, m.px4_custom_mode("AUTO", "LAND")) == "AUTO.LAND"
     assert m.mode_name(m.Autopilot.ARDUPILOT, 20) == "GUIDED_NOGPS"
     assert m.px4_custom_mode("OFFBOARD") == 6 << 16
+
+
+def test_timesync_requests_give_round_trips_only_for_our_own_recent_requests():
+    from hardware.mavlink.messages import TimesyncRequests
+
+    pending = TimesyncRequests(horizon=5.0)
+    pending.sent(101, wall=10.0)
+    pending.sent(202, wall=11.0)
+    assert pending.round_trip(303, wall=11.5) is None  # another client's request
+    assert pending.round_trip(202, wall=11.25) == 0.25
+    assert pending.round_trip(202, wall=11.3) is None  # answered once only
+    pending.sent(404, wall=16.0)  # 101 is 6 s old by now: dropped
+    assert pending.round_trip(101, wall=16.1) is None
+    pending.sent(505, wall=20.0)
+    assert pending.round_trip(505, wall=26.0) is None  # an answer later than the horizon
