@@ -297,7 +297,8 @@ def replay(seed: int, law: str, out: Path, full_stack: bool = False) -> int:
 
     from .campaign_worlds import fly, make_case
 
-    variants = dict(law_variants(every_solver=True, literal_eq16=True))
+    # the laws as the campaign's table names them ("mpc": its default solver), and every variant
+    variants = dict(law_variants(literal_eq16=True)) | dict(law_variants(every_solver=True))
     if law not in variants:
         raise SystemExit(f"unknown speed law '{law}' (available: {', '.join(variants)})")
     spec = make_case(seed)

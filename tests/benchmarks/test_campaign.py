@@ -235,7 +235,7 @@ def test_replay_writes_what_sim_writes(tmp_path) -> None:
     flown = []
 
     def fake_fly(spec, config, label, full_stack=False):
-        flown.append(full_stack)
+        flown.append((label, config.law, full_stack))
         raise SystemExit("flown")
 
     import benchmarks.campaign_worlds
@@ -245,6 +245,11 @@ def test_replay_writes_what_sim_writes(tmp_path) -> None:
         m.setattr(benchmarks.campaign_worlds, "fly", fake_fly)
         with pytest.raises(SystemExit, match="flown"):
             campaign.main(["--replay", "3", "--full-stack", "--out", str(tmp_path)])
-    assert flown == [True]
+        # the law as the campaign's table and its failing-seed lines name it
+        with pytest.raises(SystemExit, match="flown"):
+            campaign.main(["--replay", "3", "--law", "mpc", "--out", str(tmp_path)])
+        with pytest.raises(SystemExit, match="flown"):
+            campaign.main(["--replay", "3", "--law", "mpc/osqp", "--out", str(tmp_path)])
+    assert flown == [("analytic", "analytic", True), ("mpc", "mpc", False), ("mpc/osqp", "mpc", False)]
     with pytest.raises(SystemExit, match="unknown speed law"):
         campaign.main(["--replay", "3", "--law", "bang-bang", "--out", str(tmp_path)])
