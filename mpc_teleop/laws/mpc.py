@@ -137,8 +137,8 @@ class MpcLaw(SpeedLaw):
         self._reference = np.zeros(self.qp.n)
         self._refine_grid = np.linspace(0.0, 1.0, p.refine_points)
         self._path_steps = np.diff(trajectory.position, axis=0)
-        self._ellipsoid_weights = ellipsoid_weights(
-            config.avoidance.desired_distance, config.avoidance.vertical_ratio
+        self._ellipsoid_weights = np.ascontiguousarray(
+            ellipsoid_weights(config.avoidance.desired_distance, config.avoidance.vertical_ratio), dtype=float
         )
         self._vectors = cycle_vectors(
             self.qp, 0.0, 0.0, np.zeros(self.qp.n), math.inf, constant_vectors(self.qp)
@@ -157,7 +157,6 @@ class MpcLaw(SpeedLaw):
         self._refine_kernel = refine_kernel() if compiled is not False else None
         if compiled and self._refine_kernel is None:
             raise ConfigError("MpcLaw(compiled=True) needs numba, which is not installed")
-        self._refine_squared = np.empty((p.refine_points, 3))
         self._margin_kernel = margin_kernel() if compiled is not False else None
         self._path_table = (
             np.ascontiguousarray(trajectory.position, dtype=float),
@@ -167,6 +166,8 @@ class MpcLaw(SpeedLaw):
         self._a_env = envelope_deceleration(
             spd.max_speed, av.braking_acceleration, av.activation_distance, av.desired_distance
         )
+        # the reference's cap (early braking): the node times and 2 a_env
+        self._envelope = (self._times, 2.0 * self._a_env) if p.early_braking else None
         self.fallback = AnalyticLaw(config, trajectory)
         self.fallbacks: Counter[FallbackKind] = Counter()
         # the last step's MpcStep, or what it is built from until asked for (see last)
@@ -275,30 +276,31 @@ class MpcLaw(SpeedLaw):
         if math.isfinite(i_free) and abs(i_hit - i_free) > 1e-9 and _finite_sum(scan.obstacle):
             top = self._top
             i_free_c, i_hit_c = min(max(i_free, 0.0), top), min(max(i_hit, 0.0), top)
-            idx = self._refine_index
             obstacle = scan.obstacle
             kernel = self._refine_kernel
             if kernel is not None and math.isfinite(i_hit) and _point3(obstacle):
-                pts = self._refine_squared
-                kernel(
-                    self._refine_grid,
-                    i_free_c,
-                    i_hit_c,
-                    top,
-                    self._last_index,
-                    *self._path_table,
-                    obstacle,
-                    idx,
-                    pts,
+                return float(
+                    kernel(
+                        self._refine_grid,
+                        i_free_c,
+                        i_hit_c,
+                        top,
+                        self._last_index,
+                        *self._path_table,
+                        obstacle,
+                        self._ellipsoid_weights,
+                        i_free,
+                        i_hit,
+                    )
                 )
-            else:
-                np.multiply(self._refine_grid, i_hit_c - i_free_c, out=idx)
-                idx += i_free_c
-                # idx runs monotonically from one end to the other: its ends say if it lies within [0, n]
-                first, last = float(idx[0]), float(idx[-1])
-                pts = self._positions(idx, 0.0 <= min(first, last) and max(first, last) <= top)
-                np.subtract(obstacle, pts, out=pts)
-                pts *= pts
+            idx = self._refine_index
+            np.multiply(self._refine_grid, i_hit_c - i_free_c, out=idx)
+            idx += i_free_c
+            # idx runs monotonically from one end to the other: its ends say if it lies within [0, n]
+            first, last = float(idx[0]), float(idx[-1])
+            pts = self._positions(idx, 0.0 <= min(first, last) and max(first, last) <= top)
+            np.subtract(obstacle, pts, out=pts)
+            pts *= pts
             m = (pts @ self._ellipsoid_weights).tolist()  # eq. (14): ellipsoid_norm_sq
             k = 0  # the first point inside (0 when none is: checked below)
             for j, mj in enumerate(m):
@@ -342,19 +344,13 @@ class MpcLaw(SpeedLaw):
             v_op = inp.filtered_speed
         v_op = min(max(v_op, -vmax), vmax)
         reference = self._reference
-        # r = s v_op + alpha^(j-1) s (v_f - v_op), written with the vectors below
-        decay, scale, shift = self._decay, s * (inp.filtered_speed - v_op), s * v_op
-        tracking: tuple[np.ndarray, float, float] | None = (decay, scale, shift)
+        # r = s v_op + alpha^(j-1) s (v_f - v_op), written with the vectors below, and with early
+        # braking capped by the envelope of the analytic law along the progress flown at v_0
+        # (eq. 15's d_act): r_j <= sqrt(2 a_env max(b - v_0 t_j, 0))
+        tracking = (self._decay, s * (inp.filtered_speed - v_op), s * v_op)
         b = self.boundary(inp)
-        if self.params.early_braking and math.isfinite(b):
-            np.multiply(decay, scale, out=reference)
-            reference += shift
-            tracking = None  # written here: the envelope below caps it
-            # the envelope of the analytic law, along the progress flown at v_0 (eq. 15's d_act)
-            reach = np.maximum(b - v0 * self._times, 0.0)
-            np.minimum(reference, np.sqrt(2.0 * self._a_env * reach), out=reference)
         self._box = box = self._cycle.first_input_bounds(a_prev)
-        vectors = self._cycle.write(self._vectors, v0, a_prev, reference, b, box, tracking)
+        vectors = self._cycle.write(self._vectors, v0, a_prev, reference, b, box, tracking, self._envelope)
         return vectors, b, v0, a_prev, reference
 
     def step(self, inp: LawInput) -> SpeedDecision:
@@ -376,7 +372,11 @@ class MpcLaw(SpeedLaw):
         if not res.found:
             return self._fall_back(inp, FallbackKind.NOT_SOLVED, res.status, t0)
         x = res.x
-        if not math.isfinite(float(x.sum())):
+        bounded = math.isfinite(b)
+        # the answer's entries all finite, and how far the plan stays from the boundary: b - p_k
+        # (and the terminal's b - p_N - c v_N) with the slack given back (+inf without a boundary)
+        low = self._margin(x, vectors.upper, bounded)
+        if low != low:
             return self._fall_back(inp, FallbackKind.NON_FINITE, "", t0)
         col_p, col_v = self._slack_columns
         e_p, e_v = float(x[col_p]), float(x[col_v])
@@ -396,17 +396,8 @@ class MpcLaw(SpeedLaw):
         vmax = self.limits.max_speed
         v1 = min(max(v0 + u0 * ts, -vmax), vmax)
         u0 = (v1 - v0) / ts
-        active = False
-        if math.isfinite(b):
-            # b - p_k (and the terminal's b - p_N - c v_N) with the slack given back
-            planned = self._boundary_matrix @ x
-            upper = vectors.upper
-            if self._margin_kernel is not None and _plain(upper) and _plain(planned):
-                low = self._margin_kernel(upper, self._boundary_rows.start, planned)
-            else:
-                low = float((upper[self._boundary_rows] - planned).min())
-            # at or past the boundary (a MAV pushed in) the plan is the obstacle's even if it backs off
-            active = low < 5e-3 or b < 5e-3
+        # at or past the boundary (a MAV pushed in) the plan is the obstacle's even if it backs off
+        active = bounded and (low < 5e-3 or b < 5e-3)
         if active and abs(v1) < self.config.speed.stabilize_below:
             status, reason = Status.HOLD, Reason.WITHIN_DESIRED
             detail = f"holding before the obstacle ({b:.2f} m of progress left)"
@@ -427,18 +418,26 @@ class MpcLaw(SpeedLaw):
             av.desired_distance,
             inp.reaction_delay,
         )
+        # speed, acceleration, avoidance_active, stopping_distance, status, reason, detail, law,
+        # fallback, solve_time
         return SpeedDecision(
-            speed=s * v1,
-            acceleration=s * u0,
-            avoidance_active=active,
-            stopping_distance=d_stop,
-            status=status,
-            reason=reason,
-            detail=detail,
-            law=self.name,
-            fallback=False,
-            solve_time=res.solve_time,
+            s * v1, s * u0, active, d_stop, status, reason, detail, self.name, False, res.solve_time
         )
+
+    def _margin(self, x: np.ndarray, upper: np.ndarray, bounded: bool) -> float:
+        """NaN when an entry of ``x`` is not finite; else, when ``bounded``, the least of b - p_k
+        (and the terminal's b - p_N - c v_N) with the slack given back, m (+inf otherwise)."""
+        kernel = self._margin_kernel
+        if kernel is not None:
+            try:
+                return float(kernel(x, self._boundary_matrix, upper, self._boundary_rows.start, bounded))
+            except TypeError:  # not a C-ordered float64 vector (a solver of the caller's): numpy's
+                pass
+        if not math.isfinite(float(np.sum(x))):
+            return math.nan
+        if not bounded:
+            return math.inf
+        return float((upper[self._boundary_rows] - self._boundary_matrix @ x).min())
 
     def _fall_back(self, inp: LawInput, kind: FallbackKind, detail: str, t0: float) -> SpeedDecision:
         why = f"{kind.value} ({detail})" if detail else kind.value
@@ -470,8 +469,3 @@ def _finite_sum(point: np.ndarray) -> bool:
         x, y, z = point.tolist()
         return math.isfinite(x + y + z)
     return math.isfinite(float(point.sum()))
-
-
-def _plain(a: object) -> bool:
-    """A C-ordered float64 vector (what the compiled margin takes)."""
-    return type(a) is np.ndarray and a.ndim == 1 and a.dtype == np.float64 and a.flags.c_contiguous

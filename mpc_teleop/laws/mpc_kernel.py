@@ -1,20 +1,24 @@
-"""The MPC law's per-step vector work, compiled (numba): the boundary refinement's path points and
-the QP's bounds, each in one loop.
+"""The MPC law's per-step vector work, compiled (numba): the boundary refinement, the QP's vectors
+and the check of the solver's answer, each in one loop.
 
 In numpy the refinement between the scan's last free point and its first hit (path points at
-fractional indices, their offsets from the obstacle point, squared) takes some fifteen array calls
-on ~11 points, and the per-cycle bounds (the first-input box, the speed rows shifted by v_0, the
-boundary rows b - v_0 t) and the tracking term's v_0 - r another seven, most of each call being
-overhead. Here each is one loop with the numpy path's operations in the same order (no fused
-multiply-adds: ``fastmath=False``), so the values are the same bits. The products with a matrix
-(the tracking gain, the ellipsoid weights) stay numpy's, whose BLAS kernels use fused
-multiply-adds that a plain loop would not reproduce. The numpy path stays the fallback where
-numba is missing (the two are compared in the tests). The kernels have explicit signatures: they
-are compiled (or loaded from numba's on-disk cache) when the first law is built, never in a step.
+fractional indices, their offsets from the obstacle point, eq. 14 on them, the first point inside
+and the interpolation there) takes some twenty array calls on ~11 points; the per-cycle vectors
+(the reference with its braking envelope, the tracking term G (v_0 - r), the first-input box, the
+speed rows shifted by v_0, the boundary rows b - v_0 t) another dozen; the check of the answer
+(finite, b - p_k with the slack given back) three more. Most of each call is overhead: here each
+is one loop. The elementwise operations are the numpy path's in the same order, without fused
+multiply-adds (``fastmath=False``); the sums of products (the tracking gain's rows, eq. 14's
+weights, the boundary rows) are summed left to right, where numpy's BLAS kernels use fused
+multiply-adds and blocks of their own: those agree to rounding (a few units in the last place),
+not bit for bit. The numpy path stays the fallback where numba is missing (the two are compared in
+the tests). The kernels have explicit signatures: they are compiled (or loaded from numba's
+on-disk cache) when the first law is built, never in a step.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -31,22 +35,30 @@ def _build_refine(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
         position: Any,
         steps: Any,
         obstacle: Any,
-        index: Any,
-        squared: Any,
-    ) -> None:
-        """Into ``index`` the fractional indices ``start + grid (end - start)``, into ``squared``
-        the squared offsets (obstacle - xi(index))^2 of the path points there, (len(grid), 3); the
-        indices clamped to [0, top] (``np.clip``) unless they all lie within it already. ``start``
-        and ``end`` are finite."""
+        weights: Any,
+        inside: float,
+        outside: float,
+    ) -> float:
+        """The fractional index where eq. (14) starts to hold between ``start`` (the last free
+        index) and ``end`` (the first hit), both finite and within [0, top]: the path points at
+        ``start + grid (end - start)`` (clamped to [0, top] as ``np.clip`` unless they all lie
+        within it already), their ellipsoid norms (obstacle - xi)^2 . weights, and between the last
+        point outside and the first inside the index where the norm's square root crosses 1,
+        linearly; ``inside`` when the first point is inside already, ``outside`` when none is."""
         m = grid.shape[0]
         span = end - start
-        for j in range(m):
-            index[j] = grid[j] * span
-            index[j] += start
-        first, final = index[0], index[m - 1]
+        first = grid[0] * span
+        first += start
+        final = grid[m - 1] * span
+        final += start
         within = 0.0 <= min(first, final) and max(first, final) <= top
+        w0, w1, w2 = weights[0], weights[1], weights[2]
+        previous_norm = 0.0
+        previous_index = 0.0
         for j in range(m):
-            i = index[j]
+            index = grid[j] * span
+            index += start
+            i = index
             if not within:
                 i = i if i > 0.0 else 0.0  # np.clip: the maximum first, then the minimum
                 i = i if i < top else top
@@ -54,37 +66,57 @@ def _build_refine(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
             if k > last:
                 k = last
             w = i - k
-            for c in range(3):
-                off = obstacle[c] - (position[k, c] + w * steps[k, c])
-                squared[j, c] = off * off
+            dx = obstacle[0] - (position[k, 0] + w * steps[k, 0])
+            dy = obstacle[1] - (position[k, 1] + w * steps[k, 1])
+            dz = obstacle[2] - (position[k, 2] + w * steps[k, 2])
+            norm = dx * dx * w0 + dy * dy * w1 + dz * dz * w2
+            if norm <= 1.0:
+                if j == 0:
+                    return inside
+                r0, r1 = math.sqrt(previous_norm), math.sqrt(norm)
+                t = (r0 - 1.0) / (r0 - r1) if r0 > r1 else 1.0
+                return previous_index + t * (index - previous_index)
+            previous_norm, previous_index = norm, index
+        return outside
 
     vector = nb.types.Array(nb.float64, 1, "C")
     matrix = nb.types.Array(nb.float64, 2, "C")
     readonly = nb.types.Array(nb.float64, 1, "C", readonly=True)
+    f8 = nb.float64
     signatures = [
-        nb.types.void(
-            vector, nb.float64, nb.float64, nb.float64, nb.int64, matrix, matrix, obstacle, vector, matrix
-        )
+        f8(vector, f8, f8, f8, nb.int64, matrix, matrix, obstacle, vector, f8, f8)
         for obstacle in (vector, readonly)
     ]
     return refine, signatures
 
 
 def _build_margin(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
-    def margin(upper: Any, start: int, planned: Any) -> float:
-        """``(upper[start:start + len(planned)] - planned).min()``: NaN when any difference is NaN
-        (as numpy's minimum)."""
-        low = upper[start] - planned[0]
-        for j in range(1, planned.shape[0]):
-            if low != low:
-                return low
-            d = upper[start + j] - planned[j]
+    def margin(x: Any, rows: Any, upper: Any, start: int, bounded: bool) -> float:
+        """NaN when an entry of the solver's answer ``x`` is not finite (or it is not of the rows'
+        length); otherwise, with ``bounded``,
+        the least of ``upper[start + r] - rows[r] . x`` over the rows (how far the plan stays from
+        the boundary, b - p_k + e_p), +inf without."""
+        n = x.shape[0]
+        if n != rows.shape[1] or start + rows.shape[0] > upper.shape[0]:
+            return math.nan  # not this QP's answer
+        for j in range(n):
+            if not math.isfinite(x[j]):
+                return math.nan
+        if not bounded:
+            return math.inf
+        low = math.inf
+        for r in range(rows.shape[0]):
+            planned = 0.0
+            for j in range(n):
+                planned += rows[r, j] * x[j]
+            d = upper[start + r] - planned
             if d < low or d != d:
                 low = d
         return low
 
     vector = nb.types.Array(nb.float64, 1, "C")
-    return margin, [nb.float64(vector, nb.int64, vector)]
+    matrix = nb.types.Array(nb.float64, 2, "C")
+    return margin, [nb.float64(vector, matrix, vector, nb.int64, nb.types.boolean)]
 
 
 def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
@@ -94,6 +126,9 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
         decay: Any,
         scale: float,
         shift: float,
+        envelope: bool,
+        times: Any,
+        envelope_gain: float,
         speed: float,
         max_speed: float,
         box_lower: float,
@@ -101,6 +136,11 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
         offset: Any,
         boundary: float,
         finite: bool,
+        gain: Any,
+        jerk: float,
+        previous_acceleration: float,
+        period: float,
+        q: Any,
         lower: Any,
         upper: Any,
         speed_rows: int,
@@ -109,17 +149,35 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
         diff: Any,
     ) -> None:
         """With ``make_reference``, r = ``decay`` * ``scale`` + ``shift`` into ``reference`` first
-        (a product, then a sum); then ``diff`` = v_0 - r; the first-input box into row 0; -v_max - v_0 and v_max - v_0 into the
-        N speed rows from ``speed_rows``; b - v_0 t (``offset`` * -v_0, plus b) into the boundary rows
-        from ``boundary_rows``, or ``infinity`` when ``finite`` is False."""
+        (a product, then a sum); with ``envelope``, r capped at sqrt(``envelope_gain`` max(b - v_0 t,
+        0)) (NaN propagating, as numpy's minimum); then ``diff`` = v_0 - r and q_u = ``gain`` diff
+        (each row summed left to right), q_0 less ``jerk`` a_prev / dt_0; the first-input box into
+        row 0; -v_max - v_0 and v_max - v_0 into the N speed rows from ``speed_rows``; b - v_0 t
+        (``offset`` * -v_0, plus b) into the boundary rows from ``boundary_rows``, or ``infinity``
+        when ``finite`` is False."""
         n = reference.shape[0]
         if make_reference:
             for j in range(n):
                 r = decay[j] * scale
                 r += shift
                 reference[j] = r
+        if envelope:
+            for j in range(n):
+                reach = boundary - speed * times[j]
+                if reach < 0.0:
+                    reach = 0.0
+                cap = math.sqrt(envelope_gain * reach)
+                r = reference[j]
+                if cap < r or cap != cap:
+                    reference[j] = cap
         for j in range(n):
             diff[j] = speed - reference[j]
+        for i in range(n):
+            total = 0.0
+            for j in range(n):
+                total += gain[i, j] * diff[j]
+            q[i] = total
+        q[0] -= jerk * previous_acceleration / period
         lower[0] = box_lower
         upper[0] = box_upper
         low, high = -max_speed - speed, max_speed - speed
@@ -136,10 +194,36 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
                 upper[boundary_rows + j] = infinity
 
     vector = nb.types.Array(nb.float64, 1, "C")
+    matrix = nb.types.Array(nb.float64, 2, "C")
     f8, i8 = nb.float64, nb.int64
     flag = nb.types.boolean
     signature = nb.types.void(
-        vector, flag, vector, f8, f8, f8, f8, f8, f8, vector, f8, flag, vector, vector, i8, i8, f8, vector
+        vector,
+        flag,
+        vector,
+        f8,
+        f8,
+        flag,
+        vector,
+        f8,
+        f8,
+        f8,
+        f8,
+        f8,
+        vector,
+        f8,
+        flag,
+        matrix,
+        f8,
+        f8,
+        f8,
+        vector,
+        vector,
+        vector,
+        i8,
+        i8,
+        f8,
+        vector,
     )
     return bounds, [signature]
 
@@ -149,9 +233,9 @@ refine_kernel = compiled_once(_build_refine, "MPC boundary refinement")
 without numba."""
 
 margin_kernel = compiled_once(_build_margin, "MPC margin")
-"""The boundary margin's minimum (compiled, or loaded from numba's cache, on the first call), or
-None without numba."""
+"""The answer's check and boundary margin (compiled, or loaded from numba's cache, on the first
+call), or None without numba."""
 
 bounds_kernel = compiled_once(_build_bounds, "MPC bounds")
-"""The bounds kernel (compiled, or loaded from numba's cache, on the first call), or None without
-numba."""
+"""The QP vectors kernel (compiled, or loaded from numba's cache, on the first call), or None
+without numba."""

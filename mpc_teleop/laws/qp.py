@@ -426,8 +426,9 @@ class QpCycle:
 
     Args:
         qp: the constant part.
-        compiled: write the bounds with the compiled loop of :mod:`mpc_teleop.laws.mpc_kernel`
-            (the same values, bit for bit); None: where numba is installed; False: numpy.
+        compiled: write the vectors with the compiled loop of :mod:`mpc_teleop.laws.mpc_kernel`
+            (the bounds and the reference bit for bit, q to rounding: its products are summed in
+            another order than BLAS's); None: where numba is installed; False: numpy.
     """
 
     def __init__(self, qp: ProgressQp, compiled: bool | None = None) -> None:
@@ -435,7 +436,7 @@ class QpCycle:
         lim = qp.limits
         self.qp = qp
         self._n = n = qp.n
-        self._gain = qp.tracking_gain
+        self._gain = np.ascontiguousarray(qp.tracking_gain, dtype=float)
         self._jerk = 2.0 * qp.weights.jerk
         self._dt0 = float(qp.steps[0])
         self._limits = (lim.max_acceleration, lim.max_jerk)
@@ -450,7 +451,7 @@ class QpCycle:
         if compiled and self._kernel is None:
             raise ConfigError("QpCycle(compiled=True) needs numba, which is not installed")
         self._offset_c = np.ascontiguousarray(self._offset, dtype=float)
-        self._plain: tuple[QpVectors, FloatArray, FloatArray] | None = (
+        self._plain: tuple[QpVectors, FloatArray, FloatArray, FloatArray] | None = (
             None  # the arrays last found fit for the kernel
         )
 
@@ -475,11 +476,14 @@ class QpCycle:
         boundary: float,
         box: tuple[float, float] | None = None,
         tracking: tuple[FloatArray, float, float] | None = None,
+        envelope: tuple[FloatArray, float] | None = None,
     ) -> QpVectors:
         """This cycle's entries of ``vec`` (see :func:`cycle_vectors`), in place; ``box`` is
         :meth:`first_input_bounds` of ``previous_acceleration`` when the caller has it already;
         ``tracking`` = (decay, scale, shift): ``reference`` is first filled with decay * scale +
-        shift (the caller's buffer, written in place)."""
+        shift (the caller's buffer, written in place); ``envelope`` = (t, g): ``reference`` is then
+        capped at sqrt(g max(b - v_0 t, 0)) (the caller's times t and gain g; used only when the
+        boundary is finite)."""
         q_u, lower_speed, upper_speed, upper_boundary = self._views_of(vec)
         lo, hi = box if box is not None else self.first_input_bounds(previous_acceleration)
         finite = math.isfinite(boundary) and boundary < INFINITY
@@ -487,13 +491,19 @@ class QpCycle:
         lower, upper = vec.lower, vec.upper
         kernel = self._kernel
         decay, scale, shift = tracking if tracking is not None else (reference, 0.0, 0.0)
+        capped = envelope is not None and math.isfinite(boundary)
+        times, gain = envelope if envelope is not None else (decay, 0.0)
         plain = self._plain
         if kernel is not None and (
-            plain is None or plain[0] is not vec or plain[1] is not reference or plain[2] is not decay
+            plain is None
+            or plain[0] is not vec
+            or plain[1] is not reference
+            or plain[2] is not decay
+            or plain[3] is not times
         ):
             # checked once per set of objects (the law passes its own vectors, reference and decay)
-            if all(_plain_vector(a) for a in (reference, lower, upper, decay)):
-                self._plain = (vec, reference, decay)
+            if all(_plain_vector(a) for a in (reference, lower, upper, decay, vec.q, times)):
+                self._plain = (vec, reference, decay, times)
             else:
                 kernel = None
         if kernel is not None:
@@ -503,6 +513,9 @@ class QpCycle:
                 decay,
                 scale,
                 shift,
+                capped,
+                times,
+                gain,
                 speed,
                 self._vmax,
                 lo,
@@ -510,6 +523,11 @@ class QpCycle:
                 self._offset_c,
                 boundary,
                 finite,
+                self._gain,
+                self._jerk,
+                previous_acceleration,
+                self._dt0,
+                vec.q,
                 lower,
                 upper,
                 self._speed_rows.start,
@@ -517,12 +535,13 @@ class QpCycle:
                 INFINITY,
                 diff,
             )
-            np.matmul(self._gain, diff, out=q_u)
-            vec.q[0] -= self._jerk * previous_acceleration / self._dt0
             return vec
         if tracking is not None:
             np.multiply(decay, scale, out=reference)
             reference += shift
+        if capped:
+            reach = np.maximum(boundary - speed * times, 0.0)
+            np.minimum(reference, np.sqrt(gain * reach), out=reference)
         # tracking: sum w_k (v_0 + (S_v u)_k - r_k)^2 -> q_u = G (v_0 - r); jerk from u_{-1} = a_prev
         np.subtract(speed, reference, out=diff)
         np.matmul(self._gain, diff, out=q_u)

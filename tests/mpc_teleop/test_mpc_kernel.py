@@ -1,4 +1,6 @@
-"""The MPC law's compiled refinement and bounds give the numpy path's values, bit for bit."""
+"""The MPC law's compiled refinement, vectors and answer check give the numpy path's values: bit for
+bit where both do the same elementwise operations, to rounding where the compiled loops sum products
+in their own order (the tracking term of q, eq. 14's weights, the boundary rows)."""
 
 import math
 
@@ -54,6 +56,22 @@ def _same(a, b):
     return type(a) is type(b) and (a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b)))
 
 
+def _near(a, b):
+    """Equal to rounding (sums of products in another order), or both NaN, or the same infinity."""
+    return type(a) is type(b) and (
+        a == b or (math.isnan(a) and math.isnan(b)) or abs(a - b) <= 1e-12 * max(abs(a), abs(b), 1.0)
+    )
+
+
+def _same_vectors(va, vb):
+    """The bounds bit for bit, q to rounding."""
+    return (
+        np.array_equal(va.lower, vb.lower)
+        and np.array_equal(va.upper, vb.upper)
+        and np.allclose(va.q, vb.q, rtol=1e-12, atol=1e-12)
+    )
+
+
 @pytest.mark.skipif(NO_NUMBA, reason="no numba")
 def test_refinement_and_problem_are_numpys(straight_trajectory):
     """Anywhere on a straight and a bent path, the hit and the free point inside, at or off the
@@ -77,12 +95,12 @@ def test_refinement_and_problem_are_numpys(straight_trajectory):
                     index = min(max(free - s * 3.0, 0.0), n)
                     inp = _input(tr, index, s, float(hit), float(free), obstacle)
                     a, b = fast._obstacle_progress(inp), plain._obstacle_progress(inp)
-                    assert _same(a, b), (free, hit, offset)
+                    assert _near(a, b), (free, hit, offset)
                     va, ba, *_ = fast.problem(inp)
                     vb, bb, *_ = plain.problem(inp)
-                    assert _same(ba, bb)
-                    for x, y in ((va.q, vb.q), (va.lower, vb.lower), (va.upper, vb.upper)):
-                        assert np.array_equal(x, y)
+                    assert _near(ba, bb)
+                    if ba == bb:  # the same bounds then (b enters them elementwise)
+                        assert _same_vectors(va, vb)
 
 
 @pytest.mark.skipif(NO_NUMBA, reason="no numba")
@@ -99,8 +117,7 @@ def test_bounds_are_numpys_finite_infinite_or_nan_boundary(straight_trajectory):
         r = rng.uniform(-2.0, 2.0, qp.n)
         for w in (fast.write(va, v0, a_prev, r, b), plain.write(vb, v0, a_prev, r, b)):
             assert w is (va if w is va else vb)
-        for x, y in ((va.q, vb.q), (va.lower, vb.lower), (va.upper, vb.upper)):
-            assert np.array_equal(x, y)
+        assert _same_vectors(va, vb)
 
 
 def test_compiled_needs_numba_only_when_asked(straight_trajectory, monkeypatch):
@@ -137,16 +154,27 @@ def test_margin_and_tracking_are_numpys(straight_trajectory):
     margin = margin_kernel()
     rng = np.random.default_rng(9)
     for k in range(2000):
-        upper = rng.normal(0.0, 3.0, 60)
-        planned = rng.normal(0.0, 3.0, int(rng.integers(1, 30)))
-        start = int(rng.integers(0, 60 - len(planned) + 1))
+        n = int(rng.integers(1, 30))
+        x = rng.normal(0.0, 3.0, n)
+        rows = rng.normal(0.0, 3.0, (int(rng.integers(1, 30)), n))
+        upper = rng.normal(0.0, 3.0, 70)
+        start = int(rng.integers(0, 70 - len(rows) + 1))
         if k % 4 == 0:
-            planned[int(rng.integers(0, len(planned)))] = np.nan
+            x[int(rng.integers(0, n))] = (np.nan, np.inf, -np.inf)[k % 3]
         if k % 7 == 0:
-            upper[start + int(rng.integers(0, len(planned)))] = np.inf
-        want = float((upper[start : start + len(planned)] - planned).min())
-        got = margin(upper, start, planned)
-        assert got == want or (math.isnan(got) and math.isnan(want))
+            upper[start + int(rng.integers(0, len(rows)))] = np.inf
+        bounded = k % 5 != 0
+        got = margin(x, rows, upper, start, bounded)
+        if not np.all(np.isfinite(x)):
+            assert math.isnan(got)
+        elif not bounded:
+            assert got == math.inf
+        else:
+            want = float((upper[start : start + len(rows)] - rows @ x).min())
+            assert _near(got, want), (got, want)
+    # an answer of another length than the rows' is refused, never read past its end
+    assert math.isnan(margin(np.zeros(3), np.zeros((2, 4)), np.zeros(5), 0, True))
+    assert math.isnan(margin(np.zeros(4), np.zeros((2, 4)), np.zeros(5), 4, True))
     # the reference written with the bounds: decay * scale + shift, as numpy writes it
     law = MpcLaw(ControllerConfig(law="mpc"), straight_trajectory)
     fast, plain = QpCycle(law.qp, compiled=True), QpCycle(law.qp, compiled=False)
@@ -157,8 +185,7 @@ def test_margin_and_tracking_are_numpys(straight_trajectory):
         fast.write(va, v0, 0.3, ra, 4.0, None, (law._decay, scale, shift))
         plain.write(vb, v0, 0.3, rb, 4.0, None, (law._decay, scale, shift))
         assert np.array_equal(ra, rb) and np.array_equal(ra, law._decay * scale + shift)
-        for x, y in ((va.q, vb.q), (va.lower, vb.lower), (va.upper, vb.upper)):
-            assert np.array_equal(x, y)
+        assert _same_vectors(va, vb)
 
 
 @pytest.mark.skipif(NO_NUMBA, reason="no numba")
@@ -168,7 +195,7 @@ def test_early_braking_problem_is_the_same_compiled_or_not(straight_trajectory):
     for hit in np.linspace(5.0, tr.n - 1.0, 40):
         obstacle = np.asarray(tr.sample(float(hit))[0], dtype=float) + np.array([0.3, 0.0, 0.0])
         inp = _input(tr, max(float(hit) - 300.0, 0.0), 1, float(hit), float(hit) - 10.0, obstacle)
-        (va, ba, *_), (vb, bb, *_) = fast.problem(inp), plain.problem(inp)
-        assert ba == bb and all(
-            np.array_equal(x, y) for x, y in zip(va.__dict__.values(), vb.__dict__.values(), strict=True)
-        )
+        (va, ba, *_, ra), (vb, bb, *_, rb) = fast.problem(inp), plain.problem(inp)
+        assert _near(ba, bb)
+        if ba == bb:
+            assert _same_vectors(va, vb) and np.array_equal(ra, rb)
