@@ -178,6 +178,49 @@ class MpcLaw(SpeedLaw):
         self._lead: tuple[float, float] | None = None  # (direction, lead used for the boundary, m)
         # the last refinement: (obstacle point, hit index, free index, refined index)
         self._refined: tuple[object, object, object, float] | None = None
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """One step's problem built, solved and checked at construction, against an obstacle point
+        on the path ahead (a scan's, read-only, and a writable one), then the per-step state reset.
+        The first call of each compiled loop in a process costs 5 to 150 us (numba's dispatch
+        fills its caches) and the solver's first solve starts from an empty active set: without
+        this the first step, and the first braking step, would pay for them."""
+        tr = self.trajectory
+        hit = min(10.0, self._top)
+        point = np.array(tr.position[int(hit)], dtype=float)
+        for writable in (True, False):
+            obstacle = point.copy()
+            obstacle.flags.writeable = writable
+            scan = PathScan(
+                found=True,
+                direction=1,
+                index=hit,
+                path_distance=1.0,
+                obstacle=obstacle,
+                mav_distance=2.0,
+                clearance=2.0,
+                free_index=0.0,
+            )
+            inp = LawInput(
+                time=0.0,
+                filtered_speed=0.0,
+                direction=1,
+                mav_speed=0.0,
+                mav_path_speed=0.0,
+                index=0.0,
+                scan=scan,
+                previous_speed=0.0,
+                mav_position=np.array(tr.position[0], dtype=float),
+                tracking_lag=0.0,
+            )
+            try:
+                vectors, b, *_ = self.problem(inp)
+                res = self.solver.solve(vectors)
+                self._margin(res.x, vectors.upper, math.isfinite(b))
+            except Exception:  # noqa: S110 - only a warm-up: the steps handle their own failures
+                pass
+            self.reset()
 
     def reset(self) -> None:
         """Forget the previous step (the acceleration estimate restarts from zero)."""

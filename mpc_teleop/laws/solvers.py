@@ -253,6 +253,7 @@ class DaqpSolver(QpSolver):
         self.time_limit = time_limit
         self._model: Any = None
         self._n = 0
+        self._lower: FloatArray | None = None
 
     def setup(self, qp: ProgressQp, vectors: QpVectors) -> None:
         model = self._daqp.Model()
@@ -264,19 +265,28 @@ class DaqpSolver(QpSolver):
         model.settings = {"iter_limit": self.iteration_limit, "time_limit": self.time_limit}
         self._model = model
         self._n = qp.n_var
+        self._lower = vectors.lower if _contiguous(vectors.lower) else None  # the buffer it reads
 
     def solve(self, vectors: QpVectors) -> QpResult:
         t0 = time.perf_counter()
         if self._model is None:
             return _failed("not set up", self._n, t0)
         try:
-            flag = self._model.update(None, vectors.q, None, vectors.upper, vectors.lower)  # H, f, A, bupper, blower
+            # H, f, A, bupper, blower. The model keeps pointers to the buffers it was given (not
+            # copies) and recomputes its bounds from both whenever the upper ones are passed: the
+            # lower buffer it reads already is not passed again
+            lower = vectors.lower
+            if lower is self._lower:
+                flag = self._model.update(None, vectors.q, None, vectors.upper)
+            else:
+                flag = self._model.update(None, vectors.q, None, vectors.upper, lower)
+                self._lower = lower if _contiguous(lower) else None
             if flag < 0:
                 return _failed(f"update refused ({flag})", self._n, t0)
             x, _, exitflag, info = self._model.solve()
         except Exception as exc:  # a solver error is data here
             return _failed(f"error: {exc!r}", self._n, t0)
-        iters = int(info.get("iterations", 0))
+        iters = info["iterations"]
         # 1: optimal; 2: soft optimal (not used here); anything else (infeasible, cycling, limits) fails
         if exitflag != 1:
             return _failed(_DAQP_STATUS.get(exitflag, f"exit flag {exitflag}"), self._n, t0, iters)
@@ -284,6 +294,11 @@ class DaqpSolver(QpSolver):
             x = np.asarray(x, dtype=float)
         found = x.shape == (self._n,) and _all_finite(x)
         return QpResult(found, x, "solved" if found else "non-finite", iters, time.perf_counter() - t0)
+
+
+def _contiguous(a: object) -> bool:
+    """A C-ordered float64 array: daqp takes it as it is (a pointer to it, no copy)."""
+    return type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous
 
 
 def _all_finite(x: FloatArray) -> bool:
