@@ -192,28 +192,11 @@ class MpcLaw(SpeedLaw):
         for writable in (True, False):
             obstacle = point.copy()
             obstacle.flags.writeable = writable
-            scan = PathScan(
-                found=True,
-                direction=1,
-                index=hit,
-                path_distance=1.0,
-                obstacle=obstacle,
-                mav_distance=2.0,
-                clearance=2.0,
-                free_index=0.0,
-            )
-            inp = LawInput(
-                time=0.0,
-                filtered_speed=0.0,
-                direction=1,
-                mav_speed=0.0,
-                mav_path_speed=0.0,
-                index=0.0,
-                scan=scan,
-                previous_speed=0.0,
-                mav_position=np.array(tr.position[0], dtype=float),
-                tracking_lag=0.0,
-            )
+            # found, direction, hit index, path distance, obstacle point, MAV distance, clearance,
+            # free index; then time, v_f, s, v_c, path speed, index, scan, v_prev, xi, lag
+            scan = PathScan(True, 1, hit, 1.0, obstacle, 2.0, 2.0, 0.0)
+            start = np.array(tr.position[0], dtype=float)
+            inp = LawInput(0.0, 0.0, 1, 0.0, 0.0, 0.0, scan, 0.0, start, 0.0)
             try:
                 vectors, b, *_ = self.problem(inp)
                 res = self.solver.solve(vectors)
