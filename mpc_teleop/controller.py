@@ -259,13 +259,22 @@ class Controller:
                 return float(idx[k])
         return float(idx[max(range(len(m)), key=m.__getitem__)])  # the farthest out (the first of them)
 
+    def _retreat_clearance(self) -> float:
+        """Where a reference too near the mapped obstacle is moved out to: d_safe + the emergency
+        release margin + the retreat margin, m. Beyond the release, so that a MAV drawn out of
+        d_safe leaves the emergency and rests clear of it; and far enough beyond the MAV itself
+        that K_p times the offset outweighs what the disturbance observer has not learned yet
+        (a gust that has just risen) and the map's error at close range."""
+        av = self.config.avoidance
+        return av.safety_distance + av.emergency_release_margin + av.retreat_margin
+
     def _outside_safety(self, ref_pos: FloatArray, field: DistanceField) -> FloatArray:
-        """``ref_pos`` moved out to d_safe + the emergency release margin from the closest mapped
-        obstacle, along the direction away from it (a few projection steps: a corner may need more
-        than one), when it lies closer than that; otherwise ``ref_pos`` itself. The step calls it
-        only when the MAV's clearance less its distance to the reference (a lower bound of the
+        """``ref_pos`` moved out to :meth:`_retreat_clearance` from the closest mapped obstacle,
+        along the direction away from it (a few projection steps: a corner may need more than
+        one), when it lies closer than that; otherwise ``ref_pos`` itself. The step calls it only
+        when the MAV's clearance less its distance to the reference (a lower bound of the
         reference's clearance) does not clear that target."""
-        target = self.config.avoidance.safety_distance + self.config.avoidance.emergency_release_margin
+        target = self._retreat_clearance()
         p = np.array(ref_pos, dtype=float)
         for _ in range(_PUSH_OUT_STEPS):
             try:
@@ -446,14 +455,14 @@ class Controller:
                 acc_ref3 = (mu2 * ax_i + dmu * vx_i, mu2 * ay_i + dmu * vy_i, mu2 * az_i + dmu * vz_i)
             ref_velocity = np.array(vel_ref3)
 
-        # a reference inside d_safe (a MAV that starts or was pushed in there, where the path gives no
-        # way out behind it) is moved out along the field's gradient: the MAV is drawn away from the
-        # obstacle, never held where gusts can push it closer. Far from every obstacle (the MAV's
-        # clearance less its distance to the reference clears the target) no field query is made
+        # a reference near or inside d_safe (a MAV that starts or was pushed in there, where the path
+        # gives no way out behind it) is moved out along the field's gradient: the MAV is drawn away
+        # from the obstacle, never held where gusts can push it closer. Far from every obstacle (the
+        # MAV's clearance less its distance to the reference clears the target) no field query is made
         clearance = scan.clearance
         if math.isfinite(clearance):
             gap = math.sqrt((ref3[0] - pos3[0]) ** 2 + (ref3[1] - pos3[1]) ** 2 + (ref3[2] - pos3[2]) ** 2)
-            if clearance - gap < av.safety_distance + av.emergency_release_margin + 1e-9:
+            if clearance - gap < self._retreat_clearance() + 1e-9:
                 ref3 = _floats3(self._outside_safety(np.array(ref3), field))
 
         # eq. (9) with the external force fed forward, and the attitude it needs

@@ -184,6 +184,7 @@ class AvoidanceParams(Section):
     hard_braking_acceleration: float = 4.0  # deceleration of that hard stop, m/s^2
     late_obstacle_age: float = 1.0  # the hard stop is only for an obstacle in the map for less than this, s
     emergency_release_margin: float = 0.05  # the emergency ends this far beyond d_safe (hysteresis), m
+    retreat_margin: float = 0.15  # a reference nearer than d_safe + emergency_release_margin + this to the mapped obstacle is moved out to that distance, m
     command_latency: float = 0.0  # controller-to-vehicle latency until the runner measures it, s
     unseen_counts_as_free: bool = False  # True: unknown space on the path ahead is flown into (fails open)
     body_radius: float = 0.25  # the MAV's own volume about its centre: path points in it count as observed (nothing else can be there), m
@@ -191,6 +192,7 @@ class AvoidanceParams(Section):
     def check(self) -> None:
         check_range(self, "late_obstacle_age", 0.0, 60.0)
         check_range(self, "emergency_release_margin", 0.0, 5.0)
+        check_range(self, "retreat_margin", 0.0, 5.0)
         check_range(self, "command_latency", 0.0, 1.0)
         check_range(self, "body_radius", 0.0, 2.0)
         check_range(self, "late_stop_speed", 0.0, 100.0, lo_open=True)

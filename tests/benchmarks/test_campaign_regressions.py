@@ -99,3 +99,22 @@ def test_full_stack_stereo_sees_a_post_inside_d_safe():
     assert not record["unobserved_start"] and record["mapped_inside_at_s"] <= 0.2
     assert not record["breach"] and record["collisions"] == 0
     assert record["deeper_than_start_m"] <= DEEPER_TOLERANCE
+
+
+@pytest.mark.parametrize("law", ["analytic", "mpc"])
+def test_full_stack_start_inside_d_safe_is_drawn_out_against_a_gust(law):
+    """Seed 379 on the full stack starts 0.509 m from a post on its path (its path blocked from the
+    start), in 2.6 m/s of steady wind. The perceived map puts the post 0.08 m further than it is
+    (0.589 m), so a reference moved out to d_safe + 0.05 m lay only 0.06 m from the MAV: K_p x 0.06
+    m = 0.12 m/s^2 of pull, less than a gust rising towards the post (0.6 m/s on the normal,
+    about 0.15 m/s^2 on the drag) before the disturbance observer had learned it; from 0.8 s to
+    1.5 s the MAV came back 8 mm, 3.7 mm closer than its start. The reference now goes 0.15 m
+    further out (``avoidance.retreat_margin``) and the MAV keeps moving out."""
+    from benchmarks.campaign_worlds import fly, make_case
+
+    spec = dataclasses.replace(make_case(379), duration=3.0)
+    record, _ = fly(spec, ControllerConfig(law=law), law, full_stack=True)
+    assert 0.5 < record["start_clearance_m"] < 0.52  # the case is what it was
+    assert not record["unobserved_start"] and record["mapped_inside_at_s"] == 0.0
+    assert not record["breach"] and record["collisions"] == 0
+    assert record["deeper_than_start_m"] <= DEEPER_TOLERANCE / 3
