@@ -42,7 +42,7 @@ from .laws.base import FallbackKind, LawInput, Reason, SpeedDecision, Status
 from .obstacles import PathScan, PathScanner, ellipsoid_weights
 from .operator import OperatorInput, YawMode, sanitize
 from .params import ControllerConfig
-from .progress import advance, direction, filter_speed, path_tangent, reference, time_multiplier
+from .progress import advance, direction, filter_speed, reference, time_multiplier
 from .records import fast_frozen
 from .state import AttitudeCommand, VehicleState
 from .step_inputs import InputScreen, hover_command
@@ -289,11 +289,6 @@ class Controller:
             p = p + (target - d) * away / norm
         return p
 
-    @staticmethod
-    def _sample_floats(sample: tuple[FloatArray, FloatArray, FloatArray]) -> list[float]:
-        """A trajectory sample (position, velocity, acceleration) as 9 plain floats."""
-        return sample[0].tolist() + sample[1].tolist() + sample[2].tolist()
-
     def step(
         self,
         state: VehicleState,
@@ -317,7 +312,7 @@ class Controller:
         velocity = np.asarray(state.velocity, dtype=float)
         pos3 = _floats3(position)
         vel3 = _floats3(velocity)
-        vc = math.sqrt(float(velocity @ velocity))
+        vc = math.sqrt(vel3[0] * vel3[0] + vel3[1] * vel3[1] + vel3[2] * vel3[2])
 
         vf = filter_speed(self.speed, op.speed, sp.filter_alpha)  # eq. (2)
         s = direction(vf if abs(vf) > 1e-9 else op.speed, self.direction)
@@ -329,10 +324,14 @@ class Controller:
         map_age = screened.map_age
         estimate_delay = float(now - state.time) if math.isfinite(state.time) else 0.0
         delay = min(max(map_age, 0.0) + max(estimate_delay, 0.0) + self.command_latency, av.max_map_age)
-        ref_now = self.trajectory.sample(index)
-        ahead = s * path_tangent(ref_now[1])
-        lag = float(ahead @ (ref_now[0] - position))
-        path_speed = float(ahead @ velocity)
+        # the reference sample at the index (eq. 4) as 9 plain floats, and the path's unit tangent
+        # in direction s there (:func:`~mpc_teleop.progress.path_tangent`, zero at rest)
+        ref_now = self.trajectory.sample_values(index)
+        rx, ry, rz, tx, ty, tz = ref_now[:6]
+        norm = max(math.sqrt(tx * tx + ty * ty + tz * tz), 1e-9)
+        tx, ty, tz = s * (tx / norm), s * (ty / norm), s * (tz / norm)
+        lag = tx * (rx - pos3[0]) + ty * (ry - pos3[1]) + tz * (rz - pos3[2])
+        path_speed = tx * vel3[0] + ty * vel3[1] + tz * vel3[2]
         law_in = LawInput(
             time=now,
             filtered_speed=vf,
@@ -445,7 +444,7 @@ class Controller:
             self._hold_index = self._hold_point = None
             self._hold_direction = None
             # eqs. (4)-(6) as :func:`~mpc_teleop.progress.reference` computes them, on plain floats
-            x, y, z, vx_i, vy_i, vz_i, ax_i, ay_i, az_i = self._sample_floats(ref_now)
+            x, y, z, vx_i, vy_i, vz_i, ax_i, ay_i, az_i = ref_now
             ref3 = (x, y, z)
             if stabilizing:
                 vel_ref3 = acc_ref3 = _ZERO3

@@ -23,7 +23,7 @@ from .errors import ConfigError
 from .field import DistanceField
 from .params import AvoidanceParams
 from .records import fast_frozen
-from .scan_kernel import ahead_kernel, inside_kernel
+from .scan_kernel import ahead_kernel, inside_kernel, norms_kernel
 from .trajectory import Trajectory
 
 FloatArray = NDArray[np.float64]
@@ -179,6 +179,8 @@ class PathScanner:
         if compiled and self._kernel is None:
             raise ConfigError("PathScanner(compiled=True) needs numba, which is not installed")
         self._inside = inside_kernel() if compiled is not False else None
+        self._norms = norms_kernel() if compiled is not False else None
+        self._norm_buffer = np.empty(len(self._steps))  # the scan's norms (the points ahead)
         self._rows = np.empty(len(self._steps), dtype=np.intp)  # the points inside, for that test
         if self._kernel is not None:
             self._kernel_args = tuple(
@@ -329,9 +331,7 @@ class PathScanner:
         clearance = float(dist[-1])
         nearest = nearest[:-1]
         pos = query[:-1]
-        h = nearest - pos
-        h *= h
-        m = h @ self._weights  # ellipsoid_norm_sq of eq. (14)
+        m = self._norms_of(nearest, pos)  # ellipsoid_norm_sq of eq. (14)
         test = self._inside if len(m) <= len(self._rows) else None
         first = -1  # the first collision point ahead (-1: none)
         if test is not None:
@@ -387,6 +387,22 @@ class PathScanner:
             unseen_distance=unseen,
             unseen_index=unseen_index,
         )
+
+    def _norms_of(self, nearest: FloatArray, pos: FloatArray) -> FloatArray:
+        """Eq. (14)'s ellipsoid_norm_sq of ``nearest - pos``, one per scanned point: by the compiled
+        loop into the scanner's own buffer (the same to rounding), or numpy's."""
+        kernel, out = self._norms, self._norm_buffer
+        m = len(pos)
+        if kernel is not None and m <= len(out) and nearest.shape == pos.shape:
+            try:
+                norms = out[:m]
+                kernel(nearest, pos, self._weights, norms)
+                return norms
+            except TypeError:  # not float64 (a field of the caller's): numpy's
+                pass
+        h = nearest - pos
+        h *= h
+        return h @ self._weights
 
     def last_feasible_index(self, index: float, field: DistanceField, direction: int = 1) -> float:
         """Fractional index of the last point reachable from ``index`` before eq. (14) first holds on

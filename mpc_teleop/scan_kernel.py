@@ -13,6 +13,7 @@ never in a control step.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -138,4 +139,55 @@ def _build_inside(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
 
 inside_kernel = compiled_once(_build_inside, "path scan inside")
 """The compiled test of the scanned points (compiled, or loaded from numba's cache, on the first
+call), or None without numba."""
+
+
+def _build_norms(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
+    """Eq. (14)'s squared ellipsoid norms of the scanned points' offsets, in one loop."""
+
+    def norms(nearest: Any, points: Any, weights: Any, out: Any) -> None:
+        """Into ``out[:m]`` (m = len(points)) the squared ellipsoid norms (nearest - point)^2 .
+        ``weights`` of the rows, x, y and z summed in that order (numpy's ``h @ weights`` sums them
+        with BLAS's fused multiply-adds: the same to rounding)."""
+        w0, w1, w2 = weights[0], weights[1], weights[2]
+        for j in range(points.shape[0]):
+            dx = nearest[j, 0] - points[j, 0]
+            dy = nearest[j, 1] - points[j, 1]
+            dz = nearest[j, 2] - points[j, 2]
+            out[j] = dx * dx * w0 + dy * dy * w1 + dz * dz * w2
+
+    rows = nb.types.Array(nb.float64, 2, "A")
+    vector = nb.types.Array(nb.float64, 1, "C")
+    return norms, [nb.types.void(rows, rows, vector, vector)]
+
+
+norms_kernel = compiled_once(_build_norms, "path scan norms")
+"""The compiled norms of the scanned points (compiled, or loaded from numba's cache, on the first
+call), or None without numba."""
+
+
+def _build_answer(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
+    """The check of a distance field's answer to a query, in one loop."""
+
+    def answer(dist: Any, nearest: Any) -> int:
+        """0 for a good answer; 1 when a distance is NaN or negative; 2 when a point at a finite
+        distance has a nearest obstacle point that is not finite."""
+        n = dist.shape[0]
+        for j in range(n):
+            if not dist[j] >= 0.0:
+                return 1
+        for j in range(n):
+            if math.isfinite(dist[j]) and not (
+                math.isfinite(nearest[j, 0]) and math.isfinite(nearest[j, 1]) and math.isfinite(nearest[j, 2])
+            ):
+                return 2
+        return 0
+
+    vector = nb.types.Array(nb.float64, 1, "A")
+    rows = nb.types.Array(nb.float64, 2, "A")
+    return answer, [nb.int64(vector, rows)]
+
+
+answer_kernel = compiled_once(_build_answer, "field answer check")
+"""The compiled check of a field's answer (compiled, or loaded from numba's cache, on the first
 call), or None without numba."""

@@ -39,6 +39,7 @@ from .field import DistanceField
 from .operator import OperatorInput
 from .params import VehicleParams
 from .records import fast_frozen
+from .scan_kernel import answer_kernel
 from .state import AttitudeCommand, VehicleState
 
 FloatArray = NDArray[np.float64]
@@ -190,11 +191,10 @@ class CheckedField(DistanceField):
             )
         if n == 0:
             return dist, nearest
-        # the common answer passes with two reductions: a minimum that is >= 0 has no NaN (NaN
-        # propagates) and no negative; a finite sum has every term finite (inf and NaN propagate)
-        if not float(dist.min()) >= 0.0:
+        fault = _answer_fault(dist, nearest)
+        if fault == 1:
             raise FieldOutputError("query answered NaN or negative distances")
-        if not (math.isfinite(float(nearest.sum())) or _finite_where_known(dist, nearest)):
+        if fault == 2:
             raise FieldOutputError("query answered a finite distance without a finite nearest obstacle point")
         return dist, nearest
 
@@ -220,6 +220,26 @@ def _float_rows(points: object) -> FloatArray:
     if type(points) is np.ndarray and points.ndim == 2 and points.dtype == np.float64:
         return points
     return np.atleast_2d(np.asarray(points, dtype=float))
+
+
+def _answer_fault(dist: FloatArray, nearest: FloatArray, compiled: bool = True) -> int:
+    """0 for a good answer of a query (float64, of the query's shapes); 1 when a distance is NaN or
+    negative; 2 when a point at a finite distance has a nearest obstacle point that is not finite.
+    By the compiled loop of :mod:`mpc_teleop.scan_kernel` (``compiled``, where numba is installed)
+    or by numpy."""
+    check = answer_kernel() if compiled else None
+    if check is not None:
+        try:
+            return int(check(dist, nearest))
+        except TypeError:  # numba's dispatch refuses it: numpy's checks below
+            pass
+    # two reductions for the common answer: a minimum that is >= 0 has no NaN (NaN propagates) and
+    # no negative; a finite sum has every term finite (inf and NaN propagate)
+    if not float(dist.min()) >= 0.0:
+        return 1
+    if not (math.isfinite(float(nearest.sum())) or _finite_where_known(dist, nearest)):
+        return 2
+    return 0
 
 
 def _finite_where_known(dist: FloatArray, nearest: FloatArray) -> bool:
