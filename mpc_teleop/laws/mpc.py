@@ -169,6 +169,15 @@ class MpcLaw(SpeedLaw):
         # the reference's cap (early braking): the node times and 2 a_env
         self._envelope = (self._times, 2.0 * self._a_env) if p.early_braking else None
         self.fallback = AnalyticLaw(config, trajectory)
+        # the options a step reads, as plain attributes
+        self._ts = config.timestep
+        self._vmax = spd.max_speed
+        self._alpha = spd.filter_alpha
+        self._stabilize = spd.stabilize_below
+        self._stop_terms = (av.braking_acceleration, av.activation_distance, av.desired_distance)
+        self._unseen_free, self._d_des = av.unseen_counts_as_free, av.desired_distance
+        self._lag_compensation, self._lag_rate = p.lag_compensation, p.lag_rate
+        self._tolerances = (p.position_tolerance, p.speed_tolerance, p.time_budget)
         self.fallbacks: Counter[FallbackKind] = Counter()
         # the last step's MpcStep, or what it is built from until asked for (see last)
         self._last: MpcStep | tuple[QpVectors, float, float, float, np.ndarray, QpResult] | None = None
@@ -241,7 +250,7 @@ class MpcLaw(SpeedLaw):
         b = min(obstacle, unseen)
         if not math.isfinite(b):
             return math.inf
-        if self.params.lag_compensation:
+        if self._lag_compensation:
             b -= lead
         # what the MAV covers before this step's braking acts (map age, estimate delay, latency)
         b -= max(inp.mav_path_speed, 0.0) * inp.reaction_delay
@@ -257,11 +266,11 @@ class MpcLaw(SpeedLaw):
             self._lead = None
             return 0.0
         lead = max(-lag, 0.0)
-        rate = self.params.lag_rate
+        rate = self._lag_rate
         last = self._lead
         if rate is not None and last is not None and last[0] == inp.direction:
             s = inp.direction
-            step = (abs(inp.mav_path_speed - s * inp.previous_speed) + rate) * self.config.timestep
+            step = (abs(inp.mav_path_speed - s * inp.previous_speed) + rate) * self._ts
             lead = min(max(lead, last[1] - step), last[1] + step)
         self._lead = (inp.direction, lead)
         return lead
@@ -270,11 +279,10 @@ class MpcLaw(SpeedLaw):
         """Progress to d_des before the first point of the path ahead the map has not observed, m
         (inf when the path ahead is known, or unknown space counts as free): unknown space fails
         closed as if an obstacle stood there."""
-        av = self.config.avoidance
         scan = inp.scan
-        if av.unseen_counts_as_free or not math.isfinite(scan.unseen_index):
+        if self._unseen_free or not math.isfinite(scan.unseen_index):
             return math.inf
-        return max(abs(scan.unseen_index - inp.index) * self._scale - av.desired_distance, 0.0)
+        return max(abs(scan.unseen_index - inp.index) * self._scale - self._d_des, 0.0)
 
     def _obstacle_progress(self, inp: LawInput) -> float:
         """Progress to where eq. (14) with d_des starts to hold on the obstacle found ahead, m."""
@@ -356,24 +364,22 @@ class MpcLaw(SpeedLaw):
         """The QP vectors of this step and the values they came from (direction frame):
         (vectors, b, v_0, a_prev, r)."""
         s = inp.direction
-        ts = self.config.timestep
-        vmax = self.limits.max_speed
-        v0 = min(max(s * inp.previous_speed, -vmax), vmax)
-        if self._last_previous is not None:
-            a_prev = s * (inp.previous_speed - self._last_previous) / ts
-        else:
-            a_prev = 0.0
-        alpha = self.config.speed.filter_alpha
+        vmax = self._vmax
+        previous, filtered = inp.previous_speed, inp.filtered_speed
+        v0 = min(max(s * previous, -vmax), vmax)
+        last = self._last_previous
+        a_prev = s * (previous - last) / self._ts if last is not None else 0.0
+        alpha = self._alpha
         if alpha < 1.0:
-            v_op = (inp.filtered_speed - alpha * inp.previous_speed) / (1.0 - alpha)
+            v_op = (filtered - alpha * previous) / (1.0 - alpha)
         else:
-            v_op = inp.filtered_speed
+            v_op = filtered
         v_op = min(max(v_op, -vmax), vmax)
         reference = self._reference
         # r = s v_op + alpha^(j-1) s (v_f - v_op), written with the vectors below, and with early
         # braking capped by the envelope of the analytic law along the progress flown at v_0
         # (eq. 15's d_act): r_j <= sqrt(2 a_env max(b - v_0 t_j, 0))
-        tracking = (self._decay, s * (inp.filtered_speed - v_op), s * v_op)
+        tracking = (self._decay, s * (filtered - v_op), s * v_op)
         b = self.boundary(inp)
         self._box = box = self._cycle.first_input_bounds(a_prev)
         vectors = self._cycle.write(self._vectors, v0, a_prev, reference, b, box, tracking, self._envelope)
@@ -394,7 +400,6 @@ class MpcLaw(SpeedLaw):
         vectors, b, v0, a_prev, reference = self.problem(inp)
         res = self.solver.solve(vectors)
         self._last = (vectors, b, v0, a_prev, reference, res)
-        p = self.params
         if not res.found:
             return self._fall_back(inp, FallbackKind.NOT_SOLVED, res.status, t0)
         x = res.x
@@ -406,25 +411,26 @@ class MpcLaw(SpeedLaw):
             return self._fall_back(inp, FallbackKind.NON_FINITE, "", t0)
         col_p, col_v = self._slack_columns
         e_p, e_v = float(x[col_p]), float(x[col_v])
-        if e_p > p.position_tolerance:
+        position_tolerance, speed_tolerance, budget = self._tolerances
+        if e_p > position_tolerance:
             return self._fall_back(
                 inp, FallbackKind.INFEASIBLE, f"cannot stop before the boundary ({e_p:.3f} m short)", t0
             )
-        if e_v > p.speed_tolerance:
+        if e_v > speed_tolerance:
             return self._fall_back(inp, FallbackKind.INFEASIBLE, f"speed bound exceeded by {e_v:.3f} m/s", t0)
         elapsed = time.thread_time() - self._cpu0
-        if elapsed > p.time_budget:
+        if elapsed > budget:
             return self._fall_back(inp, FallbackKind.DEADLINE, f"step took {elapsed * 1e3:.2f} ms", t0)
         s = inp.direction
-        ts = self.config.timestep
+        ts = self._ts
         lo, hi = self._box  # of this step's a_prev (problem() above)
         u0 = min(max(float(x[0]), lo), hi)
-        vmax = self.limits.max_speed
+        vmax = self._vmax
         v1 = min(max(v0 + u0 * ts, -vmax), vmax)
         u0 = (v1 - v0) / ts
         # at or past the boundary (a MAV pushed in) the plan is the obstacle's even if it backs off
         active = bounded and (low < 5e-3 or b < 5e-3)
-        if active and abs(v1) < self.config.speed.stabilize_below:
+        if active and abs(v1) < self._stabilize:
             status, reason = Status.HOLD, Reason.WITHIN_DESIRED
             detail = f"holding before the obstacle ({b:.2f} m of progress left)"
         elif active:
@@ -436,14 +442,7 @@ class MpcLaw(SpeedLaw):
         if active and unseen < obstacle:
             reason = Reason.PATH_NOT_SEEN
             detail = f"path ahead not seen: plan limited to {b:.2f} m of progress"
-        av = self.config.avoidance
-        d_stop = stopping_distance(
-            inp.mav_speed,
-            av.braking_acceleration,
-            av.activation_distance,
-            av.desired_distance,
-            inp.reaction_delay,
-        )
+        d_stop = stopping_distance(inp.mav_speed, *self._stop_terms, inp.reaction_delay)
         # speed, acceleration, avoidance_active, stopping_distance, status, reason, detail, law,
         # fallback, solve_time
         return SpeedDecision(
