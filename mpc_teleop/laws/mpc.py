@@ -364,10 +364,21 @@ class MpcLaw(SpeedLaw):
         """The QP vectors of this step and the values they came from (direction frame):
         (vectors, b, v_0, a_prev, r)."""
         s = inp.direction
-        vmax = self._vmax
         previous, filtered = inp.previous_speed, inp.filtered_speed
-        v0 = min(max(s * previous, -vmax), vmax)
         last = self._last_previous
+        reference = self._reference
+        b = self.boundary(inp)
+        # r = s v_op + alpha^(j-1) s (v_f - v_op), written with the vectors, and with early braking
+        # capped by the envelope of the analytic law along the progress flown at v_0 (eq. 15's
+        # d_act): r_j <= sqrt(2 a_env max(b - v_0 t_j, 0)); in one compiled call where it can
+        made = self._cycle.write_step(
+            self._vectors, s, previous, last, filtered, self._alpha, b, reference, self._decay, self._envelope
+        )
+        if made is not None:
+            v0, a_prev, self._box = made
+            return self._vectors, b, v0, a_prev, reference
+        vmax = self._vmax
+        v0 = min(max(s * previous, -vmax), vmax)
         a_prev = s * (previous - last) / self._ts if last is not None else 0.0
         alpha = self._alpha
         if alpha < 1.0:
@@ -375,12 +386,7 @@ class MpcLaw(SpeedLaw):
         else:
             v_op = filtered
         v_op = min(max(v_op, -vmax), vmax)
-        reference = self._reference
-        # r = s v_op + alpha^(j-1) s (v_f - v_op), written with the vectors below, and with early
-        # braking capped by the envelope of the analytic law along the progress flown at v_0
-        # (eq. 15's d_act): r_j <= sqrt(2 a_env max(b - v_0 t_j, 0))
         tracking = (self._decay, s * (filtered - v_op), s * v_op)
-        b = self.boundary(inp)
         self._box = box = self._cycle.first_input_bounds(a_prev)
         vectors = self._cycle.write(self._vectors, v0, a_prev, reference, b, box, tracking, self._envelope)
         return vectors, b, v0, a_prev, reference

@@ -135,7 +135,6 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
         box_upper: float,
         offset: Any,
         boundary: float,
-        finite: bool,
         gain: Any,
         jerk: float,
         previous_acceleration: float,
@@ -147,26 +146,66 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
         boundary_rows: int,
         infinity: float,
         diff: Any,
-    ) -> None:
-        """With ``make_reference``, r = ``decay`` * ``scale`` + ``shift`` into ``reference`` first
-        (a product, then a sum); with ``envelope``, r capped at sqrt(``envelope_gain`` max(b - v_0 t,
-        0)) (NaN propagating, as numpy's minimum); then ``diff`` = v_0 - r and q_u = ``gain`` diff
-        (each row summed left to right), q_0 less ``jerk`` a_prev / dt_0; the first-input box into
-        row 0; -v_max - v_0 and v_max - v_0 into the N speed rows from ``speed_rows``; b - v_0 t
-        (``offset`` * -v_0, plus b) into the boundary rows from ``boundary_rows``, or ``infinity``
-        when ``finite`` is False."""
+        raw: bool,
+        direction: float,
+        previous: float,
+        has_last: bool,
+        last: float,
+        filtered: float,
+        alpha: float,
+        max_acceleration: float,
+        max_jerk: float,
+    ) -> tuple[float, float, float, float]:
+        """The QP vectors of a cycle, in place; returns (v_0, a_prev, box lower, box upper).
+
+        With ``raw``, ``speed``, ``previous_acceleration``, the box, ``scale`` and ``shift`` are
+        first made from the step's inputs as the law makes them (Python's min and max, the same
+        operations in the same order): v_0 = s v_prev within +-v_max; a_prev = s (v_prev -
+        ``last``) / dt_0 (0 without ``has_last``); v_op = (v_f - alpha v_prev) / (1 - alpha)
+        (v_f when alpha >= 1) within +-v_max; scale = s (v_f - v_op), shift = s v_op; the box
+        a_prev +- j_max dt_0 within +-a_max; and the reference is made.
+
+        Then: with ``make_reference``, r = ``decay`` * ``scale`` + ``shift`` into ``reference``
+        (a product, then a sum); with ``envelope`` and a finite b, r capped at
+        sqrt(``envelope_gain`` max(b - v_0 t, 0)) (NaN propagating, as numpy's minimum); then
+        ``diff`` = v_0 - r and q_u = ``gain`` diff (each row summed left to right), q_0 less
+        ``jerk`` a_prev / dt_0; the first-input box into row 0; -v_max - v_0 and v_max - v_0 into
+        the N speed rows from ``speed_rows``; b - v_0 t (``offset`` * -v_0, plus b) into the
+        boundary rows from ``boundary_rows``, or ``infinity`` unless b is finite and under it."""
+        if raw:
+            v = direction * previous
+            v = -max_speed if -max_speed > v else v  # Python's max(v, -v_max), then min(., v_max)
+            speed = max_speed if max_speed < v else v
+            previous_acceleration = direction * (previous - last) / period if has_last else 0.0
+            if alpha < 1.0:
+                v_op = (filtered - alpha * previous) / (1.0 - alpha)
+            else:
+                v_op = filtered
+            v_op = -max_speed if -max_speed > v_op else v_op
+            v_op = max_speed if max_speed < v_op else v_op
+            scale = direction * (filtered - v_op)
+            shift = direction * v_op
+            reach = max_jerk * period
+            lo = previous_acceleration - reach
+            lo = -max_acceleration if -max_acceleration > lo else lo
+            box_lower = max_acceleration if max_acceleration < lo else lo
+            hi = previous_acceleration + reach
+            hi = max_acceleration if max_acceleration < hi else hi
+            box_upper = -max_acceleration if -max_acceleration > hi else hi
+            make_reference = True
+        finite = math.isfinite(boundary) and boundary < infinity
         n = reference.shape[0]
         if make_reference:
             for j in range(n):
                 r = decay[j] * scale
                 r += shift
                 reference[j] = r
-        if envelope:
+        if envelope and math.isfinite(boundary):
             for j in range(n):
-                reach = boundary - speed * times[j]
-                if reach < 0.0:
-                    reach = 0.0
-                cap = math.sqrt(envelope_gain * reach)
+                room = boundary - speed * times[j]
+                if room < 0.0:
+                    room = 0.0
+                cap = math.sqrt(envelope_gain * room)
                 r = reference[j]
                 if cap < r or cap != cap:
                     reference[j] = cap
@@ -192,40 +231,15 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
                 upper[boundary_rows + j] = value
             else:
                 upper[boundary_rows + j] = infinity
+        return speed, previous_acceleration, box_lower, box_upper
 
     vector = nb.types.Array(nb.float64, 1, "C")
     matrix = nb.types.Array(nb.float64, 2, "C")
     f8, i8 = nb.float64, nb.int64
     flag = nb.types.boolean
-    signature = nb.types.void(
-        vector,
-        flag,
-        vector,
-        f8,
-        f8,
-        flag,
-        vector,
-        f8,
-        f8,
-        f8,
-        f8,
-        f8,
-        vector,
-        f8,
-        flag,
-        matrix,
-        f8,
-        f8,
-        f8,
-        vector,
-        vector,
-        vector,
-        i8,
-        i8,
-        f8,
-        vector,
-    )
-    return bounds, [signature]
+    arguments = (vector, flag, vector, f8, f8, flag, vector, f8, f8, f8, f8, f8, vector, f8, matrix, f8, f8, f8)
+    arguments += (vector, vector, vector, i8, i8, f8, vector, flag, f8, f8, flag, f8, f8, f8, f8, f8)
+    return bounds, [nb.types.UniTuple(f8, 4)(*arguments)]
 
 
 refine_kernel = compiled_once(_build_refine, "MPC boundary refinement")

@@ -51,7 +51,9 @@ constant and the per-cycle bounds, and names every row.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -451,6 +453,8 @@ class QpCycle:
         if compiled and self._kernel is None:
             raise ConfigError("QpCycle(compiled=True) needs numba, which is not installed")
         self._offset_c = np.ascontiguousarray(self._offset, dtype=float)
+        # the kernel's inputs of the raw mode, unused by write(): off
+        self._not_raw = (False, 0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._plain: tuple[QpVectors, FloatArray, FloatArray, FloatArray] | None = (
             None  # the arrays last found fit for the kernel
         )
@@ -466,6 +470,87 @@ class QpCycle:
         """:func:`first_input_bounds` of this QP's limits and first interval."""
         a_max, j_max = self._limits
         return first_input_bounds(previous_acceleration, a_max, j_max, self._dt0)
+
+    def _kernel_for(
+        self, vec: QpVectors, reference: FloatArray, decay: FloatArray, times: FloatArray
+    ) -> Callable[..., Any] | None:
+        """The compiled loop when these arrays fit it (writeable C-ordered float64 vectors: checked
+        once per set of objects, the law passes its own), else None."""
+        kernel = self._kernel
+        plain = self._plain
+        if kernel is None:
+            return None
+        if plain is not None and plain[0] is vec and plain[1] is reference and plain[2] is decay:
+            if plain[3] is times:
+                return kernel
+        if all(_plain_vector(a) for a in (reference, vec.lower, vec.upper, decay, vec.q, times)):
+            self._plain = (vec, reference, decay, times)
+            return kernel
+        return None
+
+    def write_step(
+        self,
+        vec: QpVectors,
+        direction: int,
+        previous_speed: float,
+        last_speed: float | None,
+        filtered_speed: float,
+        alpha: float,
+        boundary: float,
+        reference: FloatArray,
+        decay: FloatArray,
+        envelope: tuple[FloatArray, float] | None = None,
+    ) -> tuple[float, float, tuple[float, float]] | None:
+        """The MPC law's cycle from its step's inputs in one compiled call, where numba is
+        installed and the arrays fit (None otherwise: the caller computes the values and calls
+        :meth:`write`). From the direction s, the speed flown at the previous step v_prev, the one
+        before it (``last_speed``, None at a first step), the filtered speed v_f and the filter's
+        alpha: v_0 = s v_prev and a_prev = s (v_prev - last) / dt_0 as the law defines them, the
+        reference r = s v_op + decay s (v_f - v_op) (v_op the operator's speed recovered from eq.
+        2) with ``envelope``'s cap, and the vectors as :meth:`write` writes them. Returns (v_0,
+        a_prev, first-input box)."""
+        times, gain = envelope if envelope is not None else (decay, 0.0)
+        kernel = self._kernel_for(vec, reference, decay, times)
+        if kernel is None:
+            return None
+        a_max, j_max = self._limits
+        v0, a_prev, lo, hi = kernel(
+            reference,
+            True,
+            decay,
+            0.0,
+            0.0,
+            envelope is not None,
+            times,
+            gain,
+            0.0,
+            self._vmax,
+            0.0,
+            0.0,
+            self._offset_c,
+            boundary,
+            self._gain,
+            self._jerk,
+            0.0,
+            self._dt0,
+            vec.q,
+            vec.lower,
+            vec.upper,
+            self._speed_rows.start,
+            self._boundary_rows.start,
+            INFINITY,
+            self._diff,
+            True,
+            float(direction),
+            previous_speed,
+            last_speed is not None,
+            last_speed if last_speed is not None else 0.0,
+            filtered_speed,
+            alpha,
+            a_max,
+            j_max,
+        )
+        return v0, a_prev, (lo, hi)
 
     def write(
         self,
@@ -493,19 +578,7 @@ class QpCycle:
         decay, scale, shift = tracking if tracking is not None else (reference, 0.0, 0.0)
         capped = envelope is not None and math.isfinite(boundary)
         times, gain = envelope if envelope is not None else (decay, 0.0)
-        plain = self._plain
-        if kernel is not None and (
-            plain is None
-            or plain[0] is not vec
-            or plain[1] is not reference
-            or plain[2] is not decay
-            or plain[3] is not times
-        ):
-            # checked once per set of objects (the law passes its own vectors, reference and decay)
-            if all(_plain_vector(a) for a in (reference, lower, upper, decay, vec.q, times)):
-                self._plain = (vec, reference, decay, times)
-            else:
-                kernel = None
+        kernel = self._kernel_for(vec, reference, decay, times)
         if kernel is not None:
             kernel(
                 reference,
@@ -513,7 +586,7 @@ class QpCycle:
                 decay,
                 scale,
                 shift,
-                capped,
+                envelope is not None,
                 times,
                 gain,
                 speed,
@@ -522,7 +595,6 @@ class QpCycle:
                 hi,
                 self._offset_c,
                 boundary,
-                finite,
                 self._gain,
                 self._jerk,
                 previous_acceleration,
@@ -534,6 +606,7 @@ class QpCycle:
                 self._boundary_rows.start,
                 INFINITY,
                 diff,
+                *self._not_raw,
             )
             return vec
         if tracking is not None:

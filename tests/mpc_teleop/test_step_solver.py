@@ -82,3 +82,40 @@ def test_warm_up_leaves_the_law_as_a_fresh_one():
         assert (a.status, a.fallback, a.avoidance_active) == (b.status, b.fallback, b.avoidance_active)
         assert a.speed == pytest.approx(b.speed, abs=1e-7)
         speed = a.speed
+
+
+@pytest.mark.parametrize("early", [False, True])
+def test_step_vectors_in_one_compiled_call_are_the_python_paths(early):
+    """v_0, a_prev, the first-input box, the reference and the vectors made from the step's raw
+    inputs in the compiled call are the Python path's: both directions, speeds beyond v_max (the
+    clamps), a previous speed far from the last (a_prev outside the jerk box), a first step."""
+    from mpc_teleop.laws.mpc_kernel import bounds_kernel
+    from mpc_teleop.obstacles import PathScan
+
+    if bounds_kernel() is None:
+        pytest.skip("no numba")
+    tr = straight()
+    cfg = ControllerConfig(law="mpc", mpc={"time_budget": 1.0, "early_braking": early})
+    fast, plain = MpcLaw(cfg, tr), MpcLaw(cfg, tr, compiled=False)
+    rng = np.random.default_rng(21)
+    same = 0
+    for k in range(400):
+        s = 1 if k % 2 else -1
+        previous, filtered = (float(x) for x in rng.uniform(-1.6, 1.6, 2))
+        last = None if k % 7 == 0 else float(previous + rng.normal(0.0, 0.05 if k % 3 else 0.5))
+        index = float(rng.uniform(0.0, tr.n))
+        hit = index + s * float(rng.uniform(5.0, 400.0))
+        point = np.asarray(tr.sample(min(max(hit, 0.0), tr.n))[0], dtype=float) + rng.normal(0.0, 0.3, 3)
+        found = k % 5 != 0
+        scan = PathScan(found, s, hit, 1.0, point, 2.0, 2.0, hit - s * 8.0) if found else PathScan.nothing_ahead(s, hit, 2.0)
+        inp = LawInput(0.0, filtered, s, abs(previous), previous, index, scan, previous, tr.sample(index)[0], -0.02)
+        fast._last_previous = plain._last_previous = last
+        fast._lead = plain._lead = None
+        (va, ba, v0a, aa, ra), (vb, bb, v0b, ab, rb) = fast.problem(inp), plain.problem(inp)
+        assert (v0a, aa, fast._box) == (v0b, ab, plain._box)
+        assert ba == pytest.approx(bb, rel=1e-12, abs=1e-12)
+        if ba == bb:  # b enters the bounds and the envelope elementwise: then the same bits
+            same += 1
+            assert np.array_equal(ra, rb) and np.array_equal(va.lower, vb.lower)
+            assert np.array_equal(va.upper, vb.upper) and np.allclose(va.q, vb.q, rtol=1e-12, atol=1e-12)
+    assert same > 300
