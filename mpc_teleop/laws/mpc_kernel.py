@@ -237,8 +237,8 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
     matrix = nb.types.Array(nb.float64, 2, "C")
     f8, i8 = nb.float64, nb.int64
     flag = nb.types.boolean
-    arguments = (vector, flag, vector, f8, f8, flag, vector, f8, f8, f8, f8, f8, vector, f8, matrix, f8, f8, f8)
-    arguments += (vector, vector, vector, i8, i8, f8, vector, flag, f8, f8, flag, f8, f8, f8, f8, f8)
+    arguments: list[Any] = [vector, flag, vector, f8, f8, flag, vector, f8, f8, f8, f8, f8, vector, f8, matrix]
+    arguments += [f8, f8, f8, vector, vector, vector, i8, i8, f8, vector, flag, f8, f8, flag, f8, f8, f8, f8, f8]
     return bounds, [nb.types.UniTuple(f8, 4)(*arguments)]
 
 
