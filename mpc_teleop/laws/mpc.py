@@ -244,7 +244,9 @@ class MpcLaw(SpeedLaw):
         shortened by the MAV's lead over its reference when it runs ahead (tracking lag < 0) and
         by what the MAV covers during the reaction delay.
         """
-        obstacle, unseen = self._obstacle_progress(inp), self._unseen_progress(inp)
+        scan = inp.scan
+        obstacle = self._obstacle_progress(inp) if scan.found else math.inf
+        unseen = math.inf if self._unseen_free else self._unseen_progress(inp)
         self._progress = (obstacle, unseen)  # which of them bounds the plan, for the step's reason
         lead = self._lead_of(inp)
         b = min(obstacle, unseen)
