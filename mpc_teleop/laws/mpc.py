@@ -158,6 +158,9 @@ class MpcLaw(SpeedLaw):
         if compiled and self._refine_kernel is None:
             raise ConfigError("MpcLaw(compiled=True) needs numba, which is not installed")
         self._margin_kernel = margin_kernel() if compiled is not False else None
+        # what it steps the plan on: dt_k and the terminal row's c
+        self._grid = np.ascontiguousarray(self.qp.steps, dtype=float)
+        self._terminal = float(self.limits.terminal_coefficient)
         self._path_table = (
             np.ascontiguousarray(trajectory.position, dtype=float),
             np.ascontiguousarray(self._path_steps, dtype=float),
@@ -463,7 +466,8 @@ class MpcLaw(SpeedLaw):
         kernel = self._margin_kernel
         if kernel is not None:
             try:
-                return float(kernel(x, self._boundary_matrix, upper, self._boundary_rows.start, bounded))
+                start = self._boundary_rows.start
+                return float(kernel(x, self._grid, self._terminal, upper, start, bounded))
             except TypeError:  # not a C-ordered float64 vector (a solver of the caller's): numpy's
                 pass
         if not math.isfinite(float(np.sum(x))):

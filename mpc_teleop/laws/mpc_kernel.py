@@ -8,10 +8,12 @@ and the interpolation there) takes some twenty array calls on ~11 points; the pe
 speed rows shifted by v_0, the boundary rows b - v_0 t) another dozen; the check of the answer
 (finite, b - p_k with the slack given back) three more. Most of each call is overhead: here each
 is one loop. The elementwise operations are the numpy path's in the same order, without fused
-multiply-adds (``fastmath=False``); the sums of products (the tracking gain's rows, eq. 14's
-weights, the boundary rows) are summed left to right, where numpy's BLAS kernels use fused
-multiply-adds and blocks of their own: those agree to rounding (a few units in the last place),
-not bit for bit. The numpy path stays the fallback where numba is missing (the two are compared in
+multiply-adds (``fastmath=False``). The sums of products are not numpy's: eq. 14's weights are
+summed x, y, z in order, and the two products with an N x N matrix become sums along the horizon
+(the tracking term G (v_0 - r), G = 2 S_v' diag(w), from the horizon's end; the plan's positions
+S_p u and speeds S_v u by stepping the double integrator node by node), N operations instead of
+N^2, where numpy's BLAS kernels use fused multiply-adds and blocks of their own: those agree to
+rounding, not bit for bit. The numpy path stays the fallback where numba is missing (the two are compared in
 the tests). The kernels have explicit signatures: they are compiled (or loaded from numba's
 on-disk cache) when the first law is built, never in a step.
 """
@@ -91,32 +93,39 @@ def _build_refine(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
 
 
 def _build_margin(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
-    def margin(x: Any, rows: Any, upper: Any, start: int, bounded: bool) -> float:
-        """NaN when an entry of the solver's answer ``x`` is not finite (or it is not of the rows'
-        length); otherwise, with ``bounded``,
-        the least of ``upper[start + r] - rows[r] . x`` over the rows (how far the plan stays from
-        the boundary, b - p_k + e_p), +inf without."""
-        n = x.shape[0]
-        if n != rows.shape[1] or start + rows.shape[0] > upper.shape[0]:
+    def margin(x: Any, steps: Any, terminal: float, upper: Any, start: int, bounded: bool) -> float:
+        """NaN when an entry of the solver's answer ``x`` = (u_0..u_{N-1}, e_p, e_v) is not finite
+        (or it is not of length N + 2, N = len(steps)); otherwise, with ``bounded``, the least of
+        ``upper[start + k]`` less the plan's p_k - e_p over the N position rows and the terminal's
+        p_N + c v_N - e_p (``terminal`` = c) after them: how far the plan stays from the boundary.
+        +inf without. p and v are the double integrator's from zero (:func:`~mpc_teleop.laws.qp.
+        dynamics_maps`: the rows S_p u and S_v u), stepped node by node."""
+        n = steps.shape[0]
+        if x.shape[0] != n + 2 or start + n + 1 > upper.shape[0]:
             return math.nan  # not this QP's answer
-        for j in range(n):
+        for j in range(n + 2):
             if not math.isfinite(x[j]):
                 return math.nan
         if not bounded:
             return math.inf
+        slack = x[n]
         low = math.inf
-        for r in range(rows.shape[0]):
-            planned = 0.0
-            for j in range(n):
-                planned += rows[r, j] * x[j]
-            d = upper[start + r] - planned
+        p = 0.0
+        v = 0.0
+        for k in range(n):
+            dt = steps[k]
+            p += dt * v + 0.5 * dt * dt * x[k]
+            v += dt * x[k]
+            d = upper[start + k] - (p - slack)
             if d < low or d != d:
                 low = d
+        d = upper[start + n] - (p + terminal * v - slack)
+        if d < low or d != d:
+            low = d
         return low
 
     vector = nb.types.Array(nb.float64, 1, "C")
-    matrix = nb.types.Array(nb.float64, 2, "C")
-    return margin, [nb.float64(vector, matrix, vector, nb.int64, nb.types.boolean)]
+    return margin, [nb.float64(vector, vector, nb.float64, vector, nb.int64, nb.types.boolean)]
 
 
 def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
@@ -135,7 +144,8 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
         box_upper: float,
         offset: Any,
         boundary: float,
-        gain: Any,
+        steps: Any,
+        tracking: Any,
         jerk: float,
         previous_acceleration: float,
         period: float,
@@ -168,7 +178,8 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
         Then: with ``make_reference``, r = ``decay`` * ``scale`` + ``shift`` into ``reference``
         (a product, then a sum); with ``envelope`` and a finite b, r capped at
         sqrt(``envelope_gain`` max(b - v_0 t, 0)) (NaN propagating, as numpy's minimum); then
-        ``diff`` = v_0 - r and q_u = ``gain`` diff (each row summed left to right), q_0 less
+        ``diff`` = v_0 - r and q_u = G diff with G = 2 S_v' diag(``tracking``) on the grid ``steps``
+        (the tracking gain of :func:`~mpc_teleop.laws.qp.build_qp`, summed from the end), q_0 less
         ``jerk`` a_prev / dt_0; the first-input box into row 0; -v_max - v_0 and v_max - v_0 into
         the N speed rows from ``speed_rows``; b - v_0 t (``offset`` * -v_0, plus b) into the
         boundary rows from ``boundary_rows``, or ``infinity`` unless b is finite and under it."""
@@ -211,11 +222,12 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
                     reference[j] = cap
         for j in range(n):
             diff[j] = speed - reference[j]
-        for i in range(n):
-            total = 0.0
-            for j in range(n):
-                total += gain[i, j] * diff[j]
-            q[i] = total
+        # q_j = 2 dt_j sum_{k >= j} w_k (v_0 - r_k): G = 2 S_v' diag(w) with S_v[k, j] = dt_j for
+        # j <= k, summed from the horizon's end
+        total = 0.0
+        for j in range(n - 1, -1, -1):
+            total += tracking[j] * diff[j]
+            q[j] = 2.0 * steps[j] * total
         q[0] -= jerk * previous_acceleration / period
         lower[0] = box_lower
         upper[0] = box_upper
@@ -234,10 +246,9 @@ def _build_bounds(nb: Any) -> tuple[Callable[..., Any], list[Any]]:
         return speed, previous_acceleration, box_lower, box_upper
 
     vector = nb.types.Array(nb.float64, 1, "C")
-    matrix = nb.types.Array(nb.float64, 2, "C")
     f8, i8 = nb.float64, nb.int64
     flag = nb.types.boolean
-    arguments: list[Any] = [vector, flag, vector, f8, f8, flag, vector, f8, f8, f8, f8, f8, vector, f8, matrix]
+    arguments: list[Any] = [vector, flag, vector, f8, f8, flag, vector, f8, f8, f8, f8, f8, vector, f8, vector, vector]
     arguments += [f8, f8, f8, vector, vector, vector, i8, i8, f8, vector, flag, f8, f8, flag, f8, f8, f8, f8, f8]
     return bounds, [nb.types.UniTuple(f8, 4)(*arguments)]
 

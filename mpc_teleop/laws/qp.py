@@ -453,6 +453,13 @@ class QpCycle:
         if compiled and self._kernel is None:
             raise ConfigError("QpCycle(compiled=True) needs numba, which is not installed")
         self._offset_c = np.ascontiguousarray(self._offset, dtype=float)
+        # what the compiled loop makes G (v_0 - r) from: G = 2 S_v' diag(w) (build_qp's), summed
+        # along the horizon; a QP whose gain is not that one is written by numpy
+        self._steps_c = np.ascontiguousarray(qp.steps, dtype=float)
+        self._tracking_c = np.ascontiguousarray(qp.tracking, dtype=float)
+        structured = 2.0 * layout.speed_map.T * qp.tracking[None, :]
+        if not np.allclose(self._gain, structured, rtol=1e-12, atol=0.0):
+            self._kernel = None
         # the kernel's inputs of the raw mode, unused by write(): off
         self._not_raw = (False, 0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._plain: tuple[QpVectors, FloatArray, FloatArray, FloatArray] | None = (
@@ -529,7 +536,8 @@ class QpCycle:
             0.0,
             self._offset_c,
             boundary,
-            self._gain,
+            self._steps_c,
+            self._tracking_c,
             self._jerk,
             0.0,
             self._dt0,
@@ -595,7 +603,8 @@ class QpCycle:
                 hi,
                 self._offset_c,
                 boundary,
-                self._gain,
+                self._steps_c,
+                self._tracking_c,
                 self._jerk,
                 previous_acceleration,
                 self._dt0,

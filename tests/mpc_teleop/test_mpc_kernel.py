@@ -151,30 +151,36 @@ def test_finite_sum_is_numpys_also_where_the_sum_overflows():
 def test_margin_and_tracking_are_numpys(straight_trajectory):
     from mpc_teleop.laws.mpc_kernel import margin_kernel
 
+    from mpc_teleop.laws.qp import QpLimits, QpWeights, build_qp, horizon_steps
+    from mpc_teleop.params import MpcParams
+
     margin = margin_kernel()
     rng = np.random.default_rng(9)
-    for k in range(2000):
-        n = int(rng.integers(1, 30))
-        x = rng.normal(0.0, 3.0, n)
-        rows = rng.normal(0.0, 3.0, (int(rng.integers(1, 30)), n))
-        upper = rng.normal(0.0, 3.0, 70)
-        start = int(rng.integers(0, 70 - len(rows) + 1))
+    weights = QpWeights.from_params(MpcParams())
+    for k in range(600):
+        n = int(rng.integers(2, 30))
+        limits = QpLimits(1.0, 1.0, 5.0, float(rng.uniform(0.0, 1.0)))
+        qp = build_qp(horizon_steps(0.01, float(rng.uniform(0.01, 0.2)), n), weights, limits)
+        rows = qp.layout._boundary_rows
+        x = rng.normal(0.0, 3.0, qp.n_var)
+        upper = rng.normal(0.0, 3.0, qp.m)
         if k % 4 == 0:
-            x[int(rng.integers(0, n))] = (np.nan, np.inf, -np.inf)[k % 3]
+            x[int(rng.integers(0, qp.n_var))] = (np.nan, np.inf, -np.inf)[k % 3]
         if k % 7 == 0:
-            upper[start + int(rng.integers(0, len(rows)))] = np.inf
+            upper[int(rng.integers(rows.start, rows.stop))] = np.inf
         bounded = k % 5 != 0
-        got = margin(x, rows, upper, start, bounded)
+        steps = np.ascontiguousarray(qp.steps)
+        got = margin(x, steps, limits.terminal_coefficient, upper, rows.start, bounded)
         if not np.all(np.isfinite(x)):
             assert math.isnan(got)
         elif not bounded:
             assert got == math.inf
-        else:
-            want = float((upper[start : start + len(rows)] - rows @ x).min())
-            assert _near(got, want), (got, want)
-    # an answer of another length than the rows' is refused, never read past its end
-    assert math.isnan(margin(np.zeros(3), np.zeros((2, 4)), np.zeros(5), 0, True))
-    assert math.isnan(margin(np.zeros(4), np.zeros((2, 4)), np.zeros(5), 4, True))
+        else:  # the plan's rows of the constraint matrix, as numpy's product
+            want = float((upper[rows] - qp.A_dense[rows] @ x).min())
+            assert got == pytest.approx(want, rel=1e-12, abs=1e-12), (got, want)
+    # an answer of another length than the grid's, or rows past the bounds' end: refused
+    assert math.isnan(margin(np.zeros(3), np.full(2, 0.1), 0.5, np.zeros(9), 0, True))
+    assert math.isnan(margin(np.zeros(4), np.full(2, 0.1), 0.5, np.zeros(5), 3, True))
     # the reference written with the bounds: decay * scale + shift, as numpy writes it
     law = MpcLaw(ControllerConfig(law="mpc"), straight_trajectory)
     fast, plain = QpCycle(law.qp, compiled=True), QpCycle(law.qp, compiled=False)
