@@ -150,7 +150,6 @@ def test_finite_sum_is_numpys_also_where_the_sum_overflows():
 @pytest.mark.skipif(NO_NUMBA, reason="no numba")
 def test_margin_and_tracking_are_numpys(straight_trajectory):
     from mpc_teleop.laws.mpc_kernel import margin_kernel
-
     from mpc_teleop.laws.qp import QpLimits, QpWeights, build_qp, horizon_steps
     from mpc_teleop.params import MpcParams
 
