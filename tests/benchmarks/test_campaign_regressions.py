@@ -13,6 +13,11 @@ velocity noise into a force. The reference is now moved out of d_safe (``Control
 and the observer starts at its own bandwidth. Seed 198 (MPC) flew into a post: in a hold, the law's
 speed crossed zero, the direction of travel flipped and the hold point was searched for on the far
 side of the post; "behind" is now the direction the hold began in.
+
+Default campaign, 2026-12-15 (one case in 20 on the full stack): full-stack seed 379 came 3.7 mm
+closer than its start. The perceived map put its post 0.08 m too far, so the reference moved out
+of d_safe lay a few centimetres from the MAV, too weak a pull against a rising gust; the reference
+now goes ``avoidance.retreat_margin`` further out.
 """
 
 import dataclasses
