@@ -422,7 +422,9 @@ class InputScreen:
         if t is None or not math.isfinite(t):
             return fallback, f"clock: {source} is not a finite time"
         if t < self.last_time - 1e-9:
-            return fallback, f"clock: {source} = {t:.6g} s went back from {self.last_time:.6g} s"
+            # the step's time stays where the clock was (not a step further each time): a clock that
+            # jumped back and runs on at the step rate passes it again after the jump, and the stop ends
+            return self.last_time, f"clock: {source} = {t:.6g} s went back from {self.last_time:.6g} s"
         return t, None
 
     def _check_stamp(self, field: object, now: float) -> tuple[float, float, str | None]:

@@ -10,6 +10,7 @@ import pytest
 
 from mpc_teleop.controller import Controller
 from mpc_teleop.field import DistanceField, EmptyField
+from mpc_teleop.laws.base import Status
 from mpc_teleop.operator import OperatorInput, YawMode
 from mpc_teleop.params import ControllerConfig
 from mpc_teleop.state import VehicleState
@@ -228,3 +229,22 @@ def test_the_common_state_is_screened_as_any_other_real_valued_one():
     ):
         clean, fault = InputScreen(0.01)._check_state(bad)
         assert clean is None and fault, bad
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_a_clock_that_jumps_back_stops_the_step_until_it_passes_where_it_was(trajectory, law):
+    """A time source re-synchronised backwards (0.1 s here) and then running on at the step rate: the
+    step stops on the fault while the clock is behind, and flies again once it has passed the time it
+    had reached; it is not held in the stop for good."""
+    c = _controller(trajectory, law)
+    for k in range(100):
+        c.step(_state(0.01 * k), GO, EmptyField(), now=0.01 * k)
+    statuses = []
+    for k in range(60):
+        t = 0.89 + 0.01 * k  # back from 0.99 s to 0.89 s, then the step rate again
+        out = c.step(_state(t), GO, EmptyField(), now=t)
+        statuses.append(out.diagnostics.status)
+        assert _finite(out)
+    lost = [s is Status.ESTIMATE_LOST_STOP for s in statuses]
+    assert all(lost[:10])  # behind the time already reached
+    assert not any(lost[12:])  # past it: the stop has ended
